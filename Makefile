@@ -1,0 +1,35 @@
+# askact: `make train` runs the main job, `make test` runs every check. Both set up
+# the machine first (scripts/setup is idempotent and quiet when nothing is missing).
+SHELL := /bin/bash
+CARGO ?= cargo
+CONFIG ?= configs/default.toml
+
+# lavapipe wants a private runtime dir; torch on 2 cores is fastest with one thread.
+export XDG_RUNTIME_DIR := $(shell d=/tmp/askact-xdg-$$(id -u); mkdir -p -m 700 $$d; echo $$d)
+export OMP_NUM_THREADS := 1
+
+.PHONY: setup train test bench lint fmt check-libtorch
+
+setup:
+	@scripts/setup
+
+# An exported LIBTORCH wins over the repository's copy; say so before cargo fails.
+check-libtorch:
+	@if [ -n "$$LIBTORCH" ] && [ ! -f "$$LIBTORCH/lib/libtorch_cpu.so" ]; then \
+		echo "error: LIBTORCH=$$LIBTORCH has no lib/libtorch_cpu.so; unset LIBTORCH to use .libtorch/torch (make setup installs it)"; exit 1; fi
+
+train: setup check-libtorch
+	$(CARGO) run --quiet -- train --config $(CONFIG) $(ARGS)
+
+test: setup check-libtorch lint
+	$(CARGO) test --workspace --all-targets --no-fail-fast
+
+bench: setup check-libtorch
+	$(CARGO) run --release --quiet -- bench all --json runs/bench/report.json
+
+lint:
+	$(CARGO) fmt --all --check
+	$(CARGO) clippy --workspace --all-targets --quiet -- -D warnings
+
+fmt:
+	$(CARGO) fmt --all

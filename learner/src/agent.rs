@@ -1,0 +1,541 @@
+//! Rollout inference for a batch of envs: keeps each env's context and KV cache,
+//! runs one batched forward per decoded token with grammar-constrained sampling,
+//! and records what PPO needs to re-evaluate the action later (`evaluate`).
+
+use std::sync::Arc;
+
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use tch::{Kind, Tensor};
+
+use crate::policy::cache::BatchCache;
+use crate::policy::{segments_len, EmbedError, Frame, Policy, Segment};
+use crate::tokenizer::{EncodeError, Tokenizer, IM_END_ID, IM_START_ID};
+use crate::trie::{ActionTrie, Allowed, Cursor, TrieBuildError};
+
+/// What one env shows the policy at a step.
+#[derive(Debug)]
+pub struct Observation {
+    /// First step of a new episode: the context restarts from the instruction.
+    pub reset: bool,
+    pub instruction: String,
+    /// uint8 `[3, H, W]`, or none for text-only tasks.
+    pub frame: Option<Tensor>,
+    /// The user's answer to the previous step's question, if it asked one.
+    pub feedback: Option<String>,
+    pub valid_actions: Vec<String>,
+}
+
+/// One sampled action and everything needed to re-evaluate it in the update.
+#[derive(Debug, Clone)]
+pub struct ActionRecord {
+    pub env: usize,
+    /// The context the decision was made from (instruction, history, this frame,
+    /// the action prompt), exactly as fed to the decoder.
+    pub context: Vec<Segment>,
+    /// Emitted tokens, terminator included.
+    pub tokens: Vec<u32>,
+    /// What was allowed at each emitted position.
+    pub allowed: Vec<Allowed>,
+    /// Length-normalised log-probability (mean over the tokens).
+    pub logprob: f32,
+    /// Entropy, normalised the same way.
+    pub entropy: f32,
+    pub value: f32,
+    /// The action string (the trie's own text, or the decoded free text).
+    pub text: String,
+}
+
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct AgentConfig {
+    /// Text before a free-form question; None disables free decoding.
+    pub free_question_prefix: Option<String>,
+    /// Argmax instead of sampling (evaluation).
+    pub greedy: bool,
+}
+
+impl Default for AgentConfig {
+    fn default() -> Self {
+        Self {
+            free_question_prefix: None,
+            greedy: false,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ActError {
+    #[error("got {got} observations for {expected} envs")]
+    BatchSize { got: usize, expected: usize },
+    #[error("env {env}: {source}")]
+    Trie { env: usize, source: TrieBuildError },
+    #[error("env {env}: {source}")]
+    Encode { env: usize, source: EncodeError },
+    #[error("env {env}: the instruction plus one step needs {needed} tokens, over max_context_tokens {max}")]
+    ContextTooLong { env: usize, needed: usize, max: usize },
+    #[error(transparent)]
+    Embed(#[from] EmbedError),
+    #[error("env {env}: decoding left the trie: {reason}")]
+    Decode { env: usize, reason: String },
+}
+
+#[derive(Debug, Default)]
+struct EnvContext {
+    prefix: Vec<Segment>,
+    steps: Vec<Vec<Segment>>,
+    /// Emitted but not yet fed to the cache (the previous action's terminator).
+    pending: Vec<u32>,
+    started: bool,
+}
+
+pub struct Agent {
+    tokenizer: Arc<Tokenizer>,
+    cfg: AgentConfig,
+    envs: Vec<EnvContext>,
+    cache: BatchCache,
+    next_frame_id: u64,
+    prompt: Vec<u32>,
+}
+
+impl std::fmt::Debug for Agent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Agent").field("envs", &self.envs.len()).finish()
+    }
+}
+
+/// Log-probs over the allowed tokens only: gathers their LM-head rows.
+/// `hidden` `[N, D]`, `ids` `[N, A]` (padded), `valid` bool `[N, A]` → `[N, A]`
+/// log-softmax (-inf at padding).
+pub fn gathered_log_probs(hidden: &Tensor, lm_head: &Tensor, ids: &Tensor, valid: &Tensor) -> Tensor {
+    let size = ids.size();
+    let (n, a) = (size[0], size[1]);
+    let d = hidden.size()[1];
+    let rows = lm_head.index_select(0, &ids.flatten(0, -1)).view([n, a, d]);
+    let logits = rows.bmm(&hidden.unsqueeze(2)).squeeze_dim(2);
+    logits.masked_fill(&valid.logical_not(), f64::NEG_INFINITY).log_softmax(-1, Kind::Float)
+}
+
+/// Full-vocabulary log-softmax `[N, V]` (free decoding, and the bench baseline).
+pub fn full_log_probs(hidden: &Tensor, lm_head: &Tensor) -> Tensor {
+    hidden.matmul(&lm_head.tr()).log_softmax(-1, Kind::Float)
+}
+
+/// Entropy of each row of a log-softmax, treating -inf entries as zero mass.
+pub fn entropy_of(log_probs: &Tensor) -> Tensor {
+    let finite = log_probs.isfinite();
+    let safe = log_probs.masked_fill(&finite.logical_not(), 0.0);
+    -(safe.exp() * &safe).masked_fill(&finite.logical_not(), 0.0).sum_dim_intlist(-1, false, Kind::Float)
+}
+
+/// Pads allowed subsets into `[N, A]` ids and a validity mask.
+fn pad_subsets(subsets: &[&[u32]], device: tch::Device) -> (Tensor, Tensor) {
+    let a = subsets.iter().map(|s| s.len()).max().unwrap_or(1).max(1);
+    let mut ids = vec![0i64; subsets.len() * a];
+    let mut valid = vec![false; subsets.len() * a];
+    for (i, s) in subsets.iter().enumerate() {
+        for (j, &t) in s.iter().enumerate() {
+            ids[i * a + j] = i64::from(t);
+            valid[i * a + j] = true;
+        }
+    }
+    let n = subsets.len() as i64;
+    (
+        Tensor::from_slice(&ids).to_device(device).view([n, a as i64]),
+        Tensor::from_slice(&valid).to_device(device).view([n, a as i64]),
+    )
+}
+
+fn sample(log_probs: &[f32], greedy: bool, rng: &mut ChaCha8Rng) -> usize {
+    if greedy {
+        return log_probs
+            .iter()
+            .enumerate()
+            .fold((0, f32::NEG_INFINITY), |best, (i, &lp)| if lp > best.1 { (i, lp) } else { best })
+            .0;
+    }
+    let u: f32 = rng.random();
+    let mut acc = 0.0f32;
+    let mut last_valid = 0;
+    for (i, &lp) in log_probs.iter().enumerate() {
+        if lp.is_finite() {
+            acc += lp.exp();
+            last_valid = i;
+            if u < acc {
+                return i;
+            }
+        }
+    }
+    last_valid
+}
+
+impl Agent {
+    pub fn new(policy: &Policy, tokenizer: Arc<Tokenizer>, n_envs: usize, cfg: AgentConfig) -> Result<Self, EncodeError> {
+        let prompt = tokenizer.encode("Act:")?;
+        Ok(Self {
+            tokenizer,
+            cfg,
+            envs: (0..n_envs).map(|_| EnvContext::default()).collect(),
+            cache: BatchCache::new(policy, n_envs),
+            next_frame_id: 0,
+            prompt,
+        })
+    }
+
+    pub fn n_envs(&self) -> usize {
+        self.envs.len()
+    }
+
+    pub fn tokenizer(&self) -> &Tokenizer {
+        &self.tokenizer
+    }
+
+    /// Frame ids continue across resumes so stored contexts never collide.
+    pub fn next_frame_id(&self) -> u64 {
+        self.next_frame_id
+    }
+
+    /// Builds the trie for one env's valid actions.
+    pub fn trie_for(&self, policy: &Policy, valid_actions: &[String]) -> Result<ActionTrie, TrieBuildError> {
+        ActionTrie::build(
+            &self.tokenizer,
+            valid_actions,
+            IM_END_ID,
+            self.cfg.free_question_prefix.as_deref(),
+            policy.cfg.max_free_tokens,
+        )
+    }
+
+    /// Chooses one action per env (one batched forward per decoded token).
+    pub fn act(&mut self, policy: &Policy, obs: &[Observation], rng: &mut ChaCha8Rng) -> Result<Vec<ActionRecord>, ActError> {
+        let _guard = tch::no_grad_guard();
+        let _span = tracing::trace_span!("act", envs = obs.len()).entered();
+        if obs.len() != self.envs.len() {
+            return Err(ActError::BatchSize {
+                got: obs.len(),
+                expected: self.envs.len(),
+            });
+        }
+        let k = policy.cfg.visual_tokens_per_frame();
+        let max_ctx = policy.cfg.max_context_tokens;
+        let mut tries = Vec::with_capacity(obs.len());
+        let mut chunks: Vec<Vec<Segment>> = Vec::with_capacity(obs.len());
+        let mut new_steps: Vec<Vec<Segment>> = Vec::with_capacity(obs.len());
+        let mut contexts: Vec<Vec<Segment>> = Vec::with_capacity(obs.len());
+        for (b, o) in obs.iter().enumerate() {
+            let trie = self.trie_for(policy, &o.valid_actions).map_err(|source| ActError::Trie { env: b, source })?;
+            let encode = |text: &str| self.tokenizer.encode(text).map_err(|source| ActError::Encode { env: b, source });
+            let mut step = Vec::new();
+            if let Some(pixels) = &o.frame {
+                step.push(Segment::Frame(Frame {
+                    id: self.next_frame_id,
+                    pixels: pixels.shallow_clone(),
+                }));
+                self.next_frame_id += 1;
+            }
+            step.push(Segment::Text(self.prompt.clone()));
+            let env = &mut self.envs[b];
+            let mut chunk = Vec::new();
+            if o.reset || !env.started {
+                let mut prefix = vec![IM_START_ID];
+                prefix.extend(encode(&format!("Task: {}\n", o.instruction))?);
+                *env = EnvContext {
+                    prefix: vec![Segment::Text(prefix)],
+                    steps: Vec::new(),
+                    pending: Vec::new(),
+                    started: true,
+                };
+                self.cache.reset_env(b);
+                chunk.extend(env.prefix.iter().cloned());
+            } else {
+                if !env.pending.is_empty() {
+                    chunk.push(Segment::Text(std::mem::take(&mut env.pending)));
+                }
+                if let Some(answer) = &o.feedback {
+                    let fb = Segment::Text(encode(&format!("User: {answer}\n"))?);
+                    if let Some(last) = env.steps.last_mut() {
+                        last.push(fb.clone());
+                    }
+                    chunk.push(fb);
+                }
+            }
+            chunk.extend(step.iter().cloned());
+            // Truncation: drop whole oldest steps until the decision fits.
+            let fixed = segments_len(&env.prefix, k) + segments_len(&step, k) + trie.max_decode_len();
+            let history = |steps: &[Vec<Segment>]| steps.iter().map(|s| segments_len(s, k)).sum::<usize>();
+            if fixed > max_ctx {
+                return Err(ActError::ContextTooLong {
+                    env: b,
+                    needed: fixed,
+                    max: max_ctx,
+                });
+            }
+            if fixed + history(&env.steps) > max_ctx {
+                while fixed + history(&env.steps) > max_ctx {
+                    env.steps.remove(0);
+                }
+                self.cache.reset_env(b);
+                chunk = env.prefix.iter().chain(env.steps.iter().flatten()).chain(step.iter()).cloned().collect();
+                tracing::debug!(env = b, kept_steps = env.steps.len(), "context truncated, cache rebuilt");
+            }
+            contexts.push(env.prefix.iter().chain(env.steps.iter().flatten()).chain(step.iter()).cloned().collect());
+            chunks.push(chunk);
+            new_steps.push(step);
+            tries.push(trie);
+        }
+
+        let mut hidden = self.cache.forward_chunk(policy, &chunks)?;
+        let values: Vec<f32> = Vec::<f32>::try_from(&policy.value_head.forward(&hidden).to_device(tch::Device::Cpu))
+            .unwrap_or_else(|_| vec![0.0; obs.len()]);
+        let lm_head = policy.language_model.lm_head_weight();
+        let n = obs.len();
+        let mut cursors: Vec<Cursor> = tries.iter().map(|t| t.root()).collect();
+        let mut tokens: Vec<Vec<u32>> = vec![Vec::new(); n];
+        let mut allowed_log: Vec<Vec<Allowed>> = vec![Vec::new(); n];
+        let mut logp_sum = vec![0f32; n];
+        let mut ent_sum = vec![0f32; n];
+        loop {
+            let active: Vec<usize> = (0..n).filter(|&b| !matches!(cursors[b], Cursor::Done { .. })).collect();
+            if active.is_empty() {
+                break;
+            }
+            let allowed: Vec<Allowed> = active.iter().map(|&b| tries[b].allowed(cursors[b])).collect();
+            let mut chosen: Vec<u32> = vec![0; active.len()];
+            // Envs with a real choice among a subset: one gathered batch.
+            let subset_idx: Vec<usize> = (0..active.len())
+                .filter(|&i| matches!(&allowed[i], Allowed::Subset(s) if s.len() > 1))
+                .collect();
+            let full_idx: Vec<usize> = (0..active.len()).filter(|&i| allowed[i] == Allowed::Full).collect();
+            if !subset_idx.is_empty() {
+                let subsets: Vec<&[u32]> = subset_idx
+                    .iter()
+                    .map(|&i| match &allowed[i] {
+                        Allowed::Subset(s) => s.as_slice(),
+                        Allowed::Full => &[],
+                    })
+                    .collect();
+                let (ids, valid) = pad_subsets(&subsets, policy.device);
+                let rows = Tensor::from_slice(&subset_idx.iter().map(|&i| active[i] as i64).collect::<Vec<_>>())
+                    .to_device(policy.device);
+                let lp = gathered_log_probs(&hidden.index_select(0, &rows), lm_head, &ids, &valid);
+                let ent = entropy_of(&lp);
+                let lp_cpu = Vec::<f32>::try_from(&lp.to_device(tch::Device::Cpu).flatten(0, -1)).unwrap_or_default();
+                let ent_cpu = Vec::<f32>::try_from(&ent.to_device(tch::Device::Cpu)).unwrap_or_default();
+                let a = ids.size()[1] as usize;
+                for (row, &i) in subset_idx.iter().enumerate() {
+                    let b = active[i];
+                    let row_lp = &lp_cpu[row * a..(row + 1) * a];
+                    let j = sample(row_lp, self.cfg.greedy, rng);
+                    chosen[i] = subsets[row][j];
+                    logp_sum[b] += row_lp[j];
+                    ent_sum[b] += ent_cpu.get(row).copied().unwrap_or(0.0);
+                }
+            }
+            if !full_idx.is_empty() {
+                let rows = Tensor::from_slice(&full_idx.iter().map(|&i| active[i] as i64).collect::<Vec<_>>())
+                    .to_device(policy.device);
+                let lp = full_log_probs(&hidden.index_select(0, &rows), lm_head);
+                let ent = Vec::<f32>::try_from(&entropy_of(&lp).to_device(tch::Device::Cpu)).unwrap_or_default();
+                let v = lp.size()[1] as usize;
+                let lp_cpu = Vec::<f32>::try_from(&lp.to_device(tch::Device::Cpu).flatten(0, -1)).unwrap_or_default();
+                for (row, &i) in full_idx.iter().enumerate() {
+                    let b = active[i];
+                    let row_lp = &lp_cpu[row * v..(row + 1) * v];
+                    let j = sample(row_lp, self.cfg.greedy, rng);
+                    chosen[i] = j as u32;
+                    logp_sum[b] += row_lp[j];
+                    ent_sum[b] += ent.get(row).copied().unwrap_or(0.0);
+                }
+            }
+            for (i, &b) in active.iter().enumerate() {
+                if let Allowed::Subset(s) = &allowed[i] {
+                    if s.len() == 1 {
+                        chosen[i] = s[0];
+                    } else if s.is_empty() {
+                        return Err(ActError::Decode {
+                            env: b,
+                            reason: format!("no token allowed at {:?}", cursors[b]),
+                        });
+                    }
+                }
+            }
+            let mut feed: Vec<Vec<Segment>> = vec![Vec::new(); n];
+            let mut any_feed = false;
+            for (i, &b) in active.iter().enumerate() {
+                let tok = chosen[i];
+                cursors[b] = tries[b]
+                    .step(cursors[b], tok)
+                    .map_err(|e| ActError::Decode { env: b, reason: e.to_string() })?;
+                tokens[b].push(tok);
+                allowed_log[b].push(allowed[i].clone());
+                if !matches!(cursors[b], Cursor::Done { .. }) {
+                    feed[b] = vec![Segment::Text(vec![tok])];
+                    any_feed = true;
+                }
+            }
+            if any_feed {
+                hidden = self.cache.forward_chunk(policy, &feed)?;
+            }
+        }
+
+        let mut out = Vec::with_capacity(n);
+        for (b, ((step, context), trie)) in new_steps.into_iter().zip(contexts).zip(&tries).enumerate() {
+            let toks = std::mem::take(&mut tokens[b]);
+            let m = toks.len().max(1) as f32;
+            let text = match cursors[b] {
+                Cursor::Done { action: Some(a) } => trie.actions()[a].clone(),
+                _ => self
+                    .tokenizer
+                    .decode(&toks[..toks.len().saturating_sub(1)])
+                    .map_err(|source| ActError::Encode { env: b, source })?,
+            };
+            let env = &mut self.envs[b];
+            let mut step = step;
+            step.push(Segment::Text(toks.clone()));
+            env.steps.push(step);
+            // All but the terminator went through the cache while decoding.
+            env.pending = toks.last().copied().into_iter().collect();
+            out.push(ActionRecord {
+                env: b,
+                context,
+                allowed: std::mem::take(&mut allowed_log[b]),
+                logprob: logp_sum[b] / m,
+                entropy: ent_sum[b] / m,
+                value: values.get(b).copied().unwrap_or(0.0),
+                text,
+                tokens: toks,
+            });
+        }
+        Ok(out)
+    }
+
+    /// The value of the state each env is in now plus one observation (for
+    /// bootstrapping a truncated episode or the end of a rollout), without
+    /// changing the env's context.
+    pub fn peek_values(&self, policy: &Policy, obs: &[(usize, &Observation)]) -> Result<Vec<f32>, ActError> {
+        let _guard = tch::no_grad_guard();
+        let k = policy.cfg.visual_tokens_per_frame();
+        let mut rows = Vec::with_capacity(obs.len());
+        for &(b, o) in obs {
+            let env = &self.envs[b];
+            let mut row: Vec<Segment> = Vec::new();
+            if o.reset || !env.started {
+                let mut prefix = vec![IM_START_ID];
+                prefix.extend(
+                    self.tokenizer
+                        .encode(&format!("Task: {}\n", o.instruction))
+                        .map_err(|source| ActError::Encode { env: b, source })?,
+                );
+                row.push(Segment::Text(prefix));
+            } else {
+                row.extend(env.prefix.iter().chain(env.steps.iter().flatten()).cloned());
+                if let Some(answer) = &o.feedback {
+                    row.push(Segment::Text(
+                        self.tokenizer
+                            .encode(&format!("User: {answer}\n"))
+                            .map_err(|source| ActError::Encode { env: b, source })?,
+                    ));
+                }
+            }
+            if let Some(pixels) = &o.frame {
+                row.push(Segment::Frame(Frame {
+                    id: u64::MAX - b as u64,
+                    pixels: pixels.shallow_clone(),
+                }));
+            }
+            row.push(Segment::Text(self.prompt.clone()));
+            // Same truncation rule as `act`, without the action allowance.
+            let max_ctx = policy.cfg.max_context_tokens;
+            while segments_len(&row, k) > max_ctx && row.len() > 2 {
+                row.remove(1);
+            }
+            rows.push(row);
+        }
+        let (hidden, lens) = policy.forward_rows(&rows)?;
+        let last = last_positions(&hidden, &lens);
+        Ok(Vec::<f32>::try_from(&policy.value_head.forward(&last).to_device(tch::Device::Cpu)).unwrap_or_default())
+    }
+}
+
+fn last_positions(hidden: &Tensor, lens: &[i64]) -> Tensor {
+    let size = hidden.size();
+    let (b, t, d) = (size[0], size[1], size[2]);
+    let idx: Vec<i64> = lens.iter().enumerate().map(|(i, l)| i as i64 * t + (l - 1).max(0)).collect();
+    hidden
+        .reshape([b * t, d])
+        .index_select(0, &Tensor::from_slice(&idx).to_device(hidden.device()))
+}
+
+/// Re-evaluates stored actions with gradients: `(logprob [N], entropy [N], value [N])`,
+/// length-normalised exactly as at rollout time.
+pub fn evaluate(policy: &Policy, records: &[&ActionRecord]) -> Result<(Tensor, Tensor, Tensor), EmbedError> {
+    let device = policy.device;
+    let k = policy.cfg.visual_tokens_per_frame();
+    let rows: Vec<Vec<Segment>> = records
+        .iter()
+        .map(|r| {
+            let mut row = r.context.clone();
+            if r.tokens.len() > 1 {
+                row.push(Segment::Text(r.tokens[..r.tokens.len() - 1].to_vec()));
+            }
+            row
+        })
+        .collect();
+    let (hidden, _lens) = policy.forward_rows(&rows)?;
+    let size = hidden.size();
+    let (n, t, d) = (size[0], size[1], size[2]);
+    let flat = hidden.reshape([n * t, d]);
+    let ctx_lens: Vec<i64> = records.iter().map(|r| segments_len(&r.context, k) as i64).collect();
+    let value_idx: Vec<i64> = ctx_lens.iter().enumerate().map(|(i, l)| i as i64 * t + l - 1).collect();
+    let value = policy
+        .value_head
+        .forward(&flat.index_select(0, &Tensor::from_slice(&value_idx).to_device(device)));
+
+    // Positions with a real choice, split by kind.
+    let mut sub_pos = Vec::new();
+    let mut sub_row = Vec::new();
+    let mut sub_sets: Vec<&[u32]> = Vec::new();
+    let mut sub_choice = Vec::new();
+    let mut full_pos = Vec::new();
+    let mut full_row = Vec::new();
+    let mut full_choice = Vec::new();
+    for (i, r) in records.iter().enumerate() {
+        for (j, (tok, allowed)) in r.tokens.iter().zip(&r.allowed).enumerate() {
+            let pos = i as i64 * t + ctx_lens[i] - 1 + j as i64;
+            match allowed {
+                Allowed::Subset(s) if s.len() > 1 => {
+                    sub_pos.push(pos);
+                    sub_row.push(i as i64);
+                    sub_choice.push(s.binary_search(tok).unwrap_or(0) as i64);
+                    sub_sets.push(s.as_slice());
+                }
+                Allowed::Subset(_) => {}
+                Allowed::Full => {
+                    full_pos.push(pos);
+                    full_row.push(i as i64);
+                    full_choice.push(i64::from(*tok));
+                }
+            }
+        }
+    }
+    let lm_head = policy.language_model.lm_head_weight();
+    let mut logp_sum = Tensor::zeros([n], (Kind::Float, device));
+    let mut ent_sum = Tensor::zeros([n], (Kind::Float, device));
+    let idx = |v: &[i64]| Tensor::from_slice(v).to_device(device);
+    if !sub_pos.is_empty() {
+        let (ids, valid) = pad_subsets(&sub_sets, device);
+        let lp = gathered_log_probs(&flat.index_select(0, &idx(&sub_pos)), lm_head, &ids, &valid);
+        let chosen = lp.gather(1, &idx(&sub_choice).unsqueeze(1), false).squeeze_dim(1);
+        logp_sum = logp_sum.index_add(0, &idx(&sub_row), &chosen);
+        ent_sum = ent_sum.index_add(0, &idx(&sub_row), &entropy_of(&lp));
+    }
+    if !full_pos.is_empty() {
+        let lp = full_log_probs(&flat.index_select(0, &idx(&full_pos)), lm_head);
+        let chosen = lp.gather(1, &idx(&full_choice).unsqueeze(1), false).squeeze_dim(1);
+        logp_sum = logp_sum.index_add(0, &idx(&full_row), &chosen);
+        ent_sum = ent_sum.index_add(0, &idx(&full_row), &entropy_of(&lp));
+    }
+    let m: Vec<f32> = records.iter().map(|r| r.tokens.len().max(1) as f32).collect();
+    let m = Tensor::from_slice(&m).to_device(device);
+    Ok((logp_sum / &m, ent_sum / &m, value))
+}

@@ -1,0 +1,189 @@
+//! Checkpoints: one safetensors file with the model (`model.*`), Adam's moments
+//! (`adam.exp_avg.*`, `adam.exp_avg_sq.*`) and, in the metadata, the trainer config,
+//! counters, Adam's step and both RNG states. Loading checks everything (names,
+//! shapes, config) before touching a single weight, so resuming continues exactly.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::train::{Counters, Trainer, TrainerConfig};
+use crate::weights::{self, ExtraTensors, LoadWeightsError, SaveWeightsError, WeightFile};
+
+const META_KEY: &str = "askact";
+const FORMAT: &str = "askact-checkpoint-1";
+
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RngState {
+    seed_hex: String,
+    stream: u64,
+    word_pos: String,
+}
+
+impl RngState {
+    pub fn of(rng: &ChaCha8Rng) -> Self {
+        Self {
+            seed_hex: rng.get_seed().iter().map(|b| format!("{b:02x}")).collect(),
+            stream: rng.get_stream(),
+            word_pos: rng.get_word_pos().to_string(),
+        }
+    }
+
+    pub fn restore(&self) -> Result<ChaCha8Rng, String> {
+        use rand::SeedableRng;
+        if self.seed_hex.len() != 64 {
+            return Err(format!("rng seed {:?} is not 32 hex bytes", self.seed_hex));
+        }
+        let mut seed = [0u8; 32];
+        for (i, byte) in seed.iter_mut().enumerate() {
+            *byte = u8::from_str_radix(&self.seed_hex[2 * i..2 * i + 2], 16).map_err(|e| e.to_string())?;
+        }
+        let word_pos: u128 = self.word_pos.parse().map_err(|e: std::num::ParseIntError| e.to_string())?;
+        let mut rng = ChaCha8Rng::from_seed(seed);
+        rng.set_stream(self.stream);
+        rng.set_word_pos(word_pos);
+        Ok(rng)
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointMeta {
+    pub format: String,
+    pub config: TrainerConfig,
+    pub counters: Counters,
+    pub adam_step: u64,
+    pub sample_rng: RngState,
+    pub shuffle_rng: RngState,
+    pub next_frame_id: u64,
+    /// Caller state (e.g. an env batch's own counters), opaque here.
+    pub extra: serde_json::Value,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointLoadError {
+    #[error(transparent)]
+    Weights(#[from] LoadWeightsError),
+    #[error("{path}: no askact metadata (not an askact checkpoint)")]
+    NoMetadata { path: String },
+    #[error("{path}: bad metadata: {reason}")]
+    BadMetadata { path: String, reason: String },
+    #[error("{path}: checkpoint is for policy config {found:?}, this trainer is {expected:?} (first differing tensor: {tensor})")]
+    ConfigMismatch {
+        path: String,
+        expected: String,
+        found: String,
+        tensor: String,
+    },
+}
+
+fn prefixed(prefix: &str, vars: &BTreeMap<String, tch::Tensor>) -> Vec<(String, tch::Tensor)> {
+    vars.iter().map(|(k, v)| (format!("{prefix}{k}"), v.shallow_clone())).collect()
+}
+
+pub fn save(trainer: &Trainer, path: &Path, extra: serde_json::Value) -> Result<(), SaveWeightsError> {
+    let _span = tracing::info_span!("checkpoint_save", path = %path.display()).entered();
+    let model = weights::sorted_vars(&trainer.vs);
+    let mut named = prefixed("model.", &model);
+    for slot in &trainer.adam.slots {
+        named.push((format!("adam.exp_avg.{}", slot.name), slot.exp_avg.shallow_clone()));
+        named.push((format!("adam.exp_avg_sq.{}", slot.name), slot.exp_avg_sq.shallow_clone()));
+    }
+    let tensors = named
+        .iter()
+        .map(|(name, t)| weights::f32_bytes(name, t).map(|(shape, bytes)| (name.clone(), shape, bytes)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let meta = CheckpointMeta {
+        format: FORMAT.into(),
+        config: trainer.cfg.clone(),
+        counters: trainer.counters,
+        adam_step: trainer.adam.step,
+        sample_rng: RngState::of(&trainer.sample_rng),
+        shuffle_rng: RngState::of(&trainer.shuffle_rng),
+        next_frame_id: trainer.agent.next_frame_id(),
+        extra,
+    };
+    let json = serde_json::to_string(&meta).map_err(|e| SaveWeightsError::Convert {
+        name: "metadata".into(),
+        reason: e.to_string(),
+    })?;
+    weights::save_f32(path, &tensors, HashMap::from([(META_KEY.to_owned(), json)]))
+}
+
+/// Reads only the metadata (to build a trainer of the right config first).
+pub fn read_meta(path: &Path) -> Result<CheckpointMeta, CheckpointLoadError> {
+    let file = WeightFile::read(path)?;
+    meta_of(&file)
+}
+
+fn meta_of(file: &WeightFile) -> Result<CheckpointMeta, CheckpointLoadError> {
+    let p = file.path.display().to_string();
+    let meta = file.metadata()?;
+    let json = meta.get(META_KEY).ok_or_else(|| CheckpointLoadError::NoMetadata { path: p.clone() })?;
+    let meta: CheckpointMeta = serde_json::from_str(json).map_err(|e| CheckpointLoadError::BadMetadata {
+        path: p.clone(),
+        reason: e.to_string(),
+    })?;
+    if meta.format != FORMAT {
+        return Err(CheckpointLoadError::BadMetadata {
+            path: p,
+            reason: format!("format {:?}, expected {FORMAT:?}", meta.format),
+        });
+    }
+    Ok(meta)
+}
+
+/// Restores weights, optimizer, RNGs and counters into `trainer`; returns the
+/// caller's `extra`. Nothing is modified unless every check passes.
+pub fn load(trainer: &mut Trainer, path: &Path) -> Result<serde_json::Value, CheckpointLoadError> {
+    let _span = tracing::info_span!("checkpoint_load", path = %path.display()).entered();
+    let file = WeightFile::read(path)?;
+    let meta = meta_of(&file)?;
+    let p = file.path.display().to_string();
+    let model = weights::sorted_vars(&trainer.vs);
+    // Shapes first (names the tensor), then the config as a whole.
+    if meta.config.policy != trainer.cfg.policy {
+        let tensor = model
+            .iter()
+            .find_map(|(name, t)| match file.tensor(&format!("model.{name}"), &t.size()) {
+                Err(LoadWeightsError::Missing { name, .. } | LoadWeightsError::Shape { name, .. }) => Some(name),
+                _ => None,
+            })
+            .unwrap_or_else(|| "(none: same shapes, other settings)".into());
+        return Err(CheckpointLoadError::ConfigMismatch {
+            path: p,
+            expected: trainer.cfg.policy.name.clone(),
+            found: meta.config.policy.name.clone(),
+            tensor,
+        });
+    }
+    let bad = |reason: String| CheckpointLoadError::BadMetadata {
+        path: p.clone(),
+        reason,
+    };
+    let sample_rng = meta.sample_rng.restore().map_err(&bad)?;
+    let shuffle_rng = meta.shuffle_rng.restore().map_err(&bad)?;
+    // Stage and check the optimizer moments before the model is overwritten.
+    let mut moments = Vec::with_capacity(trainer.adam.slots.len());
+    for slot in &trainer.adam.slots {
+        let shape = slot.param.size();
+        moments.push((
+            file.tensor(&format!("adam.exp_avg.{}", slot.name), &shape)?,
+            file.tensor(&format!("adam.exp_avg_sq.{}", slot.name), &shape)?,
+        ));
+    }
+    weights::load_into(&file, &model, "model.", ExtraTensors::Refuse)?;
+    let _guard = tch::no_grad_guard();
+    for (slot, (m, v)) in trainer.adam.slots.iter_mut().zip(moments) {
+        let device = slot.exp_avg.device();
+        slot.exp_avg.copy_(&m.to_device(device));
+        slot.exp_avg_sq.copy_(&v.to_device(device));
+    }
+    trainer.adam.step = meta.adam_step;
+    trainer.counters = meta.counters;
+    trainer.sample_rng = sample_rng;
+    trainer.shuffle_rng = shuffle_rng;
+    trainer.agent.set_next_frame_id(meta.next_frame_id);
+    Ok(meta.extra)
+}

@@ -1,0 +1,327 @@
+//! The VLA policy, LLaVA-OneVision style: vision encoder → projector → Perceiver
+//! resampler (k tokens per frame) → Qwen2 decoder over the interleaved context →
+//! value head. One file per model part; variable paths mirror the checkpoint keys
+//! (`vision_tower.*`, `multi_modal_projector.*`, `resampler.*`,
+//! `language_model.model.*`, `value_head.*`).
+//!
+//! **Context and truncation.** An env's context is the instruction prefix, then one
+//! group per step: its k visual tokens, the action prompt, the action's tokens
+//! (ending in `<|im_end|>`), and the user's answer if it asked. At most
+//! `max_context_tokens` tokens are fed; when the next decision would not fit (with
+//! room for the longest valid action), the oldest step groups are dropped whole,
+//! the instruction prefix is always kept, and the env's KV cache is rebuilt from the
+//! truncated context (its positions restart at 0, exactly as the PPO update sees it).
+
+pub mod cache;
+pub mod layers;
+pub mod projector;
+pub mod qwen2;
+pub mod resampler;
+pub mod value_head;
+pub mod vision;
+
+use std::collections::HashMap;
+
+use serde::{Deserialize, Serialize};
+use tch::nn::Path;
+use tch::{Device, Kind, Tensor};
+
+pub use qwen2::Qwen2Config;
+pub use resampler::ResamplerConfig;
+pub use vision::{SiglipConfig, TinyCnnConfig, VisionConfig};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolicyConfig {
+    /// `tiny` or `llava-ov-0.5b` for the built-in shapes; any name for a custom one.
+    pub name: String,
+    /// Square input frames of this many pixels per side.
+    pub image_size: i64,
+    pub vision: VisionConfig,
+    pub resampler: ResamplerConfig,
+    pub decoder: Qwen2Config,
+    pub value_hidden: i64,
+    /// Longest context fed to the decoder (see the module docs for truncation).
+    pub max_context_tokens: usize,
+    /// Longest free-form question, in tokens, in free-decoding mode.
+    pub max_free_tokens: usize,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        Self::tiny()
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyConfigError {
+    #[error("unknown policy config {0:?}; built-in configs are \"tiny\" and \"llava-ov-0.5b\"")]
+    UnknownName(String),
+    #[error("invalid policy config {name}: {reason}")]
+    Invalid { name: String, reason: String },
+}
+
+impl PolicyConfig {
+    pub fn tiny() -> Self {
+        Self {
+            name: "tiny".into(),
+            image_size: 64,
+            vision: VisionConfig::TinyCnn(TinyCnnConfig::default()),
+            resampler: ResamplerConfig::default(),
+            decoder: Qwen2Config::tiny(),
+            value_hidden: 64,
+            max_context_tokens: 512,
+            max_free_tokens: 24,
+        }
+    }
+
+    /// LLaVA-OneVision-0.5B: SigLIP-so400m (384 px) + Qwen2-0.5B, with the paper's
+    /// resampler to 4 tokens per frame.
+    pub fn llava_ov_0_5b() -> Self {
+        Self {
+            name: "llava-ov-0.5b".into(),
+            image_size: 384,
+            vision: VisionConfig::Siglip(SiglipConfig::default()),
+            resampler: ResamplerConfig {
+                num_latents: 4,
+                depth: 2,
+                heads: 14,
+                ff_mult: 4,
+            },
+            decoder: Qwen2Config::qwen2_0_5b(),
+            value_hidden: 512,
+            max_context_tokens: 4096,
+            max_free_tokens: 48,
+        }
+    }
+
+    pub fn named(name: &str) -> Result<Self, PolicyConfigError> {
+        match name {
+            "tiny" => Ok(Self::tiny()),
+            "llava-ov-0.5b" => Ok(Self::llava_ov_0_5b()),
+            other => Err(PolicyConfigError::UnknownName(other.to_owned())),
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), PolicyConfigError> {
+        let invalid = |reason: String| PolicyConfigError::Invalid {
+            name: self.name.clone(),
+            reason,
+        };
+        self.decoder.validate().map_err(invalid)?;
+        if self.decoder.hidden_size % self.resampler.heads != 0 {
+            return Err(invalid(format!(
+                "decoder hidden_size {} is not a multiple of resampler heads {}",
+                self.decoder.hidden_size, self.resampler.heads
+            )));
+        }
+        if let VisionConfig::Siglip(s) = &self.vision {
+            if self.image_size % s.patch_size != 0 || s.hidden_size % s.num_attention_heads != 0 {
+                return Err(invalid("SigLIP image size / patch size / heads do not divide".into()));
+            }
+        }
+        if self.max_context_tokens < 16 {
+            return Err(invalid(format!("max_context_tokens {} is too small", self.max_context_tokens)));
+        }
+        Ok(())
+    }
+
+    pub fn visual_tokens_per_frame(&self) -> usize {
+        self.resampler.num_latents as usize
+    }
+}
+
+/// One RGB frame, uint8 `[3, H, W]`, with an id unique within a run so frames shared
+/// by many stored contexts are encoded once per minibatch.
+#[derive(Debug)]
+pub struct Frame {
+    pub id: u64,
+    pub pixels: Tensor,
+}
+
+impl Clone for Frame {
+    fn clone(&self) -> Self {
+        // Shares storage: contexts hold many references to the same frame.
+        Self {
+            id: self.id,
+            pixels: self.pixels.shallow_clone(),
+        }
+    }
+}
+
+/// A piece of context: text tokens or one frame (which becomes k visual tokens).
+#[derive(Debug, Clone)]
+pub enum Segment {
+    Text(Vec<u32>),
+    Frame(Frame),
+}
+
+impl Segment {
+    pub fn token_len(&self, visual_per_frame: usize) -> usize {
+        match self {
+            Self::Text(ids) => ids.len(),
+            Self::Frame(_) => visual_per_frame,
+        }
+    }
+}
+
+pub fn segments_len(segments: &[Segment], visual_per_frame: usize) -> usize {
+    segments.iter().map(|s| s.token_len(visual_per_frame)).sum()
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EmbedError {
+    #[error("frame {id} has shape {shape:?}; expected uint8 [3, {size}, {size}]")]
+    BadFrame { id: u64, shape: Vec<i64>, size: i64 },
+    #[error("token id {id} is outside the decoder vocabulary of {vocab}")]
+    TokenOutOfVocab { id: u32, vocab: i64 },
+}
+
+/// Embedded, right-padded rows.
+#[derive(Debug)]
+pub struct EmbeddedRows {
+    /// `[B, T, D]`.
+    pub embeds: Tensor,
+    pub lens: Vec<i64>,
+}
+
+#[derive(Debug)]
+pub struct Policy {
+    pub cfg: PolicyConfig,
+    pub vision_tower: vision::VisionTower,
+    pub projector: projector::Projector,
+    pub resampler: resampler::Resampler,
+    pub language_model: qwen2::Qwen2ForCausalLM,
+    pub value_head: value_head::ValueHead,
+    pub device: Device,
+}
+
+impl Policy {
+    /// Creates the variables under `vs` (fresh init; load weights afterwards).
+    pub fn build(vs: &Path, cfg: &PolicyConfig) -> Result<Self, PolicyConfigError> {
+        cfg.validate()?;
+        let d = cfg.decoder.hidden_size;
+        let num_media = cfg.vision.num_patches(cfg.image_size);
+        Ok(Self {
+            cfg: cfg.clone(),
+            vision_tower: vision::VisionTower::load(vs / "vision_tower", &cfg.vision, cfg.image_size),
+            projector: projector::Projector::load(vs / "multi_modal_projector", cfg.vision.feature_dim(), d),
+            resampler: resampler::Resampler::load(vs / "resampler", d, num_media, &cfg.resampler),
+            language_model: qwen2::Qwen2ForCausalLM::load(vs / "language_model", &cfg.decoder),
+            value_head: value_head::ValueHead::load(vs / "value_head", d, cfg.value_hidden),
+            device: vs.device(),
+        })
+    }
+
+    pub fn hidden_size(&self) -> i64 {
+        self.cfg.decoder.hidden_size
+    }
+
+    /// uint8 frames `[F, 3, H, W]` → visual tokens `[F, k, D]`.
+    pub fn encode_frames(&self, frames_u8: &Tensor) -> Tensor {
+        let feats = self.vision_tower.forward(&frames_u8.to_device(self.device));
+        self.resampler.forward(&self.projector.forward(&feats))
+    }
+
+    fn check_frame(&self, frame: &Frame) -> Result<(), EmbedError> {
+        let s = self.cfg.image_size;
+        let shape = frame.pixels.size();
+        if shape != [3, s, s] || frame.pixels.kind() != Kind::Uint8 {
+            return Err(EmbedError::BadFrame {
+                id: frame.id,
+                shape,
+                size: s,
+            });
+        }
+        Ok(())
+    }
+
+    /// Embeds each row of segments and right-pads to the longest row. Each distinct
+    /// frame (by id) goes through the vision stack once.
+    pub fn embed_rows(&self, rows: &[Vec<Segment>]) -> Result<EmbeddedRows, EmbedError> {
+        let k = self.cfg.visual_tokens_per_frame();
+        let vocab = self.cfg.decoder.vocab_size;
+        let lens: Vec<i64> = rows.iter().map(|r| segments_len(r, k) as i64).collect();
+        let t_max = lens.iter().copied().max().unwrap_or(0).max(1);
+        let b = rows.len() as i64;
+        let mut ids = vec![0i64; (b * t_max) as usize];
+        let mut frame_slot: HashMap<u64, i64> = HashMap::new();
+        let mut frames: Vec<Tensor> = Vec::new();
+        let mut visual_positions: Vec<i64> = Vec::new();
+        let mut visual_rows: Vec<i64> = Vec::new();
+        for (row_idx, row) in rows.iter().enumerate() {
+            let mut t = row_idx as i64 * t_max;
+            for seg in row {
+                match seg {
+                    Segment::Text(tokens) => {
+                        for &id in tokens {
+                            if i64::from(id) >= vocab {
+                                return Err(EmbedError::TokenOutOfVocab { id, vocab });
+                            }
+                            ids[t as usize] = i64::from(id);
+                            t += 1;
+                        }
+                    }
+                    Segment::Frame(frame) => {
+                        let slot = match frame_slot.get(&frame.id) {
+                            Some(&slot) => slot,
+                            None => {
+                                self.check_frame(frame)?;
+                                let slot = frames.len() as i64;
+                                frames.push(frame.pixels.shallow_clone());
+                                frame_slot.insert(frame.id, slot);
+                                slot
+                            }
+                        };
+                        for j in 0..k as i64 {
+                            visual_positions.push(t);
+                            visual_rows.push(slot * k as i64 + j);
+                            t += 1;
+                        }
+                    }
+                }
+            }
+        }
+        let d = self.hidden_size();
+        let ids = Tensor::from_slice(&ids).to_device(self.device);
+        let mut embeds = self.language_model.model.embed_tokens.forward(&ids);
+        if !frames.is_empty() {
+            let visual = self.encode_frames(&Tensor::stack(&frames, 0)).reshape([-1, d]);
+            let rows_idx = Tensor::from_slice(&visual_rows).to_device(self.device);
+            let pos_idx = Tensor::from_slice(&visual_positions).to_device(self.device);
+            embeds = embeds.index_copy(0, &pos_idx, &visual.index_select(0, &rows_idx));
+        }
+        Ok(EmbeddedRows {
+            embeds: embeds.view([b, t_max, d]),
+            lens,
+        })
+    }
+
+    /// Full (non-cached) forward of right-padded rows: final hidden states `[B, T, D]`.
+    pub fn forward_rows(&self, rows: &[Vec<Segment>]) -> Result<(Tensor, Vec<i64>), EmbedError> {
+        let emb = self.embed_rows(rows)?;
+        let size = emb.embeds.size();
+        let (b, t) = (size[0], size[1]);
+        let positions = Tensor::arange(t, (Kind::Int64, self.device))
+            .unsqueeze(0)
+            .expand([b, t], false);
+        let lens = Tensor::from_slice(&emb.lens).to_device(self.device);
+        let key_valid = Tensor::arange(t, (Kind::Int64, self.device))
+            .unsqueeze(0)
+            .lt_tensor(&lens.unsqueeze(1)); // [B, T]
+        let causal = qwen2::causal_mask(t, self.device).unsqueeze(0); // [1, T, T]
+        let eye = Tensor::eye(t, (Kind::Bool, self.device)).unsqueeze(0);
+        // Padded queries attend to themselves only, so no row of the mask is empty.
+        let mask = causal.logical_and(&key_valid.unsqueeze(1)).logical_or(&eye).unsqueeze(1);
+        let hidden = self
+            .language_model
+            .model
+            .forward_embeds(&emb.embeds, &positions, &mask, None);
+        Ok((hidden, emb.lens))
+    }
+
+    /// Parameter count of every variable under the store.
+    pub fn parameter_count(vs: &tch::nn::VarStore) -> i64 {
+        vs.variables().values().map(|t| t.numel() as i64).sum()
+    }
+}

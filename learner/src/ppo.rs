@@ -1,0 +1,337 @@
+//! PPO with GAE, following CleanRL's `ppo.py` maths: clipped surrogate, clipped
+//! value loss, entropy bonus, global grad-norm clipping, advantages not normalised
+//! (as the paper). Truncated episodes bootstrap from the value of their final
+//! observation.
+
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::{Kind, Tensor};
+
+use crate::agent::{evaluate, ActionRecord};
+use crate::optim::Adam;
+use crate::policy::{EmbedError, Policy};
+
+/// Defaults are the paper's hyper-parameter table (CleanRL's for what it omits).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    pub gamma: f64,
+    pub gae_lambda: f64,
+    pub clip_coef: f64,
+    pub clip_vloss: bool,
+    pub vf_coef: f64,
+    /// Not in the paper's table; CleanRL's default.
+    pub ent_coef: f64,
+    pub max_grad_norm: f64,
+    pub learning_rate: f64,
+    pub adam_eps: f64,
+    pub update_epochs: usize,
+    pub num_minibatches: usize,
+    /// Steps per env per rollout.
+    pub rollout_len: usize,
+    /// Rows per forward/backward inside a minibatch (gradient accumulation);
+    /// 0 = the whole minibatch at once.
+    pub micro_batch: usize,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        Self {
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip_coef: 0.2,
+            clip_vloss: true,
+            vf_coef: 0.5,
+            ent_coef: 0.01,
+            max_grad_norm: 0.2,
+            learning_rate: 2.5e-4,
+            adam_eps: 1e-5,
+            update_epochs: 2,
+            num_minibatches: 2,
+            rollout_len: 24,
+            micro_batch: 0,
+        }
+    }
+}
+
+/// One env step as PPO sees it.
+#[derive(Debug, Clone)]
+pub struct Transition {
+    pub record: ActionRecord,
+    pub reward: f32,
+    /// The episode ended after this step (terminated or truncated).
+    pub done: bool,
+    /// It ended by the step limit, not by the task: bootstrap.
+    pub truncated: bool,
+    /// V(final observation) for a truncated step (0 otherwise).
+    pub bootstrap_value: f32,
+}
+
+/// GAE over a `[T][B]` rollout stored time-major (`index = t * n_envs + b`).
+/// `next_values[b]` is V of the observation after the last step.
+pub fn compute_gae(
+    steps: &[Transition],
+    n_envs: usize,
+    next_values: &[f32],
+    gamma: f64,
+    lambda: f64,
+) -> (Vec<f32>, Vec<f32>) {
+    let n = steps.len();
+    let t_len = n / n_envs.max(1);
+    let mut adv = vec![0f32; n];
+    for b in 0..n_envs {
+        let mut last_gae = 0f64;
+        for t in (0..t_len).rev() {
+            let s = &steps[t * n_envs + b];
+            let next_value = if t + 1 == t_len {
+                f64::from(next_values[b])
+            } else {
+                f64::from(steps[(t + 1) * n_envs + b].record.value)
+            };
+            let mut reward = f64::from(s.reward);
+            if s.truncated {
+                reward += gamma * f64::from(s.bootstrap_value);
+            }
+            let nonterminal = if s.done { 0.0 } else { 1.0 };
+            let delta = reward + gamma * next_value * nonterminal - f64::from(s.record.value);
+            last_gae = delta + gamma * lambda * nonterminal * last_gae;
+            adv[t * n_envs + b] = last_gae as f32;
+        }
+    }
+    let returns = adv.iter().zip(steps).map(|(a, s)| a + s.record.value).collect();
+    (adv, returns)
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct UpdateStats {
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub old_approx_kl: f64,
+    pub approx_kl: f64,
+    pub clipfrac: f64,
+    pub explained_variance: f64,
+    pub grad_norm: f64,
+    pub learning_rate: f64,
+    pub minibatch_steps: usize,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum UpdateError {
+    #[error("non-finite {what} ({value}) in epoch {epoch} minibatch {minibatch}; update stopped, weights kept from the last finite step")]
+    NonFinite {
+        what: &'static str,
+        value: f64,
+        epoch: usize,
+        minibatch: usize,
+    },
+    #[error("empty rollout")]
+    Empty,
+    #[error(transparent)]
+    Embed(#[from] EmbedError),
+}
+
+fn scalar(t: &Tensor) -> f64 {
+    t.double_value(&[])
+}
+
+/// Runs the PPO epochs over one rollout. On a non-finite loss or gradient it
+/// zeroes the gradients and returns an error before any optimizer step, so the
+/// weights stay finite.
+pub fn update(
+    policy: &Policy,
+    adam: &mut Adam,
+    steps: &[Transition],
+    advantages: &[f32],
+    returns: &[f32],
+    cfg: &PpoConfig,
+    rng: &mut ChaCha8Rng,
+) -> Result<UpdateStats, UpdateError> {
+    let n = steps.len();
+    if n == 0 {
+        return Err(UpdateError::Empty);
+    }
+    let device = policy.device;
+    let mb_size = n.div_ceil(cfg.num_minibatches.max(1));
+    let micro = if cfg.micro_batch == 0 { mb_size } else { cfg.micro_batch };
+    let mut order: Vec<usize> = (0..n).collect();
+    let mut acc = UpdateStats {
+        learning_rate: adam.lr,
+        ..Default::default()
+    };
+    let mut n_mb = 0usize;
+    for epoch in 0..cfg.update_epochs {
+        order.shuffle(rng);
+        for (mb_idx, mb) in order.chunks(mb_size).enumerate() {
+            adam.zero_grad();
+            let mut mb_stats = [0f64; 6];
+            for chunk in mb.chunks(micro) {
+                let weight = chunk.len() as f64 / mb.len() as f64;
+                let records: Vec<&ActionRecord> = chunk.iter().map(|&i| &steps[i].record).collect();
+                let pick = |v: &dyn Fn(usize) -> f32| -> Tensor {
+                    Tensor::from_slice(&chunk.iter().map(|&i| v(i)).collect::<Vec<f32>>()).to_device(device)
+                };
+                let old_logp = pick(&|i| steps[i].record.logprob);
+                let old_value = pick(&|i| steps[i].record.value);
+                let adv = pick(&|i| advantages[i]);
+                let ret = pick(&|i| returns[i]);
+                let (new_logp, entropy, new_value) = evaluate(policy, &records)?;
+                let logratio = &new_logp - &old_logp;
+                let ratio = logratio.exp();
+                let (old_kl, kl, clipfrac) = tch::no_grad(|| {
+                    (
+                        scalar(&(-&logratio).mean(Kind::Float)),
+                        scalar(&((&ratio - 1.0) - &logratio).mean(Kind::Float)),
+                        scalar(&(&ratio - 1.0).abs().gt(cfg.clip_coef).to_kind(Kind::Float).mean(Kind::Float)),
+                    )
+                });
+                let pg1 = -&adv * &ratio;
+                let pg2 = -&adv * ratio.clamp(1.0 - cfg.clip_coef, 1.0 + cfg.clip_coef);
+                let pg_loss = pg1.maximum(&pg2).mean(Kind::Float);
+                let v_unclipped = (&new_value - &ret).square();
+                let v_loss = if cfg.clip_vloss {
+                    let v_clipped = &old_value + (&new_value - &old_value).clamp(-cfg.clip_coef, cfg.clip_coef);
+                    0.5 * v_unclipped.maximum(&(v_clipped - &ret).square()).mean(Kind::Float)
+                } else {
+                    0.5 * v_unclipped.mean(Kind::Float)
+                };
+                let ent = entropy.mean(Kind::Float);
+                let loss = &pg_loss - cfg.ent_coef * &ent + cfg.vf_coef * &v_loss;
+                let loss_value = scalar(&loss);
+                if !loss_value.is_finite() {
+                    adam.zero_grad();
+                    return Err(UpdateError::NonFinite {
+                        what: "loss",
+                        value: loss_value,
+                        epoch,
+                        minibatch: mb_idx,
+                    });
+                }
+                (loss * weight).backward();
+                for (slot, v) in mb_stats.iter_mut().zip([
+                    scalar(&pg_loss),
+                    scalar(&v_loss),
+                    scalar(&ent),
+                    old_kl,
+                    kl,
+                    clipfrac,
+                ]) {
+                    *slot += v * weight;
+                }
+            }
+            let grad_norm = adam.clip_grad_norm(cfg.max_grad_norm);
+            if !grad_norm.is_finite() {
+                adam.zero_grad();
+                return Err(UpdateError::NonFinite {
+                    what: "gradient norm",
+                    value: grad_norm,
+                    epoch,
+                    minibatch: mb_idx,
+                });
+            }
+            adam.step();
+            n_mb += 1;
+            acc.policy_loss += mb_stats[0];
+            acc.value_loss += mb_stats[1];
+            acc.entropy += mb_stats[2];
+            acc.old_approx_kl += mb_stats[3];
+            acc.approx_kl += mb_stats[4];
+            acc.clipfrac += mb_stats[5];
+            acc.grad_norm += grad_norm;
+        }
+    }
+    adam.zero_grad();
+    let k = n_mb.max(1) as f64;
+    acc.policy_loss /= k;
+    acc.value_loss /= k;
+    acc.entropy /= k;
+    acc.old_approx_kl /= k;
+    acc.approx_kl /= k;
+    acc.clipfrac /= k;
+    acc.grad_norm /= k;
+    acc.minibatch_steps = n_mb;
+    acc.explained_variance = explained_variance(
+        &steps.iter().map(|s| s.record.value).collect::<Vec<_>>(),
+        returns,
+    );
+    Ok(acc)
+}
+
+/// 1 − Var[returns − values] / Var[returns] (NaN when returns are constant).
+pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
+    let var = |xs: &mut dyn Iterator<Item = f64>| {
+        let v: Vec<f64> = xs.collect();
+        let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
+        v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len().max(1) as f64
+    };
+    let var_y = var(&mut returns.iter().map(|&r| f64::from(r)));
+    let var_diff = var(&mut returns.iter().zip(values).map(|(&r, &v)| f64::from(r - v)));
+    if var_y == 0.0 {
+        f64::NAN
+    } else {
+        1.0 - var_diff / var_y
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::trie::Allowed;
+
+    fn step(value: f32, reward: f32, done: bool, truncated: bool, bootstrap: f32) -> Transition {
+        Transition {
+            record: ActionRecord {
+                env: 0,
+                context: Vec::new(),
+                tokens: vec![1],
+                allowed: vec![Allowed::Subset(vec![1])],
+                logprob: 0.0,
+                entropy: 0.0,
+                value,
+                text: String::new(),
+            },
+            reward,
+            done,
+            truncated,
+            bootstrap_value: bootstrap,
+        }
+    }
+
+    #[test]
+    fn gae_matches_a_hand_computation() {
+        // One env, three steps; the episode terminates after step 1.
+        let steps = vec![
+            step(0.5, 1.0, false, false, 0.0),
+            step(0.2, 0.0, true, false, 0.0),
+            step(0.1, 2.0, false, false, 0.0),
+        ];
+        let (g, l) = (0.9, 0.8);
+        let (adv, ret) = compute_gae(&steps, 1, &[0.3], g, l);
+        let d2 = 2.0 + g * 0.3 - 0.1;
+        let d1 = 0.0 - 0.2;
+        let d0 = 1.0 + g * 0.2 - 0.5;
+        let a1 = d1;
+        let a0 = d0 + g * l * a1;
+        for (got, want) in adv.iter().zip([a0, a1, d2]) {
+            assert!((f64::from(*got) - want).abs() < 1e-6, "{adv:?}");
+        }
+        assert!((ret[0] - (a0 as f32 + 0.5)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn truncation_bootstraps_from_the_final_value() {
+        let steps = vec![step(0.0, 1.0, true, true, 10.0)];
+        let (adv, _) = compute_gae(&steps, 1, &[123.0], 0.99, 0.95);
+        // Next-rollout value ignored (episode over), final-obs value used.
+        assert!((adv[0] - (1.0 + 0.99 * 10.0)).abs() < 1e-5);
+        let terminated = vec![step(0.0, 1.0, true, false, 10.0)];
+        let (adv, _) = compute_gae(&terminated, 1, &[123.0], 0.99, 0.95);
+        assert!((adv[0] - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn explained_variance_is_one_for_a_perfect_critic() {
+        assert!((explained_variance(&[1.0, 2.0, 3.0], &[1.0, 2.0, 3.0]) - 1.0).abs() < 1e-12);
+    }
+}

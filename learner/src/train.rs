@@ -1,0 +1,249 @@
+//! The synchronous training loop: `rollout_len` batched policy steps over a
+//! `VecEnv`, then one PPO update. Owns the model, optimizer, RNGs and counters —
+//! everything a checkpoint must hold.
+
+use std::sync::Arc;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::nn::VarStore;
+use tch::Device;
+
+use crate::agent::{ActError, Agent, AgentConfig, Observation};
+use crate::optim::Adam;
+use crate::policy::{Policy, PolicyConfig, PolicyConfigError};
+use crate::ppo::{self, PpoConfig, Transition, UpdateError, UpdateStats};
+use crate::tokenizer::{EncodeError, Tokenizer};
+
+/// What an env reports after one action.
+#[derive(Debug, Clone, Default)]
+pub struct StepFeedback {
+    pub reward: f32,
+    pub done: bool,
+    pub truncated: bool,
+    pub success: bool,
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("env batch failed: {0}")]
+pub struct EnvError(pub String);
+
+/// A batch of envs stepped in lock-step (in-process sims, the toy task, or the
+/// actors behind the gather loop).
+pub trait VecEnv {
+    fn n_envs(&self) -> usize;
+    /// Observations for the next decision; calling it again before `step` returns
+    /// the same ones. After an episode ends, the env has already reset and the
+    /// observation has `reset = true`.
+    fn observe(&mut self) -> Result<Vec<Observation>, EnvError>;
+    /// The final observation of each env whose last step was truncated (for
+    /// bootstrapping); None where it was not, or where the env cannot say.
+    fn final_observations(&mut self) -> Vec<Option<Observation>> {
+        (0..self.n_envs()).map(|_| None).collect()
+    }
+    fn step(&mut self, actions: &[String]) -> Result<Vec<StepFeedback>, EnvError>;
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainerConfig {
+    pub policy: PolicyConfig,
+    pub ppo: PpoConfig,
+    pub agent: AgentConfig,
+    pub seed: u64,
+}
+
+impl Default for TrainerConfig {
+    fn default() -> Self {
+        Self {
+            policy: PolicyConfig::tiny(),
+            ppo: PpoConfig::default(),
+            agent: AgentConfig::default(),
+            seed: 0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Counters {
+    pub update: u64,
+    pub global_step: u64,
+    pub episodes: u64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error(transparent)]
+    Config(#[from] PolicyConfigError),
+    #[error(transparent)]
+    Tokenizer(#[from] EncodeError),
+    #[error(transparent)]
+    Act(#[from] ActError),
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    #[error(transparent)]
+    Update(#[from] UpdateError),
+    #[error("env batch has {got} envs, the trainer was built for {expected}")]
+    EnvCount { got: usize, expected: usize },
+}
+
+/// Episode outcomes seen during one rollout.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RolloutStats {
+    pub episodes: usize,
+    pub successes: usize,
+    pub mean_return: f64,
+    pub mean_length: f64,
+    pub steps: usize,
+    pub sps: f64,
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct IterationStats {
+    pub rollout: RolloutStats,
+    pub update: UpdateStats,
+    pub counters: Counters,
+}
+
+pub struct Trainer {
+    pub cfg: TrainerConfig,
+    pub vs: VarStore,
+    pub policy: Policy,
+    pub adam: Adam,
+    pub agent: Agent,
+    /// Action sampling.
+    pub sample_rng: ChaCha8Rng,
+    /// Minibatch shuffling.
+    pub shuffle_rng: ChaCha8Rng,
+    pub counters: Counters,
+    episode_return: Vec<f64>,
+    episode_len: Vec<u64>,
+}
+
+impl std::fmt::Debug for Trainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Trainer").field("cfg", &self.cfg).field("counters", &self.counters).finish()
+    }
+}
+
+impl Trainer {
+    /// Fresh weights from `cfg.seed` (same seed → same bytes).
+    pub fn new(cfg: TrainerConfig, tokenizer: Arc<Tokenizer>, n_envs: usize, device: Device) -> Result<Self, TrainError> {
+        tch::manual_seed(cfg.seed as i64);
+        let vs = VarStore::new(device);
+        let policy = Policy::build(&vs.root(), &cfg.policy)?;
+        let adam = Adam::new(&vs, cfg.ppo.learning_rate, cfg.ppo.adam_eps);
+        let agent = Agent::new(&policy, tokenizer, n_envs, cfg.agent.clone())?;
+        Ok(Self {
+            sample_rng: ChaCha8Rng::seed_from_u64(cfg.seed),
+            shuffle_rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5eed_5eed),
+            vs,
+            policy,
+            adam,
+            agent,
+            counters: Counters::default(),
+            episode_return: vec![0.0; n_envs],
+            episode_len: vec![0; n_envs],
+            cfg,
+        })
+    }
+
+    /// One rollout of `rollout_len` steps; returns the transitions (time-major)
+    /// and the bootstrap values of the observations after the last step.
+    pub fn collect(&mut self, env: &mut dyn VecEnv) -> Result<(Vec<Transition>, Vec<f32>, RolloutStats), TrainError> {
+        let n = self.agent.n_envs();
+        if env.n_envs() != n {
+            return Err(TrainError::EnvCount {
+                got: env.n_envs(),
+                expected: n,
+            });
+        }
+        let start = std::time::Instant::now();
+        let mut out = Vec::with_capacity(self.cfg.ppo.rollout_len * n);
+        let mut stats = RolloutStats::default();
+        let mut returns = Vec::new();
+        let mut lengths = Vec::new();
+        for _ in 0..self.cfg.ppo.rollout_len {
+            let obs = env.observe()?;
+            let records = self.agent.act(&self.policy, &obs, &mut self.sample_rng)?;
+            let actions: Vec<String> = records.iter().map(|r| r.text.clone()).collect();
+            let feedback = env.step(&actions)?;
+            let finals = if feedback.iter().any(|f| f.truncated) {
+                env.final_observations()
+            } else {
+                Vec::new()
+            };
+            let boot = self.bootstrap_values(&records, &feedback, finals)?;
+            for ((record, fb), bootstrap_value) in records.into_iter().zip(&feedback).zip(boot) {
+                let b = record.env;
+                self.episode_return[b] += f64::from(fb.reward);
+                self.episode_len[b] += 1;
+                if fb.done {
+                    stats.episodes += 1;
+                    stats.successes += usize::from(fb.success);
+                    returns.push(self.episode_return[b]);
+                    lengths.push(self.episode_len[b] as f64);
+                    self.episode_return[b] = 0.0;
+                    self.episode_len[b] = 0;
+                    self.counters.episodes += 1;
+                }
+                out.push(Transition {
+                    record,
+                    reward: fb.reward,
+                    done: fb.done,
+                    truncated: fb.truncated,
+                    bootstrap_value,
+                });
+            }
+            self.counters.global_step += n as u64;
+        }
+        let next_obs = env.observe()?;
+        let pairs: Vec<(usize, &Observation)> = next_obs.iter().enumerate().collect();
+        let next_values = self.agent.peek_values(&self.policy, &pairs)?;
+        let mean = |v: &[f64]| if v.is_empty() { 0.0 } else { v.iter().sum::<f64>() / v.len() as f64 };
+        stats.mean_return = mean(&returns);
+        stats.mean_length = mean(&lengths);
+        stats.steps = out.len();
+        stats.sps = out.len() as f64 / start.elapsed().as_secs_f64().max(1e-9);
+        Ok((out, next_values, stats))
+    }
+
+    fn bootstrap_values(
+        &self,
+        records: &[crate::agent::ActionRecord],
+        feedback: &[StepFeedback],
+        finals: Vec<Option<Observation>>,
+    ) -> Result<Vec<f32>, TrainError> {
+        let mut boot = vec![0f32; records.len()];
+        if finals.is_empty() {
+            return Ok(boot);
+        }
+        for (b, (fb, fin)) in feedback.iter().zip(finals).enumerate() {
+            if !fb.truncated {
+                continue;
+            }
+            boot[b] = match fin {
+                // V(final obs): the context as it stands after this action.
+                Some(obs) => self.agent.peek_values(&self.policy, &[(b, &obs)])?.first().copied().unwrap_or(records[b].value),
+                // The env cannot show it: V of the last state is the next best guess.
+                None => records[b].value,
+            };
+        }
+        Ok(boot)
+    }
+
+    /// Collects one rollout and runs the PPO update on it.
+    pub fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<IterationStats, TrainError> {
+        let (steps, next_values, rollout) = self.collect(env)?;
+        let n = self.agent.n_envs();
+        let (adv, ret) = ppo::compute_gae(&steps, n, &next_values, self.cfg.ppo.gamma, self.cfg.ppo.gae_lambda);
+        let update = ppo::update(&self.policy, &mut self.adam, &steps, &adv, &ret, &self.cfg.ppo, &mut self.shuffle_rng)?;
+        self.counters.update += 1;
+        Ok(IterationStats {
+            rollout,
+            update,
+            counters: self.counters,
+        })
+    }
+}

@@ -1,0 +1,318 @@
+//! Grammar-constrained decoding: a per-episode trie over the token sequences of the
+//! valid action strings (each ending in a terminator token), plus an optional
+//! free-decoding branch (e.g. after `ask(`) that allows the whole vocabulary until
+//! the terminator.
+
+use crate::tokenizer::{EncodeError, Tokenizer};
+
+/// What the decoder may emit at one position.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Allowed {
+    /// Only these token ids (sorted, distinct): gather just their LM-head rows.
+    Subset(Vec<u32>),
+    /// Any token (free decoding): full-vocabulary logits.
+    Full,
+}
+
+impl Allowed {
+    /// Whether the position carries no choice (and so no log-prob or entropy).
+    pub fn is_forced(&self) -> bool {
+        matches!(self, Self::Subset(ids) if ids.len() == 1)
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Node {
+    /// (token, child) sorted by token.
+    children: Vec<(u32, usize)>,
+    /// Index into `actions` when the edge into this node was the terminator.
+    action: Option<usize>,
+    /// Free decoding starts here.
+    free: bool,
+}
+
+/// Where a decode is within the trie.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Cursor {
+    Node(usize),
+    /// In the free branch, with this many free tokens generated.
+    Free { generated: usize },
+    /// The terminator was emitted; `action` is the trie action, None for free text.
+    Done { action: Option<usize> },
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrieBuildError {
+    #[error("no valid actions given")]
+    Empty,
+    #[error("action {action:?} tokenizes to nothing")]
+    EmptyAction { action: String },
+    #[error("action {action:?} contains the terminator token {terminator}")]
+    ContainsTerminator { action: String, terminator: u32 },
+    #[error(transparent)]
+    Encode(#[from] EncodeError),
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("token {token} is not allowed at {cursor:?}")]
+pub struct StepError {
+    pub token: u32,
+    pub cursor: Cursor,
+}
+
+#[derive(Debug, Clone)]
+pub struct ActionTrie {
+    nodes: Vec<Node>,
+    actions: Vec<String>,
+    sequences: Vec<Vec<u32>>,
+    terminator: u32,
+    max_free_tokens: usize,
+    free_prefix: Option<String>,
+}
+
+impl ActionTrie {
+    /// Tokenizes each action (duplicates dropped, order kept) and builds the trie.
+    /// `free_prefix` (e.g. `"ask("`) adds a free-decoding branch after its tokens.
+    pub fn build(
+        tokenizer: &Tokenizer,
+        actions: &[String],
+        terminator: u32,
+        free_prefix: Option<&str>,
+        max_free_tokens: usize,
+    ) -> Result<Self, TrieBuildError> {
+        let mut seen = std::collections::HashSet::new();
+        let mut kept = Vec::new();
+        let mut seqs = Vec::new();
+        for action in actions {
+            if !seen.insert(action.as_str()) {
+                continue;
+            }
+            let ids = tokenizer.encode(action)?;
+            if ids.is_empty() {
+                return Err(TrieBuildError::EmptyAction { action: action.clone() });
+            }
+            if ids.contains(&terminator) {
+                return Err(TrieBuildError::ContainsTerminator {
+                    action: action.clone(),
+                    terminator,
+                });
+            }
+            kept.push(action.clone());
+            seqs.push(ids);
+        }
+        let free = match free_prefix {
+            Some(p) => Some((p.to_owned(), tokenizer.encode(p)?)),
+            None => None,
+        };
+        Self::from_sequences(kept, seqs, terminator, free, max_free_tokens)
+    }
+
+    /// Builds from already tokenized actions (`sequences[i]` is `actions[i]`).
+    pub fn from_sequences(
+        actions: Vec<String>,
+        sequences: Vec<Vec<u32>>,
+        terminator: u32,
+        free: Option<(String, Vec<u32>)>,
+        max_free_tokens: usize,
+    ) -> Result<Self, TrieBuildError> {
+        if actions.is_empty() && free.is_none() {
+            return Err(TrieBuildError::Empty);
+        }
+        let mut trie = Self {
+            nodes: vec![Node {
+                children: Vec::new(),
+                action: None,
+                free: false,
+            }],
+            actions,
+            sequences: Vec::new(),
+            terminator,
+            max_free_tokens,
+            free_prefix: None,
+        };
+        for (i, seq) in sequences.iter().enumerate() {
+            let mut node = 0;
+            for &tok in seq.iter().chain(std::iter::once(&terminator)) {
+                node = trie.child_or_insert(node, tok);
+            }
+            trie.nodes[node].action = Some(i);
+        }
+        if let Some((text, ids)) = free {
+            let mut node = 0;
+            for &tok in &ids {
+                node = trie.child_or_insert(node, tok);
+            }
+            trie.nodes[node].free = true;
+            trie.free_prefix = Some(text);
+        }
+        trie.sequences = sequences;
+        Ok(trie)
+    }
+
+    fn child_or_insert(&mut self, node: usize, tok: u32) -> usize {
+        match self.nodes[node].children.binary_search_by_key(&tok, |&(t, _)| t) {
+            Ok(pos) => self.nodes[node].children[pos].1,
+            Err(pos) => {
+                let child = self.nodes.len();
+                self.nodes.push(Node {
+                    children: Vec::new(),
+                    action: None,
+                    free: false,
+                });
+                self.nodes[node].children.insert(pos, (tok, child));
+                child
+            }
+        }
+    }
+
+    pub fn root(&self) -> Cursor {
+        self.enter(0, 0)
+    }
+
+    fn enter(&self, node: usize, generated: usize) -> Cursor {
+        if self.nodes[node].free && self.nodes[node].children.is_empty() {
+            Cursor::Free { generated }
+        } else {
+            Cursor::Node(node)
+        }
+    }
+
+    pub fn terminator(&self) -> u32 {
+        self.terminator
+    }
+
+    pub fn actions(&self) -> &[String] {
+        &self.actions
+    }
+
+    /// Token sequences of the actions, without the terminator.
+    pub fn sequences(&self) -> &[Vec<u32>] {
+        &self.sequences
+    }
+
+    pub fn free_prefix(&self) -> Option<&str> {
+        self.free_prefix.as_deref()
+    }
+
+    /// Longest decode in tokens, terminator included.
+    pub fn max_decode_len(&self) -> usize {
+        let trie_max = self.sequences.iter().map(|s| s.len() + 1).max().unwrap_or(0);
+        let free_max = self
+            .free_prefix
+            .as_ref()
+            .map_or(0, |_| self.depth_of_free() + self.max_free_tokens + 1);
+        trie_max.max(free_max)
+    }
+
+    fn depth_of_free(&self) -> usize {
+        fn walk(nodes: &[Node], node: usize, depth: usize) -> Option<usize> {
+            if nodes[node].free {
+                return Some(depth);
+            }
+            nodes[node].children.iter().find_map(|&(_, c)| walk(nodes, c, depth + 1))
+        }
+        walk(&self.nodes, 0, 0).unwrap_or(0)
+    }
+
+    /// Tokens allowed at `cursor`.
+    pub fn allowed(&self, cursor: Cursor) -> Allowed {
+        match cursor {
+            Cursor::Node(n) => Allowed::Subset(self.nodes[n].children.iter().map(|&(t, _)| t).collect()),
+            Cursor::Free { generated } if generated >= self.max_free_tokens => {
+                Allowed::Subset(vec![self.terminator])
+            }
+            Cursor::Free { .. } => Allowed::Full,
+            Cursor::Done { .. } => Allowed::Subset(Vec::new()),
+        }
+    }
+
+    /// Advances by one emitted token.
+    pub fn step(&self, cursor: Cursor, token: u32) -> Result<Cursor, StepError> {
+        let err = StepError { token, cursor };
+        match cursor {
+            Cursor::Node(n) => {
+                let node = &self.nodes[n];
+                let pos = node
+                    .children
+                    .binary_search_by_key(&token, |&(t, _)| t)
+                    .map_err(|_| err)?;
+                let child = node.children[pos].1;
+                if token == self.terminator {
+                    return Ok(Cursor::Done {
+                        action: self.nodes[child].action,
+                    });
+                }
+                Ok(self.enter(child, 0))
+            }
+            Cursor::Free { generated } => {
+                if token == self.terminator {
+                    Ok(Cursor::Done { action: None })
+                } else if generated >= self.max_free_tokens {
+                    Err(err)
+                } else {
+                    Ok(Cursor::Free {
+                        generated: generated + 1,
+                    })
+                }
+            }
+            Cursor::Done { .. } => Err(err),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn trie(seqs: &[&[u32]]) -> ActionTrie {
+        ActionTrie::from_sequences(
+            (0..seqs.len()).map(|i| format!("a{i}")).collect(),
+            seqs.iter().map(|s| s.to_vec()).collect(),
+            99,
+            None,
+            4,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn walks_every_sequence_and_only_those() {
+        let t = trie(&[&[1, 2, 3], &[1, 2], &[4]]);
+        assert_eq!(t.allowed(t.root()), Allowed::Subset(vec![1, 4]));
+        let c = t.step(t.root(), 1).unwrap();
+        let c = t.step(c, 2).unwrap();
+        // After [1, 2]: either continue with 3 or stop (the shorter action).
+        assert_eq!(t.allowed(c), Allowed::Subset(vec![3, 99]));
+        assert_eq!(t.step(c, 99).unwrap(), Cursor::Done { action: Some(1) });
+        let c3 = t.step(c, 3).unwrap();
+        assert!(t.allowed(c3).is_forced());
+        assert_eq!(t.step(c3, 99).unwrap(), Cursor::Done { action: Some(0) });
+        assert!(t.step(t.root(), 2).is_err());
+        assert_eq!(t.max_decode_len(), 4);
+    }
+
+    #[test]
+    fn free_branch_allows_full_vocab_then_forces_the_terminator() {
+        let t = ActionTrie::from_sequences(
+            vec!["x".into()],
+            vec![vec![5, 6]],
+            99,
+            Some(("ask(".into(), vec![7, 8])),
+            2,
+        )
+        .unwrap();
+        let c = t.step(t.step(t.root(), 7).unwrap(), 8).unwrap();
+        assert_eq!(c, Cursor::Free { generated: 0 });
+        assert_eq!(t.allowed(c), Allowed::Full);
+        let c = t.step(t.step(c, 1000).unwrap(), 1001).unwrap();
+        assert_eq!(t.allowed(c), Allowed::Subset(vec![99]));
+        assert!(t.step(c, 5).is_err());
+        assert_eq!(t.step(c, 99).unwrap(), Cursor::Done { action: None });
+    }
+
+    #[test]
+    fn empty_action_list_is_an_error() {
+        let err = ActionTrie::from_sequences(vec![], vec![], 99, None, 4).unwrap_err();
+        assert!(matches!(err, TrieBuildError::Empty));
+    }
+}

@@ -1,0 +1,220 @@
+//! safetensors ↔ tensors: reading (f32/f16/bf16, any Hugging Face file) and writing
+//! f32, with every check done before any variable is touched, so a wrong or
+//! truncated file names what is wrong and never reaches libtorch.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use safetensors::{Dtype, SafeTensors};
+use tch::{Kind, Tensor};
+
+#[derive(Debug, thiserror::Error)]
+pub enum LoadWeightsError {
+    #[error("cannot read {path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path} is not a valid safetensors file (truncated or corrupt?): {reason}")]
+    Format { path: PathBuf, reason: String },
+    #[error("{path}: tensor {name} is missing")]
+    Missing { path: PathBuf, name: String },
+    #[error("{path}: tensor {name} has shape {found:?}, the model expects {expected:?}")]
+    Shape {
+        path: PathBuf,
+        name: String,
+        expected: Vec<i64>,
+        found: Vec<i64>,
+    },
+    #[error("{path}: tensor {name} has dtype {dtype}, only F32, F16 and BF16 load")]
+    Dtype { path: PathBuf, name: String, dtype: String },
+    #[error("{path}: tensor {name} is not part of this model (a checkpoint of another config?)")]
+    Unexpected { path: PathBuf, name: String },
+    #[error("{path}: metadata: {reason}")]
+    Metadata { path: PathBuf, reason: String },
+    #[error("{path}: copying {name}: {reason}")]
+    Copy { path: PathBuf, name: String, reason: String },
+}
+
+/// A whole safetensors file held in memory.
+#[derive(Debug)]
+pub struct WeightFile {
+    pub path: PathBuf,
+    bytes: Vec<u8>,
+}
+
+impl WeightFile {
+    pub fn read(path: &Path) -> Result<Self, LoadWeightsError> {
+        let bytes = std::fs::read(path).map_err(|source| LoadWeightsError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        // Validate the header and every offset now: a truncated file fails here.
+        SafeTensors::deserialize(&bytes).map_err(|e| LoadWeightsError::Format {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        })?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            bytes,
+        })
+    }
+
+    fn parsed(&self) -> Result<SafeTensors<'_>, LoadWeightsError> {
+        SafeTensors::deserialize(&self.bytes).map_err(|e| LoadWeightsError::Format {
+            path: self.path.clone(),
+            reason: e.to_string(),
+        })
+    }
+
+    pub fn metadata(&self) -> Result<HashMap<String, String>, LoadWeightsError> {
+        let (_, meta) = SafeTensors::read_metadata(&self.bytes).map_err(|e| LoadWeightsError::Format {
+            path: self.path.clone(),
+            reason: e.to_string(),
+        })?;
+        Ok(meta.metadata().clone().unwrap_or_default())
+    }
+
+    pub fn names(&self) -> Result<Vec<String>, LoadWeightsError> {
+        Ok(self.parsed()?.names().into_iter().map(str::to_owned).collect())
+    }
+
+    /// The tensor as f32 on the CPU, after checking its shape.
+    pub fn tensor(&self, name: &str, expected: &[i64]) -> Result<Tensor, LoadWeightsError> {
+        let st = self.parsed()?;
+        let view = st.tensor(name).map_err(|_| LoadWeightsError::Missing {
+            path: self.path.clone(),
+            name: name.to_owned(),
+        })?;
+        let found: Vec<i64> = view.shape().iter().map(|&d| d as i64).collect();
+        if found != expected {
+            return Err(LoadWeightsError::Shape {
+                path: self.path.clone(),
+                name: name.to_owned(),
+                expected: expected.to_vec(),
+                found,
+            });
+        }
+        let kind = match view.dtype() {
+            Dtype::F32 => Kind::Float,
+            Dtype::F16 => Kind::Half,
+            Dtype::BF16 => Kind::BFloat16,
+            other => {
+                return Err(LoadWeightsError::Dtype {
+                    path: self.path.clone(),
+                    name: name.to_owned(),
+                    dtype: format!("{other:?}"),
+                })
+            }
+        };
+        let t = Tensor::f_from_data_size(view.data(), &found, kind).map_err(|e| LoadWeightsError::Copy {
+            path: self.path.clone(),
+            name: name.to_owned(),
+            reason: e.to_string(),
+        })?;
+        Ok(t.to_kind(Kind::Float))
+    }
+}
+
+/// How file names relate to model variables.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ExtraTensors {
+    /// Our own checkpoints: a tensor the model lacks means another config.
+    Refuse,
+    /// Hugging Face files carry parts we do not build (e.g. a tied `lm_head`).
+    Ignore,
+}
+
+/// Copies `file_prefix + name` into each of `vars`, all shapes checked first.
+pub fn load_into(
+    file: &WeightFile,
+    vars: &BTreeMap<String, Tensor>,
+    file_prefix: &str,
+    extra: ExtraTensors,
+) -> Result<(), LoadWeightsError> {
+    let mut staged = Vec::with_capacity(vars.len());
+    for (name, var) in vars {
+        let key = format!("{file_prefix}{name}");
+        staged.push((name, var, file.tensor(&key, &var.size())?));
+    }
+    if extra == ExtraTensors::Refuse {
+        for key in file.names()? {
+            if let Some(name) = key.strip_prefix(file_prefix) {
+                if !vars.contains_key(name) {
+                    return Err(LoadWeightsError::Unexpected {
+                        path: file.path.clone(),
+                        name: key,
+                    });
+                }
+            }
+        }
+    }
+    let _guard = tch::no_grad_guard();
+    for (name, var, src) in staged {
+        let mut dst = var.shallow_clone();
+        dst.f_copy_(&src.to_device(var.device()))
+            .map_err(|e| LoadWeightsError::Copy {
+                path: file.path.clone(),
+                name: name.clone(),
+                reason: e.to_string(),
+            })?;
+    }
+    Ok(())
+}
+
+/// Sorted variables of a var store.
+pub fn sorted_vars(vs: &tch::nn::VarStore) -> BTreeMap<String, Tensor> {
+    vs.variables().into_iter().collect()
+}
+
+/// Loads Hugging Face weights into a var store whose paths mirror the file's keys
+/// (tensors the model does not build are ignored).
+pub fn load_hf(vs: &tch::nn::VarStore, path: &Path) -> Result<(), LoadWeightsError> {
+    let file = WeightFile::read(path)?;
+    load_into(&file, &sorted_vars(vs), "", ExtraTensors::Ignore)
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SaveWeightsError {
+    #[error("cannot convert tensor {name}: {reason}")]
+    Convert { name: String, reason: String },
+    #[error("cannot write {path}: {reason}")]
+    Write { path: PathBuf, reason: String },
+}
+
+/// f32 little-endian bytes and shape of a tensor.
+pub fn f32_bytes(name: &str, t: &Tensor) -> Result<(Vec<usize>, Vec<u8>), SaveWeightsError> {
+    let flat = t
+        .detach()
+        .to_device(tch::Device::Cpu)
+        .to_kind(Kind::Float)
+        .contiguous()
+        .flatten(0, -1);
+    let values = Vec::<f32>::try_from(&flat).map_err(|e| SaveWeightsError::Convert {
+        name: name.to_owned(),
+        reason: e.to_string(),
+    })?;
+    let shape = t.size().iter().map(|&d| d as usize).collect();
+    Ok((shape, values.iter().flat_map(|v| v.to_le_bytes()).collect()))
+}
+
+/// Writes named f32 tensors plus string metadata; the file appears atomically
+/// (written beside, then renamed) so a crash never leaves a half checkpoint.
+pub fn save_f32(
+    path: &Path,
+    tensors: &[(String, Vec<usize>, Vec<u8>)],
+    metadata: HashMap<String, String>,
+) -> Result<(), SaveWeightsError> {
+    let write_err = |reason: String| SaveWeightsError::Write {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let views = tensors
+        .iter()
+        .map(|(name, shape, bytes)| {
+            safetensors::tensor::TensorView::new(Dtype::F32, shape.clone(), bytes)
+                .map(|v| (name.clone(), v))
+                .map_err(|e| write_err(e.to_string()))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let tmp = path.with_extension("safetensors.tmp");
+    safetensors::serialize_to_file(views, Some(metadata), &tmp).map_err(|e| write_err(e.to_string()))?;
+    std::fs::rename(&tmp, path).map_err(|e| write_err(e.to_string()))
+}

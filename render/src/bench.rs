@@ -1,0 +1,1 @@
+//! Render throughput benchmark (filled in below).

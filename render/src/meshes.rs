@@ -1,0 +1,272 @@
+//! The primitive meshes every receptacle and object is assembled from, built once per device
+//! into one vertex and one index buffer. All are unit sized: they span [-1, 1] on each axis, so
+//! an instance's scale is its half extent.
+
+use bytemuck::{Pod, Zeroable};
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct Vertex {
+    pub position: [f32; 3],
+    pub normal: [f32; 3],
+}
+
+/// The primitive shapes. The discriminant is the mesh's index in [`MeshLibrary::ranges`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Mesh {
+    /// [-1, 1]³ with flat faces.
+    Cube,
+    /// Radius 1 around z, z in [-1, 1], capped.
+    Cylinder,
+    /// Radius 1.
+    Sphere,
+    /// Capped frustum around z: radius 1 at z = -1, [`FRUSTUM_TOP_RADIUS`] at z = 1.
+    Frustum,
+    /// Open lower hemisphere shell, radius 1, z in [-1, 0] (bowls, hat crowns, basins).
+    Bowl,
+    /// Ring around z in the xy plane: centre radius 1, tube radius [`TORUS_TUBE_RADIUS`].
+    Torus,
+}
+
+pub const MESH_COUNT: usize = 6;
+pub const FRUSTUM_TOP_RADIUS: f32 = 0.55;
+pub const TORUS_TUBE_RADIUS: f32 = 0.22;
+const SEGMENTS: u16 = 16;
+
+impl Mesh {
+    pub const ALL: [Mesh; MESH_COUNT] = [
+        Mesh::Cube,
+        Mesh::Cylinder,
+        Mesh::Sphere,
+        Mesh::Frustum,
+        Mesh::Bowl,
+        Mesh::Torus,
+    ];
+
+    pub fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// Where a mesh lives inside the shared buffers.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct MeshRange {
+    pub first_index: u32,
+    pub index_count: u32,
+    pub base_vertex: i32,
+}
+
+/// All primitive meshes, concatenated.
+#[derive(Debug)]
+pub struct MeshLibrary {
+    pub vertices: Vec<Vertex>,
+    pub indices: Vec<u16>,
+    pub ranges: [MeshRange; MESH_COUNT],
+}
+
+#[derive(Default)]
+struct Builder {
+    vertices: Vec<Vertex>,
+    indices: Vec<u16>,
+}
+
+impl Builder {
+    fn vertex(&mut self, position: [f32; 3], normal: [f32; 3]) -> u16 {
+        self.vertices.push(Vertex { position, normal });
+        // Meshes are built from fixed segment counts well below u16::MAX vertices.
+        (self.vertices.len() - 1) as u16
+    }
+
+    fn quad(&mut self, a: u16, b: u16, c: u16, d: u16) {
+        self.indices.extend_from_slice(&[a, b, c, a, c, d]);
+    }
+
+    /// A grid of (rings + 1) × (SEGMENTS + 1) vertices from `point(u, v)` with u, v in [0, 1].
+    fn surface(&mut self, rings: u16, point: impl Fn(f32, f32) -> ([f32; 3], [f32; 3])) {
+        let start = self.vertices.len() as u16;
+        for ring in 0..=rings {
+            for seg in 0..=SEGMENTS {
+                let (p, n) = point(seg as f32 / SEGMENTS as f32, ring as f32 / rings as f32);
+                self.vertex(p, n);
+            }
+        }
+        let stride = SEGMENTS + 1;
+        for ring in 0..rings {
+            for seg in 0..SEGMENTS {
+                let a = start + ring * stride + seg;
+                self.quad(a, a + 1, a + 1 + stride, a + stride);
+            }
+        }
+    }
+
+    fn disc(&mut self, z: f32, radius: f32, up: bool) {
+        let normal = [0.0, 0.0, if up { 1.0 } else { -1.0 }];
+        let centre = self.vertex([0.0, 0.0, z], normal);
+        let first = self.vertices.len() as u16;
+        for seg in 0..SEGMENTS {
+            let angle = seg as f32 / SEGMENTS as f32 * std::f32::consts::TAU;
+            self.vertex([radius * angle.cos(), radius * angle.sin(), z], normal);
+        }
+        for seg in 0..SEGMENTS {
+            let a = first + seg;
+            let b = first + (seg + 1) % SEGMENTS;
+            if up {
+                self.indices.extend_from_slice(&[centre, a, b]);
+            } else {
+                self.indices.extend_from_slice(&[centre, b, a]);
+            }
+        }
+    }
+}
+
+fn cube(b: &mut Builder) {
+    // (normal, tangent u, tangent v) per face, u × v = normal so faces wind outwards.
+    let faces: [([f32; 3], [f32; 3], [f32; 3]); 6] = [
+        ([1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]),
+        ([-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]),
+        ([0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]),
+        ([0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]),
+        ([0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]),
+        ([0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]),
+    ];
+    for (n, u, v) in faces {
+        let corner = |su: f32, sv: f32| {
+            [
+                n[0] + su * u[0] + sv * v[0],
+                n[1] + su * u[1] + sv * v[1],
+                n[2] + su * u[2] + sv * v[2],
+            ]
+        };
+        let a = b.vertex(corner(-1.0, -1.0), n);
+        let bb = b.vertex(corner(1.0, -1.0), n);
+        let c = b.vertex(corner(1.0, 1.0), n);
+        let d = b.vertex(corner(-1.0, 1.0), n);
+        b.quad(a, bb, c, d);
+    }
+}
+
+fn frustum(b: &mut Builder, top_radius: f32) {
+    // Side normal tilts outwards-up by the slope of the side.
+    let slope = (1.0 - top_radius) / 2.0;
+    let norm = (1.0 + slope * slope).sqrt();
+    b.surface(1, |u, v| {
+        let angle = u * std::f32::consts::TAU;
+        let (s, c) = angle.sin_cos();
+        let radius = 1.0 + (top_radius - 1.0) * v;
+        (
+            [radius * c, radius * s, -1.0 + 2.0 * v],
+            [c / norm, s / norm, slope / norm],
+        )
+    });
+    b.disc(1.0, top_radius, true);
+    b.disc(-1.0, 1.0, false);
+}
+
+fn sphere(b: &mut Builder) {
+    b.surface(10, |u, v| {
+        let theta = u * std::f32::consts::TAU;
+        let phi = -std::f32::consts::FRAC_PI_2 + v * std::f32::consts::PI;
+        let p = [phi.cos() * theta.cos(), phi.cos() * theta.sin(), phi.sin()];
+        (p, p)
+    });
+}
+
+fn bowl(b: &mut Builder) {
+    b.surface(5, |u, v| {
+        let theta = u * std::f32::consts::TAU;
+        let phi = -std::f32::consts::FRAC_PI_2 + v * std::f32::consts::FRAC_PI_2;
+        let p = [phi.cos() * theta.cos(), phi.cos() * theta.sin(), phi.sin()];
+        (p, p)
+    });
+}
+
+fn torus(b: &mut Builder) {
+    b.surface(8, |u, v| {
+        let theta = u * std::f32::consts::TAU;
+        let phi = v * std::f32::consts::TAU;
+        let (st, ct) = theta.sin_cos();
+        let (sp, cp) = phi.sin_cos();
+        let ring = 1.0 + TORUS_TUBE_RADIUS * cp;
+        (
+            [ring * ct, ring * st, TORUS_TUBE_RADIUS * sp],
+            [cp * ct, cp * st, sp],
+        )
+    });
+}
+
+impl MeshLibrary {
+    pub fn build() -> MeshLibrary {
+        let mut b = Builder::default();
+        let mut ranges = [MeshRange::default(); MESH_COUNT];
+        for mesh in Mesh::ALL {
+            let first_vertex = b.vertices.len();
+            let first_index = b.indices.len();
+            let mut local = Builder::default();
+            match mesh {
+                Mesh::Cube => cube(&mut local),
+                Mesh::Cylinder => frustum(&mut local, 1.0),
+                Mesh::Sphere => sphere(&mut local),
+                Mesh::Frustum => frustum(&mut local, FRUSTUM_TOP_RADIUS),
+                Mesh::Bowl => bowl(&mut local),
+                Mesh::Torus => torus(&mut local),
+            }
+            b.vertices.extend_from_slice(&local.vertices);
+            b.indices.extend_from_slice(&local.indices);
+            ranges[mesh.index()] = MeshRange {
+                first_index: first_index as u32,
+                index_count: (b.indices.len() - first_index) as u32,
+                base_vertex: first_vertex as i32,
+            };
+        }
+        MeshLibrary {
+            vertices: b.vertices,
+            indices: b.indices,
+            ranges,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_mesh_has_triangles_and_valid_indices() {
+        let lib = MeshLibrary::build();
+        assert!(lib.vertices.len() < u16::MAX as usize);
+        for mesh in Mesh::ALL {
+            let r = lib.ranges[mesh.index()];
+            assert!(r.index_count > 0 && r.index_count % 3 == 0, "{mesh:?}");
+            let next_base = Mesh::ALL
+                .iter()
+                .map(|m| lib.ranges[m.index()].base_vertex)
+                .filter(|&b| b > r.base_vertex)
+                .min()
+                .unwrap_or(lib.vertices.len() as i32);
+            for &i in &lib.indices[r.first_index as usize..(r.first_index + r.index_count) as usize] {
+                assert!((i as i32) < next_base - r.base_vertex, "{mesh:?} index {i}");
+            }
+        }
+    }
+
+    #[test]
+    fn cube_faces_wind_outwards() {
+        let lib = MeshLibrary::build();
+        let r = lib.ranges[Mesh::Cube.index()];
+        let idx = &lib.indices[r.first_index as usize..(r.first_index + r.index_count) as usize];
+        for tri in idx.chunks(3) {
+            let p = |i: u16| lib.vertices[(r.base_vertex + i as i32) as usize].position;
+            let (a, b, c) = (p(tri[0]), p(tri[1]), p(tri[2]));
+            let e1 = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+            let e2 = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+            let n = [
+                e1[1] * e2[2] - e1[2] * e2[1],
+                e1[2] * e2[0] - e1[0] * e2[2],
+                e1[0] * e2[1] - e1[1] * e2[0],
+            ];
+            let centroid = [(a[0] + b[0] + c[0]) / 3.0, (a[1] + b[1] + c[1]) / 3.0, (a[2] + b[2] + c[2]) / 3.0];
+            let outward = n[0] * centroid[0] + n[1] * centroid[1] + n[2] * centroid[2];
+            assert!(outward > 0.0);
+        }
+    }
+}

@@ -1,0 +1,1099 @@
+//! The wgpu renderer: one device, pipelines and mesh buffers built once, one instance buffer
+//! per env slot, and batched frames rendered into one tall atlas texture and read back in one
+//! map.
+//!
+//! # Copies per frame
+//! 1. GPU: render target → staging buffer (`copy_texture_to_buffer`). Unavoidable: a texture
+//!    cannot be mapped. Rows are padded to 256 bytes (`COPY_BYTES_PER_ROW_ALIGNMENT`): 224 px ×
+//!    4 B = 896 B → 1,024 B; 640 px × 4 B = 2,560 B needs no padding. On lavapipe this copy is a
+//!    driver memcpy on the CPU.
+//! 2. CPU: mapped staging buffer → the caller's `&mut [u8]` (the loaned shared-memory sample),
+//!    packing RGBA to RGB and dropping the row padding in the same pass.
+//!
+//! Nothing else copies the frame; batching changes how many maps and submits a frame costs
+//! (one per batch), not the number of copies.
+
+use std::sync::{Arc, Mutex};
+
+use wgpu::util::DeviceExt;
+
+use crate::assemble::{
+    dynamic_instances, static_hash, static_instances, DrawRun, Instance, InstanceList,
+    INSTANCE_BYTES, TAG_RECEPTACLE_BIT,
+};
+use crate::config::{BackendChoice, RenderConfig};
+use crate::math::view_projection;
+use crate::meshes::{MeshLibrary, MeshRange, Vertex, MESH_COUNT};
+use crate::overlay::{self, Mark};
+use crate::scene::SceneView;
+
+const COLOUR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
+const TAG_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
+const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
+const CLEAR_RGB: [f64; 3] = [0.78, 0.80, 0.84];
+const CAMERA_UNIFORM_BYTES: u64 = 64;
+const INITIAL_SLOT_INSTANCES: usize = 512;
+
+#[derive(Debug, thiserror::Error)]
+pub enum RendererInitError {
+    #[error(
+        "no graphics adapter found for backends {backends}: {source}. On Debian/Ubuntu install \
+         the CPU Vulkan driver with `apt-get install mesa-vulkan-drivers libvulkan1`, or choose \
+         a backend with WGPU_BACKEND=vulkan or WGPU_BACKEND=gl (render.backend in the config)"
+    )]
+    NoAdapter {
+        backends: String,
+        source: wgpu::RequestAdapterError,
+    },
+    #[error("the adapter {adapter} refused a device: {source}")]
+    NoDevice {
+        adapter: String,
+        source: wgpu::RequestDeviceError,
+    },
+    #[error(
+        "resolution {width}x{height} (W x H) exceeds the device limit {limit_name} = {limit} \
+         on {adapter}"
+    )]
+    ResolutionOverLimit {
+        width: u32,
+        height: u32,
+        limit_name: &'static str,
+        limit: u64,
+        adapter: String,
+    },
+    #[error("invalid render config: {0}")]
+    InvalidConfig(String),
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    #[error("output buffer for env {env} has {got} bytes, expected {expected} (H*W*3)")]
+    OutputSize {
+        env: usize,
+        expected: usize,
+        got: usize,
+    },
+    #[error("tag buffer for env {env} has {got} entries, expected {expected} (H*W)")]
+    TagSize {
+        env: usize,
+        expected: usize,
+        got: usize,
+    },
+    #[error("{scenes} scenes but {outputs} output buffers")]
+    BatchMismatch { scenes: usize, outputs: usize },
+    #[error("waiting for the GPU failed: {0}")]
+    Poll(#[from] wgpu::PollError),
+    #[error("mapping the readback buffer failed: {0}")]
+    Map(String),
+    #[error("the GPU device reported an error: {0}")]
+    Device(String),
+}
+
+/// What one frame cost and showed.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RenderStats {
+    pub instances: u32,
+    pub draw_calls: u32,
+    /// The scene's static part was (re)uploaded for this frame.
+    pub static_uploaded: bool,
+    /// Set-of-Marks labels drawn on this frame (empty unless enabled).
+    pub marks: Vec<Mark>,
+}
+
+/// Pixels covered by one object in a frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ObjectPixels {
+    /// `ObjectView::id`.
+    pub object_id: u32,
+    pub pixels: u32,
+}
+
+/// Who covers a pixel of the tag buffer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PixelOwner {
+    Nothing,
+    /// Index into `SceneView::objects`.
+    Object(usize),
+    /// Index into `SceneView::receptacles`.
+    Receptacle(usize),
+}
+
+impl PixelOwner {
+    pub fn from_tag(tag: u32) -> PixelOwner {
+        if tag == 0 {
+            PixelOwner::Nothing
+        } else if tag & TAG_RECEPTACLE_BIT != 0 {
+            PixelOwner::Receptacle((tag & !TAG_RECEPTACLE_BIT) as usize)
+        } else {
+            PixelOwner::Object(tag as usize - 1)
+        }
+    }
+}
+
+/// What a render pass writes and reads back; the bench uses the cheaper modes as baselines.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Readback {
+    /// Draw only, no copy and no map: the render-only baseline.
+    None,
+    Colour,
+    ColourAndTags,
+}
+
+struct Slot {
+    instance_buffer: wgpu::Buffer,
+    capacity: usize,
+    static_hash: Option<u64>,
+    static_count: usize,
+    runs: Vec<DrawRun>,
+    static_run_count: usize,
+}
+
+struct Target {
+    envs: u32,
+    colour_view: wgpu::TextureView,
+    colour: wgpu::Texture,
+    depth_view: wgpu::TextureView,
+    tags: Option<(wgpu::Texture, wgpu::TextureView, wgpu::Buffer)>,
+    staging: wgpu::Buffer,
+}
+
+/// Renders [`SceneView`]s into caller-provided RGB buffers. Not `Sync`: one per actor thread.
+pub struct Renderer {
+    cfg: RenderConfig,
+    adapter_name: String,
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    colour_pipeline: wgpu::RenderPipeline,
+    tagged_pipeline: wgpu::RenderPipeline,
+    camera_layout: wgpu::BindGroupLayout,
+    camera_buffer: wgpu::Buffer,
+    camera_bind_group: wgpu::BindGroup,
+    camera_stride: u64,
+    camera_capacity: u32,
+    camera_bytes: Vec<u8>,
+    vertex_buffer: wgpu::Buffer,
+    index_buffer: wgpu::Buffer,
+    mesh_ranges: [MeshRange; MESH_COUNT],
+    slots: Vec<Slot>,
+    target: Option<Target>,
+    max_envs_per_pass: u32,
+    padded_row_bytes: u32,
+    device_error: Arc<Mutex<Option<String>>>,
+    scratch: InstanceList,
+    scratch_gpu: Vec<Instance>,
+    scratch_rgb: Vec<u8>,
+}
+
+impl std::fmt::Debug for Renderer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Renderer")
+            .field("adapter", &self.adapter_name)
+            .field("width", &self.cfg.width)
+            .field("height", &self.cfg.height)
+            .field("slots", &self.slots.len())
+            .finish_non_exhaustive()
+    }
+}
+
+fn padded_row_bytes(width: u32) -> u32 {
+    let unpadded = width * 4;
+    let align = wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
+    unpadded.div_ceil(align) * align
+}
+
+impl Renderer {
+    /// Picks an adapter (the `backend` config, else `WGPU_BACKEND`, else Vulkan then GL), checks
+    /// the resolution against its limits and builds pipelines and mesh buffers.
+    pub fn new(cfg: &RenderConfig) -> Result<Renderer, RendererInitError> {
+        cfg.validate().map_err(RendererInitError::InvalidConfig)?;
+        let backends = match cfg.backend {
+            BackendChoice::Auto => wgpu::Backends::from_env()
+                .unwrap_or(wgpu::Backends::VULKAN | wgpu::Backends::GL),
+            BackendChoice::Vulkan => wgpu::Backends::VULKAN,
+            BackendChoice::Gl => wgpu::Backends::GL,
+        };
+        let mut instance_desc = wgpu::InstanceDescriptor::new_without_display_handle();
+        instance_desc.backends = backends;
+        let instance = wgpu::Instance::new(instance_desc);
+        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+            power_preference: wgpu::PowerPreference::HighPerformance,
+            force_fallback_adapter: false,
+            compatible_surface: None,
+            apply_limit_buckets: false,
+        }))
+        .map_err(|source| RendererInitError::NoAdapter {
+            backends: format!("{backends:?}"),
+            source,
+        })?;
+        let info = adapter.get_info();
+        let adapter_name = format!("{} ({:?})", info.name, info.backend);
+        let limits = adapter.limits();
+        let padded = padded_row_bytes(cfg.width);
+        let over = |limit_name: &'static str, limit: u64| RendererInitError::ResolutionOverLimit {
+            width: cfg.width,
+            height: cfg.height,
+            limit_name,
+            limit,
+            adapter: adapter_name.clone(),
+        };
+        let max_dim = limits.max_texture_dimension_2d;
+        if cfg.width > max_dim || cfg.height > max_dim {
+            return Err(over("max_texture_dimension_2d", max_dim as u64));
+        }
+        let frame_staging_bytes = padded as u64 * cfg.height as u64;
+        if frame_staging_bytes > limits.max_buffer_size {
+            return Err(over("max_buffer_size", limits.max_buffer_size));
+        }
+        let max_envs_per_pass = (max_dim / cfg.height)
+            .min((limits.max_buffer_size / frame_staging_bytes).min(u32::MAX as u64) as u32)
+            .min(cfg.max_envs_per_pass.max(1))
+            .max(1);
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("askact-render"),
+            required_features: wgpu::Features::empty(),
+            required_limits: limits.clone(),
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        }))
+        .map_err(|source| RendererInitError::NoDevice {
+            adapter: adapter_name.clone(),
+            source,
+        })?;
+        // wgpu panics on uncaptured errors by default; keep the first one and return it from
+        // the next render call instead.
+        let device_error: Arc<Mutex<Option<String>>> = Arc::new(Mutex::new(None));
+        let sink = Arc::clone(&device_error);
+        device.on_uncaptured_error(Arc::new(move |error: wgpu::Error| {
+            if let Ok(mut slot) = sink.lock() {
+                if slot.is_none() {
+                    *slot = Some(error.to_string());
+                }
+            }
+        }));
+
+        let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("askact-render-shader"),
+            source: wgpu::ShaderSource::Wgsl(include_str!("shader.wgsl").into()),
+        });
+        let camera_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("camera"),
+            entries: &[wgpu::BindGroupLayoutEntry {
+                binding: 0,
+                visibility: wgpu::ShaderStages::VERTEX,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: true,
+                    min_binding_size: wgpu::BufferSize::new(CAMERA_UNIFORM_BYTES),
+                },
+                count: None,
+            }],
+        });
+        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("askact-render-layout"),
+            bind_group_layouts: &[Some(&camera_layout)],
+            immediate_size: 0,
+        });
+        let vertex_attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3];
+        let instance_attributes = wgpu::vertex_attr_array![
+            2 => Float32x4, 3 => Float32x4, 4 => Float32x4, 5 => Unorm8x4, 6 => Uint32
+        ];
+        let buffers = [
+            wgpu::VertexBufferLayout {
+                array_stride: std::mem::size_of::<Vertex>() as u64,
+                step_mode: wgpu::VertexStepMode::Vertex,
+                attributes: &vertex_attributes,
+            },
+            wgpu::VertexBufferLayout {
+                array_stride: INSTANCE_BYTES as u64,
+                step_mode: wgpu::VertexStepMode::Instance,
+                attributes: &instance_attributes,
+            },
+        ];
+        let colour_target = Some(wgpu::ColorTargetState {
+            format: COLOUR_FORMAT,
+            blend: None,
+            write_mask: wgpu::ColorWrites::ALL,
+        });
+        let tag_target = Some(wgpu::ColorTargetState {
+            format: TAG_FORMAT,
+            blend: None,
+            write_mask: wgpu::ColorWrites::ALL,
+        });
+        let make_pipeline = |label: &str, entry: &str, targets: &[Option<wgpu::ColorTargetState>]| {
+            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+                label: Some(label),
+                layout: Some(&layout),
+                vertex: wgpu::VertexState {
+                    module: &shader,
+                    entry_point: Some("vs_main"),
+                    compilation_options: Default::default(),
+                    buffers: &buffers,
+                },
+                primitive: wgpu::PrimitiveState {
+                    topology: wgpu::PrimitiveTopology::TriangleList,
+                    // Bowls and shells are open: draw both faces, the shader flips back normals.
+                    cull_mode: None,
+                    ..Default::default()
+                },
+                depth_stencil: Some(wgpu::DepthStencilState {
+                    format: DEPTH_FORMAT,
+                    depth_write_enabled: Some(true),
+                    depth_compare: Some(wgpu::CompareFunction::Less),
+                    stencil: Default::default(),
+                    bias: Default::default(),
+                }),
+                multisample: Default::default(),
+                fragment: Some(wgpu::FragmentState {
+                    module: &shader,
+                    entry_point: Some(entry),
+                    compilation_options: Default::default(),
+                    targets,
+                }),
+                multiview_mask: None,
+                cache: None,
+            })
+        };
+        let colour_pipeline = make_pipeline("colour", "fs_colour", &[colour_target.clone()]);
+        let tagged_pipeline = make_pipeline("tagged", "fs_tagged", &[colour_target, tag_target]);
+
+        let meshes = MeshLibrary::build();
+        let vertex_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("mesh-vertices"),
+            contents: bytemuck::cast_slice(&meshes.vertices),
+            usage: wgpu::BufferUsages::VERTEX,
+        });
+        let mut indices = meshes.indices.clone();
+        // COPY_BUFFER_ALIGNMENT: index data must be a multiple of 4 bytes.
+        if indices.len() % 2 == 1 {
+            indices.push(0);
+        }
+        let index_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("mesh-indices"),
+            contents: bytemuck::cast_slice(&indices),
+            usage: wgpu::BufferUsages::INDEX,
+        });
+        let camera_stride = (limits.min_uniform_buffer_offset_alignment as u64)
+            .max(CAMERA_UNIFORM_BYTES)
+            .next_multiple_of(16);
+        let camera_capacity = max_envs_per_pass;
+        let (camera_buffer, camera_bind_group) =
+            make_camera_buffer(&device, &camera_layout, camera_stride, camera_capacity);
+        tracing::info!(
+            adapter = %adapter_name,
+            width = cfg.width,
+            height = cfg.height,
+            max_envs_per_pass,
+            "renderer ready"
+        );
+        Ok(Renderer {
+            cfg: cfg.clone(),
+            adapter_name,
+            device,
+            queue,
+            colour_pipeline,
+            tagged_pipeline,
+            camera_layout,
+            camera_buffer,
+            camera_bind_group,
+            camera_stride,
+            camera_capacity,
+            camera_bytes: Vec::new(),
+            vertex_buffer,
+            index_buffer,
+            mesh_ranges: meshes.ranges,
+            slots: Vec::new(),
+            target: None,
+            max_envs_per_pass,
+            padded_row_bytes: padded,
+            device_error,
+            scratch: InstanceList::default(),
+            scratch_gpu: Vec::new(),
+            scratch_rgb: Vec::new(),
+        })
+    }
+
+    pub fn config(&self) -> &RenderConfig {
+        &self.cfg
+    }
+
+    /// The adapter's name and backend, e.g. "llvmpipe (LLVM 19.1.7, 256 bits) (Vulkan)".
+    pub fn adapter_name(&self) -> &str {
+        &self.adapter_name
+    }
+
+    /// Bytes of one RGB frame: H·W·3.
+    pub fn frame_bytes(&self) -> usize {
+        self.cfg.width as usize * self.cfg.height as usize * 3
+    }
+
+    /// How many envs share one render pass, copy and map in the batched API.
+    pub fn max_envs_per_pass(&self) -> u32 {
+        self.max_envs_per_pass
+    }
+
+    /// Renders one env (slot 0) into `out` (H·W·3 RGB rows, top row first).
+    pub fn render_into(
+        &mut self,
+        scene: &SceneView,
+        out: &mut [u8],
+    ) -> Result<RenderStats, RenderError> {
+        let mut stats = self.render_batch(std::slice::from_ref(scene), &mut [out])?;
+        Ok(stats.pop().unwrap_or_default())
+    }
+
+    /// Renders many envs; env `i` uses slot `i`, whose static geometry stays uploaded while its
+    /// scene's static part is unchanged. `outs[i]` receives env `i`'s frame.
+    pub fn render_batch(
+        &mut self,
+        scenes: &[SceneView],
+        outs: &mut [&mut [u8]],
+    ) -> Result<Vec<RenderStats>, RenderError> {
+        if scenes.len() != outs.len() {
+            return Err(RenderError::BatchMismatch {
+                scenes: scenes.len(),
+                outputs: outs.len(),
+            });
+        }
+        let frame_bytes = self.frame_bytes();
+        for (env, out) in outs.iter().enumerate() {
+            if out.len() != frame_bytes {
+                return Err(RenderError::OutputSize {
+                    env,
+                    expected: frame_bytes,
+                    got: out.len(),
+                });
+            }
+        }
+        let readback = if self.cfg.set_of_marks {
+            Readback::ColourAndTags
+        } else {
+            Readback::Colour
+        };
+        let mut all = Vec::with_capacity(scenes.len());
+        let chunk = self.max_envs_per_pass as usize;
+        for (index, (scene_chunk, out_chunk)) in
+            scenes.chunks(chunk).zip(outs.chunks_mut(chunk)).enumerate()
+        {
+            let mut stats =
+                self.render_chunk(scene_chunk, index * chunk, readback, out_chunk, &mut [])?;
+            all.append(&mut stats);
+        }
+        Ok(all)
+    }
+
+    /// [`Self::render_batch`] into one contiguous buffer of `scenes.len()` frames.
+    pub fn render_batch_contiguous(
+        &mut self,
+        scenes: &[SceneView],
+        out: &mut [u8],
+    ) -> Result<Vec<RenderStats>, RenderError> {
+        let frame_bytes = self.frame_bytes();
+        if out.len() != frame_bytes * scenes.len() {
+            return Err(RenderError::OutputSize {
+                env: 0,
+                expected: frame_bytes * scenes.len(),
+                got: out.len(),
+            });
+        }
+        // A Vec of slice headers per call (not frame data): negligible next to a frame.
+        let mut outs: Vec<&mut [u8]> = out.chunks_exact_mut(frame_bytes).collect();
+        self.render_batch(scenes, &mut outs)
+    }
+
+    /// Renders one env (slot 0) into `rgb_out` and writes, per pixel, the tag of what covers it
+    /// into `tags_out` (H·W entries; decode with [`PixelOwner::from_tag`]).
+    pub fn render_with_tags(
+        &mut self,
+        scene: &SceneView,
+        rgb_out: &mut [u8],
+        tags_out: &mut [u32],
+    ) -> Result<RenderStats, RenderError> {
+        let frame_bytes = self.frame_bytes();
+        if rgb_out.len() != frame_bytes {
+            return Err(RenderError::OutputSize {
+                env: 0,
+                expected: frame_bytes,
+                got: rgb_out.len(),
+            });
+        }
+        let pixels = self.cfg.width as usize * self.cfg.height as usize;
+        if tags_out.len() != pixels {
+            return Err(RenderError::TagSize {
+                env: 0,
+                expected: pixels,
+                got: tags_out.len(),
+            });
+        }
+        let mut stats = self.render_chunk(
+            std::slice::from_ref(scene),
+            0,
+            Readback::ColourAndTags,
+            &mut [rgb_out],
+            &mut [tags_out],
+        )?;
+        Ok(stats.pop().unwrap_or_default())
+    }
+
+    /// Pixels per object visible in the frame from `scene.camera`, objects with no pixels left
+    /// out, sorted by object id. The check against sim's ray-cast visibility set uses this.
+    pub fn object_pixel_counts(
+        &mut self,
+        scene: &SceneView,
+    ) -> Result<Vec<ObjectPixels>, RenderError> {
+        let pixels = self.cfg.width as usize * self.cfg.height as usize;
+        let mut rgb = std::mem::take(&mut self.scratch_rgb);
+        rgb.resize(self.frame_bytes(), 0);
+        let mut tags = vec![0u32; pixels];
+        let result = self.render_with_tags(scene, &mut rgb, &mut tags);
+        self.scratch_rgb = rgb;
+        result?;
+        Ok(count_object_pixels(scene, &tags))
+    }
+
+    /// Draw-only timing baseline for the bench: renders a batch without copying or mapping.
+    pub(crate) fn render_batch_without_readback(
+        &mut self,
+        scenes: &[SceneView],
+    ) -> Result<(), RenderError> {
+        let chunk = self.max_envs_per_pass as usize;
+        for (index, scene_chunk) in scenes.chunks(chunk).enumerate() {
+            self.render_chunk(scene_chunk, index * chunk, Readback::None, &mut [], &mut [])?;
+        }
+        Ok(())
+    }
+
+    fn take_device_error(&self) -> Option<String> {
+        self.device_error.lock().ok().and_then(|mut e| e.take())
+    }
+
+    fn ensure_target(&mut self, envs: u32, with_tags: bool) {
+        let fits = self
+            .target
+            .as_ref()
+            .is_some_and(|t| t.envs >= envs && (!with_tags || t.tags.is_some()));
+        if fits {
+            return;
+        }
+        // Grow to the largest batch seen so far; keep tags once they were asked for.
+        let envs = envs.max(self.target.as_ref().map_or(0, |t| t.envs));
+        let with_tags = with_tags || self.target.as_ref().is_some_and(|t| t.tags.is_some());
+        let size = wgpu::Extent3d {
+            width: self.cfg.width,
+            height: self.cfg.height * envs,
+            depth_or_array_layers: 1,
+        };
+        let texture = |label: &str, format, usage| {
+            self.device.create_texture(&wgpu::TextureDescriptor {
+                label: Some(label),
+                size,
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D2,
+                format,
+                usage,
+                view_formats: &[],
+            })
+        };
+        let attachment_copy =
+            wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC;
+        let colour = texture("colour-atlas", COLOUR_FORMAT, attachment_copy);
+        let depth = texture(
+            "depth-atlas",
+            DEPTH_FORMAT,
+            wgpu::TextureUsages::RENDER_ATTACHMENT,
+        );
+        let staging_bytes = self.padded_row_bytes as u64 * size.height as u64;
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("colour-staging"),
+            size: staging_bytes,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let tags = with_tags.then(|| {
+            let tex = texture("tag-atlas", TAG_FORMAT, attachment_copy);
+            let view = tex.create_view(&Default::default());
+            // R32Uint has the same 4 bytes per pixel as RGBA8, so the same row pitch.
+            let buf = self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("tag-staging"),
+                size: staging_bytes,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            (tex, view, buf)
+        });
+        self.target = Some(Target {
+            envs,
+            colour_view: colour.create_view(&Default::default()),
+            colour,
+            depth_view: depth.create_view(&Default::default()),
+            tags,
+            staging,
+        });
+    }
+
+    /// Brings slot `slot` up to date with `scene`: static part only when its hash changed,
+    /// dynamic part always. Returns (instances, static re-uploaded).
+    fn update_slot(&mut self, slot: usize, scene: &SceneView) -> (u32, bool) {
+        while self.slots.len() <= slot {
+            let buffer = create_instance_buffer(&self.device, INITIAL_SLOT_INSTANCES);
+            self.slots.push(Slot {
+                instance_buffer: buffer,
+                capacity: INITIAL_SLOT_INSTANCES,
+                static_hash: None,
+                static_count: 0,
+                runs: Vec::new(),
+                static_run_count: 0,
+            });
+        }
+        let hash = static_hash(scene);
+        let mut uploaded = false;
+        self.scratch.clear();
+        dynamic_instances(scene, &mut self.scratch);
+        let dynamic_count = self.scratch.len();
+        let needs_static = self.slots[slot].static_hash != Some(hash)
+            || self.slots[slot].static_count + dynamic_count > self.slots[slot].capacity;
+        if needs_static {
+            let mut statics = InstanceList::default();
+            static_instances(scene, &mut statics);
+            let s = &mut self.slots[slot];
+            let needed = statics.len() + dynamic_count;
+            if needed > s.capacity {
+                s.capacity = needed.next_power_of_two();
+                s.instance_buffer = create_instance_buffer(&self.device, s.capacity);
+            }
+            s.runs.clear();
+            statics.sort_into_runs(0, &mut s.runs);
+            s.static_run_count = s.runs.len();
+            s.static_count = statics.len();
+            s.static_hash = Some(hash);
+            self.scratch_gpu.clear();
+            self.scratch_gpu
+                .extend(statics.instances.iter().map(|(_, i)| *i));
+            if !self.scratch_gpu.is_empty() {
+                self.queue.write_buffer(
+                    &s.instance_buffer,
+                    0,
+                    bytemuck::cast_slice(&self.scratch_gpu),
+                );
+            }
+            uploaded = true;
+        }
+        let s = &mut self.slots[slot];
+        s.runs.truncate(s.static_run_count);
+        self.scratch.sort_into_runs(s.static_count as u32, &mut s.runs);
+        self.scratch_gpu.clear();
+        self.scratch_gpu
+            .extend(self.scratch.instances.iter().map(|(_, i)| *i));
+        if !self.scratch_gpu.is_empty() {
+            self.queue.write_buffer(
+                &s.instance_buffer,
+                (s.static_count * INSTANCE_BYTES) as u64,
+                bytemuck::cast_slice(&self.scratch_gpu),
+            );
+        }
+        ((s.static_count + dynamic_count) as u32, uploaded)
+    }
+
+    fn write_cameras(&mut self, scenes: &[SceneView]) {
+        let n = scenes.len() as u32;
+        if n > self.camera_capacity {
+            let (buffer, group) =
+                make_camera_buffer(&self.device, &self.camera_layout, self.camera_stride, n);
+            self.camera_buffer = buffer;
+            self.camera_bind_group = group;
+            self.camera_capacity = n;
+        }
+        let stride = self.camera_stride as usize;
+        self.camera_bytes.clear();
+        self.camera_bytes.resize(stride * scenes.len(), 0);
+        let aspect = self.cfg.width as f32 / self.cfg.height as f32;
+        for (i, scene) in scenes.iter().enumerate() {
+            let c = &scene.camera;
+            let m = view_projection(
+                c.eye,
+                c.yaw,
+                c.pitch,
+                self.cfg.hfov_deg.to_radians(),
+                aspect,
+                self.cfg.near_m,
+                self.cfg.far_m,
+            );
+            let bytes: &[u8] = bytemuck::cast_slice(&m);
+            self.camera_bytes[i * stride..i * stride + bytes.len()].copy_from_slice(bytes);
+        }
+        self.queue
+            .write_buffer(&self.camera_buffer, 0, &self.camera_bytes);
+    }
+
+    fn render_chunk(
+        &mut self,
+        scenes: &[SceneView],
+        first_slot: usize,
+        readback: Readback,
+        outs: &mut [&mut [u8]],
+        tag_outs: &mut [&mut [u32]],
+    ) -> Result<Vec<RenderStats>, RenderError> {
+        let _span = tracing::trace_span!("render_chunk", envs = scenes.len()).entered();
+        if let Some(error) = self.take_device_error() {
+            return Err(RenderError::Device(error));
+        }
+        let n = scenes.len() as u32;
+        let with_tags = readback == Readback::ColourAndTags;
+        self.ensure_target(n, with_tags);
+        let mut stats = Vec::with_capacity(scenes.len());
+        for (i, scene) in scenes.iter().enumerate() {
+            let (instances, static_uploaded) = self.update_slot(first_slot + i, scene);
+            stats.push(RenderStats {
+                instances,
+                draw_calls: 0,
+                static_uploaded,
+                marks: Vec::new(),
+            });
+        }
+        self.write_cameras(scenes);
+        let Some(target) = self.target.as_ref() else {
+            return Err(RenderError::Device("render target missing".into()));
+        };
+        let (w, h) = (self.cfg.width, self.cfg.height);
+        let mut encoder = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+        {
+            let clear = wgpu::Color {
+                r: CLEAR_RGB[0],
+                g: CLEAR_RGB[1],
+                b: CLEAR_RGB[2],
+                a: 1.0,
+            };
+            let mut attachments = vec![Some(wgpu::RenderPassColorAttachment {
+                view: &target.colour_view,
+                depth_slice: None,
+                resolve_target: None,
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(clear),
+                    store: wgpu::StoreOp::Store,
+                },
+            })];
+            if with_tags {
+                if let Some((_, view, _)) = &target.tags {
+                    attachments.push(Some(wgpu::RenderPassColorAttachment {
+                        view,
+                        depth_slice: None,
+                        resolve_target: None,
+                        ops: wgpu::Operations {
+                            load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
+                            store: wgpu::StoreOp::Store,
+                        },
+                    }));
+                }
+            }
+            let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+                label: Some("frames"),
+                color_attachments: &attachments,
+                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                    view: &target.depth_view,
+                    depth_ops: Some(wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(1.0),
+                        store: wgpu::StoreOp::Discard,
+                    }),
+                    stencil_ops: None,
+                }),
+                timestamp_writes: None,
+                occlusion_query_set: None,
+                multiview_mask: None,
+            });
+            pass.set_pipeline(if with_tags {
+                &self.tagged_pipeline
+            } else {
+                &self.colour_pipeline
+            });
+            pass.set_vertex_buffer(0, self.vertex_buffer.slice(..));
+            pass.set_index_buffer(self.index_buffer.slice(..), wgpu::IndexFormat::Uint16);
+            for (i, stat) in stats.iter_mut().enumerate() {
+                let y = i as u32 * h;
+                pass.set_viewport(0.0, y as f32, w as f32, h as f32, 0.0, 1.0);
+                pass.set_scissor_rect(0, y, w, h);
+                let offset = (i as u64 * self.camera_stride) as u32;
+                pass.set_bind_group(0, &self.camera_bind_group, &[offset]);
+                let slot = &self.slots[first_slot + i];
+                pass.set_vertex_buffer(1, slot.instance_buffer.slice(..));
+                for run in &slot.runs {
+                    let r = self.mesh_ranges[run.mesh.index()];
+                    pass.draw_indexed(
+                        r.first_index..r.first_index + r.index_count,
+                        r.base_vertex,
+                        run.first_instance..run.first_instance + run.instance_count,
+                    );
+                }
+                stat.draw_calls = slot.runs.len() as u32;
+            }
+        }
+        let rows = h * n;
+        let copy_size = wgpu::Extent3d {
+            width: w,
+            height: rows,
+            depth_or_array_layers: 1,
+        };
+        let layout = wgpu::TexelCopyBufferLayout {
+            offset: 0,
+            bytes_per_row: Some(self.padded_row_bytes),
+            rows_per_image: Some(rows),
+        };
+        if readback != Readback::None {
+            encoder.copy_texture_to_buffer(
+                target.colour.as_image_copy(),
+                wgpu::TexelCopyBufferInfo {
+                    buffer: &target.staging,
+                    layout,
+                },
+                copy_size,
+            );
+        }
+        if with_tags {
+            if let Some((tex, _, buf)) = &target.tags {
+                encoder.copy_texture_to_buffer(
+                    tex.as_image_copy(),
+                    wgpu::TexelCopyBufferInfo {
+                        buffer: buf,
+                        layout,
+                    },
+                    copy_size,
+                );
+            }
+        }
+        let used_bytes = self.padded_row_bytes as u64 * rows as u64;
+        self.queue.submit(Some(encoder.finish()));
+        if readback == Readback::None {
+            self.device.poll(wgpu::PollType::wait_indefinitely())?;
+            return self.finish(stats);
+        }
+
+        let mapped: Arc<Mutex<Vec<Result<(), wgpu::BufferAsyncError>>>> =
+            Arc::new(Mutex::new(Vec::new()));
+        let mut buffers = vec![&target.staging];
+        if with_tags {
+            if let Some((_, _, buf)) = &target.tags {
+                buffers.push(buf);
+            }
+        }
+        for buffer in &buffers {
+            let sink = Arc::clone(&mapped);
+            buffer
+                .slice(..used_bytes)
+                .map_async(wgpu::MapMode::Read, move |result| {
+                    if let Ok(mut v) = sink.lock() {
+                        v.push(result);
+                    }
+                });
+        }
+        self.device.poll(wgpu::PollType::wait_indefinitely())?;
+        let results = mapped
+            .lock()
+            .map(|v| v.clone())
+            .map_err(|_| RenderError::Map("map callback state poisoned".into()))?;
+        if results.len() != buffers.len() {
+            return Err(RenderError::Map(format!(
+                "{} of {} readback buffers mapped after waiting",
+                results.len(),
+                buffers.len()
+            )));
+        }
+        if let Some(Err(e)) = results.into_iter().find(|r| r.is_err()) {
+            for buffer in &buffers {
+                buffer.unmap();
+            }
+            return Err(RenderError::Map(e.to_string()));
+        }
+        let padded = self.padded_row_bytes as usize;
+        let row_rgba = w as usize * 4;
+        let frame_rows = h as usize;
+        {
+            let _span = tracing::trace_span!("readback_rgb").entered();
+            let view = target
+                .staging
+                .slice(..used_bytes)
+                .get_mapped_range()
+                .map_err(|e| RenderError::Map(e.to_string()));
+            let view = match view {
+                Ok(v) => v,
+                Err(e) => {
+                    for buffer in &buffers {
+                        buffer.unmap();
+                    }
+                    return Err(e);
+                }
+            };
+            let src: &[u8] = &view;
+            for (i, out) in outs.iter_mut().enumerate() {
+                let frame = &src[i * frame_rows * padded..(i + 1) * frame_rows * padded];
+                rgba_rows_to_rgb(frame, padded, row_rgba, out);
+            }
+        }
+        if with_tags {
+            if let Some((_, _, buf)) = &target.tags {
+                let view = buf.slice(..used_bytes).get_mapped_range();
+                match view {
+                    Ok(view) => {
+                        let src: &[u8] = &view;
+                        let mut frame_tags = vec![0u32; w as usize * frame_rows];
+                        for (i, stat) in stats.iter_mut().enumerate() {
+                            let frame =
+                                &src[i * frame_rows * padded..(i + 1) * frame_rows * padded];
+                            let dst: &mut [u32] = match tag_outs.get_mut(i) {
+                                Some(t) => t,
+                                None => &mut frame_tags,
+                            };
+                            for (row, dst_row) in dst.chunks_exact_mut(w as usize).enumerate() {
+                                let src_row = &frame[row * padded..row * padded + row_rgba];
+                                for (d, s) in dst_row.iter_mut().zip(src_row.chunks_exact(4)) {
+                                    *d = u32::from_le_bytes([s[0], s[1], s[2], s[3]]);
+                                }
+                            }
+                            if self.cfg.set_of_marks {
+                                if let Some(out) = outs.get_mut(i) {
+                                    stat.marks = overlay::draw_marks(
+                                        &scenes[i], dst, w as usize, h as usize, out,
+                                    );
+                                }
+                            }
+                        }
+                    }
+                    Err(e) => {
+                        for buffer in &buffers {
+                            buffer.unmap();
+                        }
+                        return Err(RenderError::Map(e.to_string()));
+                    }
+                }
+            }
+        }
+        for buffer in &buffers {
+            buffer.unmap();
+        }
+        self.finish(stats)
+    }
+
+    fn finish(&self, stats: Vec<RenderStats>) -> Result<Vec<RenderStats>, RenderError> {
+        match self.take_device_error() {
+            Some(error) => Err(RenderError::Device(error)),
+            None => Ok(stats),
+        }
+    }
+}
+
+fn create_instance_buffer(device: &wgpu::Device, capacity: usize) -> wgpu::Buffer {
+    device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("instances"),
+        size: (capacity * INSTANCE_BYTES) as u64,
+        usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    })
+}
+
+fn make_camera_buffer(
+    device: &wgpu::Device,
+    layout: &wgpu::BindGroupLayout,
+    stride: u64,
+    capacity: u32,
+) -> (wgpu::Buffer, wgpu::BindGroup) {
+    let buffer = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("cameras"),
+        size: stride * capacity.max(1) as u64,
+        usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    let group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("cameras"),
+        layout,
+        entries: &[wgpu::BindGroupEntry {
+            binding: 0,
+            resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                buffer: &buffer,
+                offset: 0,
+                size: wgpu::BufferSize::new(CAMERA_UNIFORM_BYTES),
+            }),
+        }],
+    });
+    (buffer, group)
+}
+
+/// Copy 2 of 2: padded RGBA rows of the mapped staging buffer → tight RGB rows in `out`.
+pub(crate) fn rgba_rows_to_rgb(src: &[u8], padded_row: usize, row_rgba: usize, out: &mut [u8]) {
+    let row_rgb = row_rgba / 4 * 3;
+    for (src_row, dst_row) in src.chunks_exact(padded_row).zip(out.chunks_exact_mut(row_rgb)) {
+        let src_row = &src_row[..row_rgba];
+        // Four pixels at a time: three u32 stores per 16 source bytes; the tail per pixel.
+        let mut s4 = src_row.chunks_exact(16);
+        let mut d4 = dst_row.chunks_exact_mut(12);
+        for (s, d) in (&mut s4).zip(&mut d4) {
+            d[0..3].copy_from_slice(&s[0..3]);
+            d[3..6].copy_from_slice(&s[4..7]);
+            d[6..9].copy_from_slice(&s[8..11]);
+            d[9..12].copy_from_slice(&s[12..15]);
+        }
+        for (s, d) in s4
+            .remainder()
+            .chunks_exact(4)
+            .zip(d4.into_remainder().chunks_exact_mut(3))
+        {
+            d.copy_from_slice(&s[..3]);
+        }
+    }
+}
+
+/// Object pixel counts from a tag buffer, sorted by object id.
+pub fn count_object_pixels(scene: &SceneView, tags: &[u32]) -> Vec<ObjectPixels> {
+    let mut counts = vec![0u32; scene.objects.len()];
+    for &tag in tags {
+        if let PixelOwner::Object(i) = PixelOwner::from_tag(tag) {
+            if let Some(c) = counts.get_mut(i) {
+                *c += 1;
+            }
+        }
+    }
+    let mut out: Vec<ObjectPixels> = counts
+        .iter()
+        .enumerate()
+        .filter(|(_, &c)| c > 0)
+        .map(|(i, &pixels)| ObjectPixels {
+            object_id: scene.objects[i].id,
+            pixels,
+        })
+        .collect();
+    out.sort_by_key(|o| o.object_id);
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rgba_to_rgb_drops_alpha_and_padding() {
+        let w = 7;
+        let padded = 32;
+        let mut src = vec![0u8; padded * 2];
+        for row in 0..2 {
+            for x in 0..w {
+                let p = row * padded + x * 4;
+                src[p..p + 4].copy_from_slice(&[x as u8, 10 + row as u8, 20, 255]);
+            }
+        }
+        let mut out = vec![0u8; w * 3 * 2];
+        rgba_rows_to_rgb(&src, padded, w * 4, &mut out);
+        for row in 0..2 {
+            for x in 0..w {
+                let p = (row * w + x) * 3;
+                assert_eq!(&out[p..p + 3], &[x as u8, 10 + row as u8, 20]);
+            }
+        }
+    }
+
+    #[test]
+    fn padding_matches_wgpu_alignment() {
+        assert_eq!(padded_row_bytes(224), 1024);
+        assert_eq!(padded_row_bytes(640), 2560);
+        assert_eq!(padded_row_bytes(128), 512);
+    }
+}

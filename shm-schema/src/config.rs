@@ -1,0 +1,178 @@
+//! Isolated iceoryx2 configurations (one per run or test) and cleanup of what a run
+//! leaves behind in `/dev/shm` and under the iceoryx2 root directory.
+
+use std::path::{Path, PathBuf};
+
+use iceoryx2::config::Config;
+use iceoryx2::prelude::*;
+
+use crate::Ipc;
+
+/// Where iceoryx2 keeps shared memory on Linux (POSIX shm).
+const SHM_DIR: &str = "/dev/shm";
+/// Parent of every run's iceoryx2 root directory (service and node files).
+const ROOT_PARENT: &str = "/tmp/iceoryx2";
+/// Longest run prefix we accept; iceoryx2 file names are capped at 255 bytes and the
+/// prefix is prepended to every one of them.
+const MAX_PREFIX_LEN: usize = 48;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("iceoryx2 prefix {prefix:?} is invalid: use 1..={MAX_PREFIX_LEN} characters of [a-z0-9_-]")]
+    InvalidPrefix { prefix: String },
+    #[error("iceoryx2 prefix {prefix:?} gives an unusable path {path:?}")]
+    UnusablePath { prefix: String, path: String },
+}
+
+/// The iceoryx2 prefix every shared-memory file of the run starts with.
+pub fn iox_prefix(prefix: &str) -> String {
+    format!("askact_{prefix}_")
+}
+
+/// The directory holding the run's iceoryx2 service and node files.
+pub fn root_dir(prefix: &str) -> PathBuf {
+    Path::new(ROOT_PARENT).join(format!("askact_{prefix}"))
+}
+
+/// An iceoryx2 config isolated to `prefix`: its own file prefix in `/dev/shm` and its own
+/// root directory, so parallel runs and tests never see each other's services or nodes.
+pub fn iceoryx_config(prefix: &str) -> Result<Config, ConfigError> {
+    let valid = !prefix.is_empty()
+        && prefix.len() <= MAX_PREFIX_LEN
+        && prefix
+            .bytes()
+            .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_' || b == b'-');
+    if !valid {
+        return Err(ConfigError::InvalidPrefix {
+            prefix: prefix.to_string(),
+        });
+    }
+    let unusable = |path: String| ConfigError::UnusablePath {
+        prefix: prefix.to_string(),
+        path,
+    };
+    let mut config = Config::default();
+    let iox = iox_prefix(prefix);
+    config.global.prefix = FileName::new(iox.as_bytes()).map_err(|_| unusable(iox.clone()))?;
+    // iceoryx2 wants the root path with a trailing separator.
+    let root = format!("{}/", root_dir(prefix).display());
+    let root_path = iceoryx2::prelude::Path::new(root.as_bytes()).map_err(|_| unusable(root.clone()))?;
+    config.global.set_root_path(&root_path);
+    Ok(config)
+}
+
+/// What [`sweep_run_resources`] found and did.
+#[derive(Debug, Default, Clone, PartialEq, Eq)]
+pub struct SweepReport {
+    pub alive_nodes: usize,
+    pub dead_nodes_cleaned: usize,
+    pub dead_nodes_failed: usize,
+    pub files_removed: usize,
+}
+
+/// Cleans up after dead processes of the run: removes the stale iceoryx2 resources of
+/// every dead node, and when no node of the run is alive any more, also every leftover
+/// file of the run in `/dev/shm` and under its root directory. Call it at start and exit.
+pub fn sweep_run_resources(prefix: &str) -> Result<SweepReport, ConfigError> {
+    let config = iceoryx_config(prefix)?;
+    let mut report = SweepReport::default();
+    let listed = Node::<Ipc>::list(&config, |state| {
+        match state {
+            NodeState::Alive(_) => report.alive_nodes += 1,
+            NodeState::Dead(view) => match view.try_remove_stale_resources() {
+                Ok(()) => report.dead_nodes_cleaned += 1,
+                Err(err) => {
+                    tracing::warn!(?err, "could not clean up a dead iceoryx2 node");
+                    report.dead_nodes_failed += 1;
+                }
+            },
+            // Inaccessible/undefined nodes may belong to a live process; leave them.
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => report.alive_nodes += 1,
+        }
+        CallbackProgression::Continue
+    });
+    if let Err(err) = listed {
+        // No node directory yet means nothing to sweep.
+        tracing::debug!(?err, "iceoryx2 node list failed");
+    }
+    if report.alive_nodes == 0 {
+        for path in list_run_resources(prefix) {
+            let removed = if path.is_dir() {
+                std::fs::remove_dir_all(&path)
+            } else {
+                std::fs::remove_file(&path)
+            };
+            match removed {
+                Ok(()) => report.files_removed += 1,
+                Err(err) if err.kind() == std::io::ErrorKind::NotFound => {}
+                Err(err) => tracing::warn!(path = %path.display(), %err, "could not remove"),
+            }
+        }
+    }
+    Ok(report)
+}
+
+/// Every file of the run: shared-memory objects named with its prefix and its root
+/// directory (if present). Tests list these after a run to prove nothing leaked.
+pub fn list_run_resources(prefix: &str) -> Vec<PathBuf> {
+    let iox = iox_prefix(prefix);
+    let mut found = Vec::new();
+    if let Ok(entries) = std::fs::read_dir(SHM_DIR) {
+        for entry in entries.flatten() {
+            if entry.file_name().to_string_lossy().starts_with(&iox) {
+                found.push(entry.path());
+            }
+        }
+    }
+    let root = root_dir(prefix);
+    if root.exists() {
+        found.push(root);
+    }
+    found.sort();
+    found
+}
+
+/// Files of the run that belong to live iceoryx2 objects: shared memory and the files
+/// inside the root directory (recursively). Empty after a clean shutdown.
+pub fn list_run_files(prefix: &str) -> Vec<PathBuf> {
+    fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
+        if let Ok(entries) = std::fs::read_dir(dir) {
+            for entry in entries.flatten() {
+                let path = entry.path();
+                if path.is_dir() {
+                    walk(&path, out);
+                } else {
+                    out.push(path);
+                }
+            }
+        }
+    }
+    let mut found: Vec<PathBuf> = list_run_resources(prefix)
+        .into_iter()
+        .filter(|p| !p.is_dir())
+        .collect();
+    walk(&root_dir(prefix), &mut found);
+    found.sort();
+    found
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rejects_bad_prefixes() {
+        for bad in ["", "Has Space", "slash/", &"x".repeat(MAX_PREFIX_LEN + 1)] {
+            assert!(iceoryx_config(bad).is_err(), "{bad:?} accepted");
+        }
+    }
+
+    #[test]
+    fn isolates_prefix_and_root() {
+        let a = iceoryx_config("unit-a").unwrap();
+        let b = iceoryx_config("unit-b").unwrap();
+        assert_ne!(a.global.prefix, b.global.prefix);
+        assert_ne!(a.global.root_path(), b.global.root_path());
+        assert_eq!(a.global.prefix.to_string(), "askact_unit-a_");
+    }
+}

@@ -1,0 +1,390 @@
+//! The fixed-layout messages: the per-env observation header (the RGB frame follows it
+//! as the sample's slice payload), the per-env action and the actor announcement.
+
+use iceoryx2::prelude::*;
+
+use crate::LAYOUT_VERSION;
+
+/// Proprioception floats: joint positions, holding flag and base egomotion (dx, dy, dyaw).
+pub const MAX_PROPRIO: usize = 16;
+/// Token ids of the user's answer that entered this observation.
+pub const MAX_ANSWER_TOKENS: usize = 64;
+/// Token ids of the instruction (sent at episode start only).
+pub const MAX_INSTRUCTION_TOKENS: usize = 128;
+/// Bytes of each text field (UTF-8, cut at a character boundary).
+pub const MAX_TEXT_BYTES: usize = 256;
+/// Token ids of one generated action.
+pub const MAX_ACTION_TOKENS: usize = 64;
+/// Bytes of one decoded action string.
+pub const MAX_ACTION_BYTES: usize = 256;
+/// Actors one run supports (publishers on the obs service).
+pub const MAX_ACTORS: usize = 64;
+/// Envs one actor may run (sizes each publisher's queue and loan pool).
+pub const MAX_ENVS_PER_ACTOR: usize = 64;
+
+/// Bits of [`ObsHeader::flags`].
+pub mod obs_flags {
+    pub const DONE: u32 = 1 << 0;
+    pub const TRUNCATED: u32 = 1 << 1;
+    pub const SUCCESS: u32 = 1 << 2;
+    /// First observation of an episode (instruction fields are filled).
+    pub const EPISODE_START: u32 = 1 << 3;
+    /// The previous action was `ask(...)` and its answer is in the answer fields.
+    pub const HAS_ANSWER: u32 = 1 << 4;
+    /// The previous action parsed and was applicable.
+    pub const ACTION_VALID: u32 = 1 << 5;
+    /// The judge could not answer in time and the oracle's verdict was used.
+    pub const JUDGE_FALLBACK: u32 = 1 << 6;
+    /// Some text or token field did not fit and was cut.
+    pub const TEXT_TRUNCATED: u32 = 1 << 7;
+}
+
+/// Why a fixed-capacity text field could not be read.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum FieldError {
+    #[error("field {field} claims {len} bytes but holds at most {capacity}")]
+    LengthOutOfRange {
+        field: &'static str,
+        len: usize,
+        capacity: usize,
+    },
+    #[error("field {field} is not UTF-8")]
+    NotUtf8 { field: &'static str },
+}
+
+/// Writes `text` into a fixed buffer, cut at a character boundary; returns true if cut.
+pub fn write_text<const N: usize>(buf: &mut [u8; N], len: &mut u32, text: &str) -> bool {
+    let mut end = text.len().min(N);
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    buf[..end].copy_from_slice(&text.as_bytes()[..end]);
+    *len = end as u32;
+    end < text.len()
+}
+
+/// Reads a text field written by [`write_text`], validating length and encoding.
+pub fn read_text<'a, const N: usize>(
+    buf: &'a [u8; N],
+    len: u32,
+    field: &'static str,
+) -> Result<&'a str, FieldError> {
+    let len = len as usize;
+    let bytes = buf.get(..len).ok_or(FieldError::LengthOutOfRange {
+        field,
+        len,
+        capacity: N,
+    })?;
+    std::str::from_utf8(bytes).map_err(|_| FieldError::NotUtf8 { field })
+}
+
+/// Writes token ids into a fixed buffer; returns true if cut.
+pub fn write_tokens<const N: usize>(buf: &mut [u32; N], len: &mut u32, tokens: &[u32]) -> bool {
+    let n = tokens.len().min(N);
+    buf[..n].copy_from_slice(&tokens[..n]);
+    *len = n as u32;
+    n < tokens.len()
+}
+
+/// Reads token ids written by [`write_tokens`].
+pub fn read_tokens<const N: usize>(
+    buf: &[u32; N],
+    len: u32,
+    field: &'static str,
+) -> Result<&[u32], FieldError> {
+    buf.get(..len as usize).ok_or(FieldError::LengthOutOfRange {
+        field,
+        len: len as usize,
+        capacity: N,
+    })
+}
+
+/// Per-env observation header: the sample's user header on the obs service; the sample's
+/// payload is the RGB frame, `height × width × channels` u8, row-major, written in place.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("askact.ObsHeader.v1")]
+#[repr(C)]
+pub struct ObsHeader {
+    pub layout_version: u32,
+    pub actor_id: u32,
+    /// Index of the env within its actor.
+    pub env_id: u32,
+    /// [`obs_flags`] bits.
+    pub flags: u32,
+    /// Changes every time the actor process starts, so a restarted actor's sequence
+    /// numbers start afresh.
+    pub actor_instance: u64,
+    /// Samples this env has published since its actor started (0, 1, 2, … without gaps).
+    pub seq: u64,
+    pub episode_id: u64,
+    pub episode_seed: u64,
+    /// Actions this env has applied since its actor started.
+    pub step: u64,
+    /// Wall clock (Unix ns) just before send; the receiver computes the latency.
+    pub publish_ns: u64,
+    pub episode_step: u32,
+    pub height: u32,
+    pub width: u32,
+    pub channels: u32,
+    pub frame_bytes: u32,
+    /// Reward of the action that led to this observation.
+    pub reward: f32,
+    pub n_proprio: u32,
+    pub proprio: [f32; MAX_PROPRIO],
+    pub n_answer_tokens: u32,
+    pub answer_tokens: [u32; MAX_ANSWER_TOKENS],
+    pub n_instruction_tokens: u32,
+    pub instruction_tokens: [u32; MAX_INSTRUCTION_TOKENS],
+    pub answer_len: u32,
+    pub answer: [u8; MAX_TEXT_BYTES],
+    pub instruction_len: u32,
+    pub instruction: [u8; MAX_TEXT_BYTES],
+    /// Privileged: the scripted expert's next action (for scripted policies, never the model).
+    pub hint_len: u32,
+    pub hint: [u8; MAX_TEXT_BYTES],
+}
+
+impl Default for ObsHeader {
+    fn default() -> Self {
+        ObsHeader {
+            layout_version: LAYOUT_VERSION,
+            actor_id: 0,
+            env_id: 0,
+            flags: 0,
+            actor_instance: 0,
+            seq: 0,
+            episode_id: 0,
+            episode_seed: 0,
+            step: 0,
+            publish_ns: 0,
+            episode_step: 0,
+            height: 0,
+            width: 0,
+            channels: 0,
+            frame_bytes: 0,
+            reward: 0.0,
+            n_proprio: 0,
+            proprio: [0.0; MAX_PROPRIO],
+            n_answer_tokens: 0,
+            answer_tokens: [0; MAX_ANSWER_TOKENS],
+            n_instruction_tokens: 0,
+            instruction_tokens: [0; MAX_INSTRUCTION_TOKENS],
+            answer_len: 0,
+            answer: [0; MAX_TEXT_BYTES],
+            instruction_len: 0,
+            instruction: [0; MAX_TEXT_BYTES],
+            hint_len: 0,
+            hint: [0; MAX_TEXT_BYTES],
+        }
+    }
+}
+
+const _: () = assert!(std::mem::size_of::<ObsHeader>() == 1712);
+const _: () = assert!(std::mem::align_of::<ObsHeader>() == 8);
+
+impl ObsHeader {
+    pub fn has(&self, flag: u32) -> bool {
+        self.flags & flag != 0
+    }
+    pub fn answer(&self) -> Result<&str, FieldError> {
+        read_text(&self.answer, self.answer_len, "answer")
+    }
+    pub fn instruction(&self) -> Result<&str, FieldError> {
+        read_text(&self.instruction, self.instruction_len, "instruction")
+    }
+    pub fn hint(&self) -> Result<&str, FieldError> {
+        read_text(&self.hint, self.hint_len, "hint")
+    }
+    pub fn proprio(&self) -> Result<&[f32], FieldError> {
+        self.proprio
+            .get(..self.n_proprio as usize)
+            .ok_or(FieldError::LengthOutOfRange {
+                field: "proprio",
+                len: self.n_proprio as usize,
+                capacity: MAX_PROPRIO,
+            })
+    }
+    pub fn answer_tokens(&self) -> Result<&[u32], FieldError> {
+        read_tokens(&self.answer_tokens, self.n_answer_tokens, "answer_tokens")
+    }
+    pub fn instruction_tokens(&self) -> Result<&[u32], FieldError> {
+        read_tokens(
+            &self.instruction_tokens,
+            self.n_instruction_tokens,
+            "instruction_tokens",
+        )
+    }
+    /// Checks every length field, so a reader can trust the accessors afterwards.
+    pub fn validate_fields(&self) -> Result<(), FieldError> {
+        self.answer()?;
+        self.instruction()?;
+        self.hint()?;
+        self.proprio()?;
+        self.answer_tokens()?;
+        self.instruction_tokens()?;
+        Ok(())
+    }
+}
+
+/// Bits of [`ActionMsg::flags`].
+pub mod action_flags {
+    /// The env is masked out this step (no action to apply; the actor must not step it).
+    pub const SKIP: u32 = 1 << 0;
+    /// Reset the env to a fresh episode instead of stepping it.
+    pub const RESET: u32 = 1 << 1;
+}
+
+/// One env's action: the generated token ids and the decoded action string.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("askact.ActionMsg.v1")]
+#[repr(C)]
+pub struct ActionMsg {
+    pub layout_version: u32,
+    pub actor_id: u32,
+    pub env_id: u32,
+    pub flags: u32,
+    /// The actor instance whose observation this answers (stale actions are dropped).
+    pub actor_instance: u64,
+    /// `seq` of the observation this answers.
+    pub obs_seq: u64,
+    pub publish_ns: u64,
+    pub n_tokens: u32,
+    pub tokens: [u32; MAX_ACTION_TOKENS],
+    pub action_len: u32,
+    pub action: [u8; MAX_ACTION_BYTES],
+}
+
+impl Default for ActionMsg {
+    fn default() -> Self {
+        ActionMsg {
+            layout_version: LAYOUT_VERSION,
+            actor_id: 0,
+            env_id: 0,
+            flags: 0,
+            actor_instance: 0,
+            obs_seq: 0,
+            publish_ns: 0,
+            n_tokens: 0,
+            tokens: [0; MAX_ACTION_TOKENS],
+            action_len: 0,
+            action: [0; MAX_ACTION_BYTES],
+        }
+    }
+}
+
+const _: () = assert!(std::mem::size_of::<ActionMsg>() == 560);
+
+impl ActionMsg {
+    pub fn action(&self) -> Result<&str, FieldError> {
+        read_text(&self.action, self.action_len, "action")
+    }
+    pub fn tokens(&self) -> Result<&[u32], FieldError> {
+        read_tokens(&self.tokens, self.n_tokens, "tokens")
+    }
+    /// Fills the action text; returns true if it had to be cut.
+    pub fn set_action(&mut self, text: &str) -> bool {
+        write_text(&mut self.action, &mut self.action_len, text)
+    }
+}
+
+/// What an [`Announce`] says.
+pub mod announce_kind {
+    /// The actor is up; its envs join the batch at the next step.
+    pub const JOIN: u32 = 1;
+    /// The actor is shutting down cleanly; its envs leave the batch.
+    pub const LEAVE: u32 = 2;
+}
+
+/// An actor's announcement of itself: who it is, how many envs, which frame layout.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("askact.Announce.v1")]
+#[repr(C)]
+pub struct Announce {
+    pub layout_version: u32,
+    pub actor_id: u32,
+    pub kind: u32,
+    pub n_envs: u32,
+    pub actor_instance: u64,
+    /// The actor's iceoryx2 node id (low, high 64 bits), for liveness checks.
+    pub node_id_lo: u64,
+    pub node_id_hi: u64,
+    pub pid: u32,
+    pub height: u32,
+    pub width: u32,
+    pub channels: u32,
+    pub frame_bytes: u64,
+}
+
+const _: () = assert!(std::mem::size_of::<Announce>() == 64);
+
+impl Announce {
+    pub fn node_id(&self) -> u128 {
+        (u128::from(self.node_id_hi) << 64) | u128::from(self.node_id_lo)
+    }
+    pub fn set_node_id(&mut self, id: u128) {
+        self.node_id_lo = id as u64;
+        self.node_id_hi = (id >> 64) as u64;
+    }
+}
+
+/// Wall clock in Unix nanoseconds (one clock for every process on the host).
+pub fn now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn type_names_carry_the_layout_version() {
+        let suffix = format!(".v{LAYOUT_VERSION}");
+        for name in unsafe {
+            [
+                <ObsHeader as ZeroCopySend>::type_name(),
+                <ActionMsg as ZeroCopySend>::type_name(),
+                <Announce as ZeroCopySend>::type_name(),
+            ]
+        } {
+            assert!(name.ends_with(&suffix), "{name} lacks {suffix}");
+        }
+    }
+
+    #[test]
+    fn text_is_cut_at_char_boundary() {
+        let mut buf = [0u8; 4];
+        let mut len = 0;
+        assert!(write_text(&mut buf, &mut len, "aéé"));
+        assert_eq!(read_text(&buf, len, "t").unwrap(), "aé");
+        assert!(!write_text(&mut buf, &mut len, "ok"));
+        assert_eq!(read_text(&buf, len, "t").unwrap(), "ok");
+    }
+
+    #[test]
+    fn bad_lengths_are_reported() {
+        let mut header = ObsHeader {
+            answer_len: 10_000,
+            ..Default::default()
+        };
+        assert!(matches!(
+            header.validate_fields(),
+            Err(FieldError::LengthOutOfRange { field: "answer", .. })
+        ));
+        header.answer_len = 0;
+        header.n_proprio = 99;
+        assert!(header.validate_fields().is_err());
+        header.n_proprio = 3;
+        header.validate_fields().unwrap();
+    }
+
+    #[test]
+    fn node_id_round_trips() {
+        let mut a = Announce::default();
+        let id = (7u128 << 64) | 42;
+        a.set_node_id(id);
+        assert_eq!(a.node_id(), id);
+    }
+}

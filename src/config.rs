@@ -1,0 +1,180 @@
+//! The run configuration: TOML files plus `--set a.b=c` overrides, resolved into one
+//! typed struct whose sections belong to the role crates.
+
+use std::path::{Path, PathBuf};
+
+use serde::de::DeserializeOwned;
+
+/// `configs/default.toml`, embedded so `askact train` works with no file at all.
+pub const DEFAULT_TOML: &str = include_str!("../configs/default.toml");
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{origin} is not valid TOML: {message}")]
+    Syntax { origin: String, message: String },
+    #[error("bad --set {arg:?}: expected KEY.PATH=VALUE")]
+    SetSyntax { arg: String },
+    #[error("bad --set {arg:?}: `{prefix}` is a {found}, not a section")]
+    SetThroughValue {
+        arg: String,
+        prefix: String,
+        found: &'static str,
+    },
+    #[error("invalid config ({origin}): {message}")]
+    Schema { origin: String, message: String },
+}
+
+/// Reads a TOML file (or the embedded default when `path` is None) as a raw table.
+pub fn load_table(path: Option<&Path>) -> Result<(toml::Table, String), ConfigError> {
+    let (text, origin) = match path {
+        Some(p) => (
+            std::fs::read_to_string(p).map_err(|source| ConfigError::Read {
+                path: p.to_path_buf(),
+                source,
+            })?,
+            p.display().to_string(),
+        ),
+        None => (DEFAULT_TOML.to_owned(), "embedded configs/default.toml".to_owned()),
+    };
+    let table = text.parse::<toml::Table>().map_err(|e| ConfigError::Syntax {
+        origin: origin.clone(),
+        message: e.to_string(),
+    })?;
+    Ok((table, origin))
+}
+
+/// Applies one `a.b.c=value` override. The value is read as a TOML literal
+/// (`3`, `true`, `"x"`, `[1, 2]`) and falls back to a bare string (`--set run.dir=runs/x`).
+pub fn apply_set(table: &mut toml::Table, arg: &str) -> Result<(), ConfigError> {
+    let (key, raw) = arg.split_once('=').ok_or_else(|| ConfigError::SetSyntax { arg: arg.to_owned() })?;
+    let parts: Vec<&str> = key.trim().split('.').collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        return Err(ConfigError::SetSyntax { arg: arg.to_owned() });
+    }
+    let value = parse_value(raw.trim());
+    let (last, parents) = parts.split_last().ok_or_else(|| ConfigError::SetSyntax { arg: arg.to_owned() })?;
+    let mut cursor = table;
+    for (depth, part) in parents.iter().enumerate() {
+        let entry = cursor
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        cursor = match entry {
+            toml::Value::Table(t) => t,
+            other => {
+                return Err(ConfigError::SetThroughValue {
+                    arg: arg.to_owned(),
+                    prefix: parts[..=depth].join("."),
+                    found: other.type_str(),
+                })
+            }
+        };
+    }
+    cursor.insert(last.to_string(), value);
+    Ok(())
+}
+
+fn parse_value(raw: &str) -> toml::Value {
+    // Parse as the right-hand side of a one-key document, so TOML decides the type.
+    format!("v = {raw}")
+        .parse::<toml::Table>()
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(raw.to_owned()))
+}
+
+/// Deserialises a resolved table into the typed config. Unknown keys are rejected by
+/// `deny_unknown_fields`, and serde's message names the key and lists the valid ones.
+pub fn resolve<T: DeserializeOwned>(table: toml::Table, origin: &str) -> Result<T, ConfigError> {
+    T::deserialize(toml::Value::Table(table)).map_err(|e| ConfigError::Schema {
+        origin: origin.to_owned(),
+        message: e.to_string().trim().to_owned(),
+    })
+}
+
+/// Loads, overrides and resolves in one go.
+pub fn load<T: DeserializeOwned>(path: Option<&Path>, sets: &[String]) -> Result<T, ConfigError> {
+    let (mut table, origin) = load_table(path)?;
+    for s in sets {
+        apply_set(&mut table, s)?;
+    }
+    resolve(table, &origin)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, serde::Deserialize, PartialEq)]
+    #[serde(deny_unknown_fields)]
+    struct Demo {
+        run: DemoRun,
+    }
+
+    #[derive(Debug, serde::Deserialize, PartialEq)]
+    #[serde(deny_unknown_fields)]
+    struct DemoRun {
+        dir: String,
+        steps: u64,
+        #[serde(default)]
+        fast: bool,
+    }
+
+    fn table(text: &str) -> toml::Table {
+        text.parse().unwrap()
+    }
+
+    #[test]
+    fn set_overrides_with_typed_and_bare_values() {
+        let mut t = table("[run]\ndir = \"a\"\nsteps = 1\n");
+        apply_set(&mut t, "run.steps=42").unwrap();
+        apply_set(&mut t, "run.dir=runs/x").unwrap();
+        apply_set(&mut t, "run.fast=true").unwrap();
+        let demo: Demo = resolve(t, "test").unwrap();
+        assert_eq!(
+            demo.run,
+            DemoRun {
+                dir: "runs/x".into(),
+                steps: 42,
+                fast: true
+            }
+        );
+    }
+
+    #[test]
+    fn unknown_key_names_itself_and_lists_valid_ones() {
+        let mut t = table("[run]\ndir = \"a\"\nsteps = 1\n");
+        apply_set(&mut t, "run.stepz=3").unwrap();
+        let err = resolve::<Demo>(t, "test").unwrap_err().to_string();
+        assert!(err.contains("stepz"), "{err}");
+        assert!(err.contains("steps") && err.contains("dir"), "{err}");
+    }
+
+    #[test]
+    fn wrong_type_is_refused_with_the_key() {
+        let mut t = table("[run]\ndir = \"a\"\nsteps = 1\n");
+        apply_set(&mut t, "run.steps=many").unwrap();
+        let err = resolve::<Demo>(t, "test").unwrap_err().to_string();
+        assert!(err.contains("steps"), "{err}");
+    }
+
+    #[test]
+    fn malformed_set_and_set_through_a_value_are_errors() {
+        let mut t = table("[run]\ndir = \"a\"\nsteps = 1\n");
+        assert!(matches!(apply_set(&mut t, "run.steps"), Err(ConfigError::SetSyntax { .. })));
+        assert!(matches!(apply_set(&mut t, "run..x=1"), Err(ConfigError::SetSyntax { .. })));
+        assert!(matches!(
+            apply_set(&mut t, "run.dir.x=1"),
+            Err(ConfigError::SetThroughValue { .. })
+        ));
+    }
+
+    #[test]
+    fn embedded_default_parses() {
+        load_table(None).unwrap();
+    }
+}

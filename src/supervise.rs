@@ -1,0 +1,267 @@
+//! Child-process supervision for `askact train`: start roles as children of this
+//! binary, restart crashed actors with backoff, stop everything cleanly.
+
+use std::ffi::OsString;
+use std::fs::OpenOptions;
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Clone)]
+pub enum RestartPolicy {
+    /// The run cannot go on without this child: its exit ends the run.
+    Essential,
+    /// Restart on a crash, waiting `initial_backoff * 2^n` (capped) before try n+1.
+    Restart {
+        max_restarts: u32,
+        initial_backoff: Duration,
+        max_backoff: Duration,
+    },
+}
+
+#[derive(Debug, Clone)]
+pub struct ChildSpec {
+    pub name: String,
+    pub args: Vec<OsString>,
+    pub env: Vec<(String, String)>,
+    pub policy: RestartPolicy,
+    /// stdout and stderr are appended here, so a restarted child keeps its history.
+    pub log_path: PathBuf,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SpawnError {
+    #[error("cannot open log {path}: {source}")]
+    Log {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("cannot start {name}: {source}")]
+    Spawn { name: String, source: std::io::Error },
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Event {
+    /// An essential child exited; `success` tells whether it exited 0.
+    EssentialExited { name: String, success: bool, status: String },
+    /// A restartable child crashed and will be restarted after its backoff.
+    Crashed { name: String, status: String, restarts: u32 },
+    Restarted { name: String, restarts: u32 },
+    /// A restartable child crashed more often than its policy allows.
+    GaveUp { name: String, status: String },
+}
+
+struct Slot {
+    spec: ChildSpec,
+    child: Option<Child>,
+    restarts: u32,
+    restart_at: Option<Instant>,
+    finished: bool,
+}
+
+pub struct Supervisor {
+    exe: PathBuf,
+    slots: Vec<Slot>,
+}
+
+impl std::fmt::Debug for Supervisor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Supervisor").field("children", &self.slots.len()).finish()
+    }
+}
+
+impl Supervisor {
+    pub fn new(exe: PathBuf) -> Self {
+        Self { exe, slots: Vec::new() }
+    }
+
+    pub fn spawn(&mut self, spec: ChildSpec) -> Result<(), SpawnError> {
+        let child = start(&self.exe, &spec)?;
+        self.slots.push(Slot {
+            spec,
+            child: Some(child),
+            restarts: 0,
+            restart_at: None,
+            finished: false,
+        });
+        Ok(())
+    }
+
+    pub fn pid_of(&self, name: &str) -> Option<u32> {
+        self.slots
+            .iter()
+            .find(|s| s.spec.name == name)
+            .and_then(|s| s.child.as_ref())
+            .map(Child::id)
+    }
+
+    pub fn total_restarts(&self) -> u32 {
+        self.slots.iter().map(|s| s.restarts).sum()
+    }
+
+    /// Reaps exited children and restarts those whose backoff has elapsed.
+    pub fn poll(&mut self) -> Vec<Event> {
+        let mut events = Vec::new();
+        let now = Instant::now();
+        for slot in &mut self.slots {
+            if slot.finished {
+                continue;
+            }
+            if let Some(child) = slot.child.as_mut() {
+                let status = match child.try_wait() {
+                    Ok(Some(status)) => status,
+                    Ok(None) => continue,
+                    Err(e) => {
+                        tracing::warn!(child = %slot.spec.name, "try_wait failed: {e}");
+                        continue;
+                    }
+                };
+                slot.child = None;
+                let shown = describe(status);
+                match &slot.spec.policy {
+                    RestartPolicy::Essential => {
+                        slot.finished = true;
+                        events.push(Event::EssentialExited {
+                            name: slot.spec.name.clone(),
+                            success: status.success(),
+                            status: shown,
+                        });
+                    }
+                    RestartPolicy::Restart {
+                        max_restarts,
+                        initial_backoff,
+                        max_backoff,
+                    } => {
+                        if status.success() {
+                            slot.finished = true;
+                        } else if slot.restarts >= *max_restarts {
+                            slot.finished = true;
+                            events.push(Event::GaveUp {
+                                name: slot.spec.name.clone(),
+                                status: shown,
+                            });
+                        } else {
+                            let factor = 1u32 << slot.restarts.min(16);
+                            let wait = initial_backoff.saturating_mul(factor).min(*max_backoff);
+                            slot.restart_at = Some(now + wait);
+                            events.push(Event::Crashed {
+                                name: slot.spec.name.clone(),
+                                status: shown,
+                                restarts: slot.restarts,
+                            });
+                        }
+                    }
+                }
+            } else if slot.restart_at.is_some_and(|t| t <= now) {
+                slot.restart_at = None;
+                match start(&self.exe, &slot.spec) {
+                    Ok(child) => {
+                        slot.child = Some(child);
+                        slot.restarts += 1;
+                        events.push(Event::Restarted {
+                            name: slot.spec.name.clone(),
+                            restarts: slot.restarts,
+                        });
+                    }
+                    Err(e) => {
+                        slot.finished = true;
+                        events.push(Event::GaveUp {
+                            name: slot.spec.name.clone(),
+                            status: e.to_string(),
+                        });
+                    }
+                }
+            }
+        }
+        events
+    }
+
+    /// Asks every live child to stop with `signal`, in the order given by `order`
+    /// (names; children not named go last), waiting up to `grace` for each group
+    /// before SIGKILL. Returns the names of children that had to be killed.
+    pub fn stop(&mut self, order: &[&str], signal: i32, grace: Duration) -> Vec<String> {
+        let mut killed = Vec::new();
+        let mut groups: Vec<Vec<usize>> = order
+            .iter()
+            .map(|name| {
+                (0..self.slots.len())
+                    .filter(|&i| self.slots[i].spec.name.starts_with(name))
+                    .collect()
+            })
+            .collect();
+        let named: Vec<usize> = groups.iter().flatten().copied().collect();
+        groups.push((0..self.slots.len()).filter(|i| !named.contains(i)).collect());
+        for group in groups {
+            for &i in &group {
+                self.slots[i].restart_at = None;
+                if let Some(child) = self.slots[i].child.as_ref() {
+                    send_signal(child.id(), signal);
+                }
+            }
+            let deadline = Instant::now() + grace;
+            for &i in &group {
+                let slot = &mut self.slots[i];
+                slot.finished = true;
+                let Some(child) = slot.child.as_mut() else { continue };
+                loop {
+                    match child.try_wait() {
+                        Ok(Some(_)) => break,
+                        Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
+                        _ => {
+                            let _ = child.kill();
+                            let _ = child.wait();
+                            killed.push(slot.spec.name.clone());
+                            break;
+                        }
+                    }
+                }
+                slot.child = None;
+            }
+        }
+        killed
+    }
+}
+
+fn start(exe: &PathBuf, spec: &ChildSpec) -> Result<Child, SpawnError> {
+    let log = OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&spec.log_path)
+        .map_err(|source| SpawnError::Log {
+            path: spec.log_path.clone(),
+            source,
+        })?;
+    let log_err = log.try_clone().map_err(|source| SpawnError::Log {
+        path: spec.log_path.clone(),
+        source,
+    })?;
+    let mut cmd = Command::new(exe);
+    cmd.args(&spec.args)
+        .stdin(Stdio::null())
+        .stdout(log)
+        .stderr(log_err);
+    for (k, v) in &spec.env {
+        cmd.env(k, v);
+    }
+    cmd.spawn().map_err(|source| SpawnError::Spawn {
+        name: spec.name.clone(),
+        source,
+    })
+}
+
+fn send_signal(pid: u32, signal: i32) {
+    let Ok(pid) = libc::pid_t::try_from(pid) else { return };
+    // SAFETY: kill(2) has no memory-safety preconditions; pid is our own child.
+    unsafe {
+        libc::kill(pid, signal);
+    }
+}
+
+fn describe(status: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(code), _) => format!("exit code {code}"),
+        (None, Some(sig)) => format!("killed by signal {sig}"),
+        _ => status.to_string(),
+    }
+}
