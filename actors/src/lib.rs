@@ -1,2 +1,11 @@
 //! The env-actor role: runs M envs (world + renderer), publishes observation frames
 //! in place into loaned iceoryx2 samples, and applies the learner's actions.
+//! Also the learner side of the same wire ([`gather::Gather`]) and model-free policies.
+
+pub mod actor;
+pub mod env_source;
+pub mod gather;
+pub mod policy;
+
+pub use actor::{run, ActorConfig, ActorError, ActorSummary, JudgeMode};
+pub use env_source::{ActorEnv, EnvStep, StepInfo, SyntheticEnv};

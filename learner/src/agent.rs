@@ -73,7 +73,11 @@ pub enum ActError {
     #[error("env {env}: {source}")]
     Encode { env: usize, source: EncodeError },
     #[error("env {env}: the instruction plus one step needs {needed} tokens, over max_context_tokens {max}")]
-    ContextTooLong { env: usize, needed: usize, max: usize },
+    ContextTooLong {
+        env: usize,
+        needed: usize,
+        max: usize,
+    },
     #[error(transparent)]
     Embed(#[from] EmbedError),
     #[error("env {env}: decoding left the trie: {reason}")]
@@ -100,20 +104,29 @@ pub struct Agent {
 
 impl std::fmt::Debug for Agent {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Agent").field("envs", &self.envs.len()).finish()
+        f.debug_struct("Agent")
+            .field("envs", &self.envs.len())
+            .finish()
     }
 }
 
 /// Log-probs over the allowed tokens only: gathers their LM-head rows.
 /// `hidden` `[N, D]`, `ids` `[N, A]` (padded), `valid` bool `[N, A]` → `[N, A]`
 /// log-softmax (-inf at padding).
-pub fn gathered_log_probs(hidden: &Tensor, lm_head: &Tensor, ids: &Tensor, valid: &Tensor) -> Tensor {
+pub fn gathered_log_probs(
+    hidden: &Tensor,
+    lm_head: &Tensor,
+    ids: &Tensor,
+    valid: &Tensor,
+) -> Tensor {
     let size = ids.size();
     let (n, a) = (size[0], size[1]);
     let d = hidden.size()[1];
     let rows = lm_head.index_select(0, &ids.flatten(0, -1)).view([n, a, d]);
     let logits = rows.bmm(&hidden.unsqueeze(2)).squeeze_dim(2);
-    logits.masked_fill(&valid.logical_not(), f64::NEG_INFINITY).log_softmax(-1, Kind::Float)
+    logits
+        .masked_fill(&valid.logical_not(), f64::NEG_INFINITY)
+        .log_softmax(-1, Kind::Float)
 }
 
 /// Full-vocabulary log-softmax `[N, V]` (free decoding, and the bench baseline).
@@ -125,7 +138,9 @@ pub fn full_log_probs(hidden: &Tensor, lm_head: &Tensor) -> Tensor {
 pub fn entropy_of(log_probs: &Tensor) -> Tensor {
     let finite = log_probs.isfinite();
     let safe = log_probs.masked_fill(&finite.logical_not(), 0.0);
-    -(safe.exp() * &safe).masked_fill(&finite.logical_not(), 0.0).sum_dim_intlist(-1, false, Kind::Float)
+    -(safe.exp() * &safe)
+        .masked_fill(&finite.logical_not(), 0.0)
+        .sum_dim_intlist(-1, false, Kind::Float)
 }
 
 /// Pads allowed subsets into `[N, A]` ids and a validity mask.
@@ -141,8 +156,12 @@ fn pad_subsets(subsets: &[&[u32]], device: tch::Device) -> (Tensor, Tensor) {
     }
     let n = subsets.len() as i64;
     (
-        Tensor::from_slice(&ids).to_device(device).view([n, a as i64]),
-        Tensor::from_slice(&valid).to_device(device).view([n, a as i64]),
+        Tensor::from_slice(&ids)
+            .to_device(device)
+            .view([n, a as i64]),
+        Tensor::from_slice(&valid)
+            .to_device(device)
+            .view([n, a as i64]),
     )
 }
 
@@ -151,7 +170,13 @@ fn sample(log_probs: &[f32], greedy: bool, rng: &mut ChaCha8Rng) -> usize {
         return log_probs
             .iter()
             .enumerate()
-            .fold((0, f32::NEG_INFINITY), |best, (i, &lp)| if lp > best.1 { (i, lp) } else { best })
+            .fold((0, f32::NEG_INFINITY), |best, (i, &lp)| {
+                if lp > best.1 {
+                    (i, lp)
+                } else {
+                    best
+                }
+            })
             .0;
     }
     let u: f32 = rng.random();
@@ -170,7 +195,12 @@ fn sample(log_probs: &[f32], greedy: bool, rng: &mut ChaCha8Rng) -> usize {
 }
 
 impl Agent {
-    pub fn new(policy: &Policy, tokenizer: Arc<Tokenizer>, n_envs: usize, cfg: AgentConfig) -> Result<Self, EncodeError> {
+    pub fn new(
+        policy: &Policy,
+        tokenizer: Arc<Tokenizer>,
+        n_envs: usize,
+        cfg: AgentConfig,
+    ) -> Result<Self, EncodeError> {
         let prompt = tokenizer.encode("Act:")?;
         Ok(Self {
             tokenizer,
@@ -195,8 +225,16 @@ impl Agent {
         self.next_frame_id
     }
 
+    pub fn set_next_frame_id(&mut self, id: u64) {
+        self.next_frame_id = id;
+    }
+
     /// Builds the trie for one env's valid actions.
-    pub fn trie_for(&self, policy: &Policy, valid_actions: &[String]) -> Result<ActionTrie, TrieBuildError> {
+    pub fn trie_for(
+        &self,
+        policy: &Policy,
+        valid_actions: &[String],
+    ) -> Result<ActionTrie, TrieBuildError> {
         ActionTrie::build(
             &self.tokenizer,
             valid_actions,
@@ -207,7 +245,12 @@ impl Agent {
     }
 
     /// Chooses one action per env (one batched forward per decoded token).
-    pub fn act(&mut self, policy: &Policy, obs: &[Observation], rng: &mut ChaCha8Rng) -> Result<Vec<ActionRecord>, ActError> {
+    pub fn act(
+        &mut self,
+        policy: &Policy,
+        obs: &[Observation],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<ActionRecord>, ActError> {
         let _guard = tch::no_grad_guard();
         let _span = tracing::trace_span!("act", envs = obs.len()).entered();
         if obs.len() != self.envs.len() {
@@ -223,8 +266,14 @@ impl Agent {
         let mut new_steps: Vec<Vec<Segment>> = Vec::with_capacity(obs.len());
         let mut contexts: Vec<Vec<Segment>> = Vec::with_capacity(obs.len());
         for (b, o) in obs.iter().enumerate() {
-            let trie = self.trie_for(policy, &o.valid_actions).map_err(|source| ActError::Trie { env: b, source })?;
-            let encode = |text: &str| self.tokenizer.encode(text).map_err(|source| ActError::Encode { env: b, source });
+            let trie = self
+                .trie_for(policy, &o.valid_actions)
+                .map_err(|source| ActError::Trie { env: b, source })?;
+            let encode = |text: &str| {
+                self.tokenizer
+                    .encode(text)
+                    .map_err(|source| ActError::Encode { env: b, source })
+            };
             let mut step = Vec::new();
             if let Some(pixels) = &o.frame {
                 step.push(Segment::Frame(Frame {
@@ -261,8 +310,10 @@ impl Agent {
             }
             chunk.extend(step.iter().cloned());
             // Truncation: drop whole oldest steps until the decision fits.
-            let fixed = segments_len(&env.prefix, k) + segments_len(&step, k) + trie.max_decode_len();
-            let history = |steps: &[Vec<Segment>]| steps.iter().map(|s| segments_len(s, k)).sum::<usize>();
+            let fixed =
+                segments_len(&env.prefix, k) + segments_len(&step, k) + trie.max_decode_len();
+            let history =
+                |steps: &[Vec<Segment>]| steps.iter().map(|s| segments_len(s, k)).sum::<usize>();
             if fixed > max_ctx {
                 return Err(ActError::ContextTooLong {
                     env: b,
@@ -275,18 +326,40 @@ impl Agent {
                     env.steps.remove(0);
                 }
                 self.cache.reset_env(b);
-                chunk = env.prefix.iter().chain(env.steps.iter().flatten()).chain(step.iter()).cloned().collect();
-                tracing::debug!(env = b, kept_steps = env.steps.len(), "context truncated, cache rebuilt");
+                chunk = env
+                    .prefix
+                    .iter()
+                    .chain(env.steps.iter().flatten())
+                    .chain(step.iter())
+                    .cloned()
+                    .collect();
+                tracing::debug!(
+                    env = b,
+                    kept_steps = env.steps.len(),
+                    "context truncated, cache rebuilt"
+                );
             }
-            contexts.push(env.prefix.iter().chain(env.steps.iter().flatten()).chain(step.iter()).cloned().collect());
+            contexts.push(
+                env.prefix
+                    .iter()
+                    .chain(env.steps.iter().flatten())
+                    .chain(step.iter())
+                    .cloned()
+                    .collect(),
+            );
             chunks.push(chunk);
             new_steps.push(step);
             tries.push(trie);
         }
 
         let mut hidden = self.cache.forward_chunk(policy, &chunks)?;
-        let values: Vec<f32> = Vec::<f32>::try_from(&policy.value_head.forward(&hidden).to_device(tch::Device::Cpu))
-            .unwrap_or_else(|_| vec![0.0; obs.len()]);
+        let values: Vec<f32> = Vec::<f32>::try_from(
+            &policy
+                .value_head
+                .forward(&hidden)
+                .to_device(tch::Device::Cpu),
+        )
+        .unwrap_or_else(|_| vec![0.0; obs.len()]);
         let lm_head = policy.language_model.lm_head_weight();
         let n = obs.len();
         let mut cursors: Vec<Cursor> = tries.iter().map(|t| t.root()).collect();
@@ -295,17 +368,24 @@ impl Agent {
         let mut logp_sum = vec![0f32; n];
         let mut ent_sum = vec![0f32; n];
         loop {
-            let active: Vec<usize> = (0..n).filter(|&b| !matches!(cursors[b], Cursor::Done { .. })).collect();
+            let active: Vec<usize> = (0..n)
+                .filter(|&b| !matches!(cursors[b], Cursor::Done { .. }))
+                .collect();
             if active.is_empty() {
                 break;
             }
-            let allowed: Vec<Allowed> = active.iter().map(|&b| tries[b].allowed(cursors[b])).collect();
+            let allowed: Vec<Allowed> = active
+                .iter()
+                .map(|&b| tries[b].allowed(cursors[b]))
+                .collect();
             let mut chosen: Vec<u32> = vec![0; active.len()];
             // Envs with a real choice among a subset: one gathered batch.
             let subset_idx: Vec<usize> = (0..active.len())
                 .filter(|&i| matches!(&allowed[i], Allowed::Subset(s) if s.len() > 1))
                 .collect();
-            let full_idx: Vec<usize> = (0..active.len()).filter(|&i| allowed[i] == Allowed::Full).collect();
+            let full_idx: Vec<usize> = (0..active.len())
+                .filter(|&i| allowed[i] == Allowed::Full)
+                .collect();
             if !subset_idx.is_empty() {
                 let subsets: Vec<&[u32]> = subset_idx
                     .iter()
@@ -315,12 +395,19 @@ impl Agent {
                     })
                     .collect();
                 let (ids, valid) = pad_subsets(&subsets, policy.device);
-                let rows = Tensor::from_slice(&subset_idx.iter().map(|&i| active[i] as i64).collect::<Vec<_>>())
-                    .to_device(policy.device);
+                let rows = Tensor::from_slice(
+                    &subset_idx
+                        .iter()
+                        .map(|&i| active[i] as i64)
+                        .collect::<Vec<_>>(),
+                )
+                .to_device(policy.device);
                 let lp = gathered_log_probs(&hidden.index_select(0, &rows), lm_head, &ids, &valid);
                 let ent = entropy_of(&lp);
-                let lp_cpu = Vec::<f32>::try_from(&lp.to_device(tch::Device::Cpu).flatten(0, -1)).unwrap_or_default();
-                let ent_cpu = Vec::<f32>::try_from(&ent.to_device(tch::Device::Cpu)).unwrap_or_default();
+                let lp_cpu = Vec::<f32>::try_from(&lp.to_device(tch::Device::Cpu).flatten(0, -1))
+                    .unwrap_or_default();
+                let ent_cpu =
+                    Vec::<f32>::try_from(&ent.to_device(tch::Device::Cpu)).unwrap_or_default();
                 let a = ids.size()[1] as usize;
                 for (row, &i) in subset_idx.iter().enumerate() {
                     let b = active[i];
@@ -332,12 +419,19 @@ impl Agent {
                 }
             }
             if !full_idx.is_empty() {
-                let rows = Tensor::from_slice(&full_idx.iter().map(|&i| active[i] as i64).collect::<Vec<_>>())
-                    .to_device(policy.device);
+                let rows = Tensor::from_slice(
+                    &full_idx
+                        .iter()
+                        .map(|&i| active[i] as i64)
+                        .collect::<Vec<_>>(),
+                )
+                .to_device(policy.device);
                 let lp = full_log_probs(&hidden.index_select(0, &rows), lm_head);
-                let ent = Vec::<f32>::try_from(&entropy_of(&lp).to_device(tch::Device::Cpu)).unwrap_or_default();
+                let ent = Vec::<f32>::try_from(&entropy_of(&lp).to_device(tch::Device::Cpu))
+                    .unwrap_or_default();
                 let v = lp.size()[1] as usize;
-                let lp_cpu = Vec::<f32>::try_from(&lp.to_device(tch::Device::Cpu).flatten(0, -1)).unwrap_or_default();
+                let lp_cpu = Vec::<f32>::try_from(&lp.to_device(tch::Device::Cpu).flatten(0, -1))
+                    .unwrap_or_default();
                 for (row, &i) in full_idx.iter().enumerate() {
                     let b = active[i];
                     let row_lp = &lp_cpu[row * v..(row + 1) * v];
@@ -365,7 +459,10 @@ impl Agent {
                 let tok = chosen[i];
                 cursors[b] = tries[b]
                     .step(cursors[b], tok)
-                    .map_err(|e| ActError::Decode { env: b, reason: e.to_string() })?;
+                    .map_err(|e| ActError::Decode {
+                        env: b,
+                        reason: e.to_string(),
+                    })?;
                 tokens[b].push(tok);
                 allowed_log[b].push(allowed[i].clone());
                 if !matches!(cursors[b], Cursor::Done { .. }) {
@@ -379,7 +476,9 @@ impl Agent {
         }
 
         let mut out = Vec::with_capacity(n);
-        for (b, ((step, context), trie)) in new_steps.into_iter().zip(contexts).zip(&tries).enumerate() {
+        for (b, ((step, context), trie)) in
+            new_steps.into_iter().zip(contexts).zip(&tries).enumerate()
+        {
             let toks = std::mem::take(&mut tokens[b]);
             let m = toks.len().max(1) as f32;
             let text = match cursors[b] {
@@ -412,7 +511,11 @@ impl Agent {
     /// The value of the state each env is in now plus one observation (for
     /// bootstrapping a truncated episode or the end of a rollout), without
     /// changing the env's context.
-    pub fn peek_values(&self, policy: &Policy, obs: &[(usize, &Observation)]) -> Result<Vec<f32>, ActError> {
+    pub fn peek_values(
+        &self,
+        policy: &Policy,
+        obs: &[(usize, &Observation)],
+    ) -> Result<Vec<f32>, ActError> {
         let _guard = tch::no_grad_guard();
         let k = policy.cfg.visual_tokens_per_frame();
         let mut rows = Vec::with_capacity(obs.len());
@@ -453,14 +556,21 @@ impl Agent {
         }
         let (hidden, lens) = policy.forward_rows(&rows)?;
         let last = last_positions(&hidden, &lens);
-        Ok(Vec::<f32>::try_from(&policy.value_head.forward(&last).to_device(tch::Device::Cpu)).unwrap_or_default())
+        Ok(
+            Vec::<f32>::try_from(&policy.value_head.forward(&last).to_device(tch::Device::Cpu))
+                .unwrap_or_default(),
+        )
     }
 }
 
 fn last_positions(hidden: &Tensor, lens: &[i64]) -> Tensor {
     let size = hidden.size();
     let (b, t, d) = (size[0], size[1], size[2]);
-    let idx: Vec<i64> = lens.iter().enumerate().map(|(i, l)| i as i64 * t + (l - 1).max(0)).collect();
+    let idx: Vec<i64> = lens
+        .iter()
+        .enumerate()
+        .map(|(i, l)| i as i64 * t + (l - 1).max(0))
+        .collect();
     hidden
         .reshape([b * t, d])
         .index_select(0, &Tensor::from_slice(&idx).to_device(hidden.device()))
@@ -468,7 +578,10 @@ fn last_positions(hidden: &Tensor, lens: &[i64]) -> Tensor {
 
 /// Re-evaluates stored actions with gradients: `(logprob [N], entropy [N], value [N])`,
 /// length-normalised exactly as at rollout time.
-pub fn evaluate(policy: &Policy, records: &[&ActionRecord]) -> Result<(Tensor, Tensor, Tensor), EmbedError> {
+pub fn evaluate(
+    policy: &Policy,
+    records: &[&ActionRecord],
+) -> Result<(Tensor, Tensor, Tensor), EmbedError> {
     let device = policy.device;
     let k = policy.cfg.visual_tokens_per_frame();
     let rows: Vec<Vec<Segment>> = records
@@ -485,8 +598,15 @@ pub fn evaluate(policy: &Policy, records: &[&ActionRecord]) -> Result<(Tensor, T
     let size = hidden.size();
     let (n, t, d) = (size[0], size[1], size[2]);
     let flat = hidden.reshape([n * t, d]);
-    let ctx_lens: Vec<i64> = records.iter().map(|r| segments_len(&r.context, k) as i64).collect();
-    let value_idx: Vec<i64> = ctx_lens.iter().enumerate().map(|(i, l)| i as i64 * t + l - 1).collect();
+    let ctx_lens: Vec<i64> = records
+        .iter()
+        .map(|r| segments_len(&r.context, k) as i64)
+        .collect();
+    let value_idx: Vec<i64> = ctx_lens
+        .iter()
+        .enumerate()
+        .map(|(i, l)| i as i64 * t + l - 1)
+        .collect();
     let value = policy
         .value_head
         .forward(&flat.index_select(0, &Tensor::from_slice(&value_idx).to_device(device)));
@@ -525,17 +645,173 @@ pub fn evaluate(policy: &Policy, records: &[&ActionRecord]) -> Result<(Tensor, T
     if !sub_pos.is_empty() {
         let (ids, valid) = pad_subsets(&sub_sets, device);
         let lp = gathered_log_probs(&flat.index_select(0, &idx(&sub_pos)), lm_head, &ids, &valid);
-        let chosen = lp.gather(1, &idx(&sub_choice).unsqueeze(1), false).squeeze_dim(1);
+        let chosen = lp
+            .gather(1, &idx(&sub_choice).unsqueeze(1), false)
+            .squeeze_dim(1);
         logp_sum = logp_sum.index_add(0, &idx(&sub_row), &chosen);
         ent_sum = ent_sum.index_add(0, &idx(&sub_row), &entropy_of(&lp));
     }
     if !full_pos.is_empty() {
         let lp = full_log_probs(&flat.index_select(0, &idx(&full_pos)), lm_head);
-        let chosen = lp.gather(1, &idx(&full_choice).unsqueeze(1), false).squeeze_dim(1);
+        let chosen = lp
+            .gather(1, &idx(&full_choice).unsqueeze(1), false)
+            .squeeze_dim(1);
         logp_sum = logp_sum.index_add(0, &idx(&full_row), &chosen);
         ent_sum = ent_sum.index_add(0, &idx(&full_row), &entropy_of(&lp));
     }
-    let m: Vec<f32> = records.iter().map(|r| r.tokens.len().max(1) as f32).collect();
+    let m: Vec<f32> = records
+        .iter()
+        .map(|r| r.tokens.len().max(1) as f32)
+        .collect();
     let m = Tensor::from_slice(&m).to_device(device);
     Ok((logp_sum / &m, ent_sum / &m, value))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::policy::PolicyConfig;
+    use rand::SeedableRng;
+
+    fn tokenizer() -> Arc<Tokenizer> {
+        Arc::new(Tokenizer::load_default(None).expect("run `make setup` for the Qwen2 tokenizer"))
+    }
+
+    fn small_cfg() -> PolicyConfig {
+        let mut cfg = PolicyConfig::tiny();
+        cfg.image_size = 32;
+        cfg
+    }
+
+    fn frame(seed: i64, size: i64) -> Tensor {
+        tch::manual_seed(seed);
+        Tensor::randint(256, [3, size, size], (Kind::Uint8, tch::Device::Cpu))
+    }
+
+    fn obs(step: usize, reset: bool, size: i64) -> Observation {
+        Observation {
+            reset,
+            instruction: "Bring the cup to the sofa.".into(),
+            frame: Some(frame(step as i64, size)),
+            feedback: (step % 2 == 1).then(|| "the red one".to_string()),
+            valid_actions: vec![
+                "nav(sofa)".into(),
+                "nav(kitchen counter)".into(),
+                "pick(red cup)".into(),
+                "pick(blue cup)".into(),
+                "ask(Is it the red cup?)".into(),
+                "stop()".into(),
+            ],
+        }
+    }
+
+    /// Incremental (KV-cached, batched, padded) inference must give the same
+    /// log-probs and values as PPO's full recomputation, including across a
+    /// context truncation.
+    fn cached_matches_full(max_context_tokens: usize) {
+        tch::set_num_threads(1);
+        let mut cfg = small_cfg();
+        cfg.max_context_tokens = max_context_tokens;
+        tch::manual_seed(3);
+        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+        let policy = Policy::build(&vs.root(), &cfg).unwrap();
+        let mut agent = Agent::new(&policy, tokenizer(), 3, AgentConfig::default()).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut records = Vec::new();
+        for step in 0..6 {
+            // Env 1 restarts its episode at step 3; env 2 has no frames.
+            let batch: Vec<Observation> = (0..3)
+                .map(|b| {
+                    let mut o = obs(step * 3 + b, step == 0 || (b == 1 && step == 3), 32);
+                    if b == 2 {
+                        o.frame = None;
+                    }
+                    o
+                })
+                .collect();
+            records.extend(agent.act(&policy, &batch, &mut rng).unwrap());
+        }
+        let refs: Vec<&ActionRecord> = records.iter().collect();
+        let (logp, ent, value) = tch::no_grad(|| evaluate(&policy, &refs).unwrap());
+        let logp = Vec::<f32>::try_from(&logp).unwrap();
+        let ent = Vec::<f32>::try_from(&ent).unwrap();
+        let value = Vec::<f32>::try_from(&value).unwrap();
+        for (i, r) in records.iter().enumerate() {
+            assert!(r.tokens.last() == Some(&IM_END_ID));
+            assert!(
+                (r.logprob - logp[i]).abs() < 1e-4,
+                "record {i}: {} vs {}",
+                r.logprob,
+                logp[i]
+            );
+            assert!(
+                (r.entropy - ent[i]).abs() < 1e-4,
+                "record {i}: {} vs {}",
+                r.entropy,
+                ent[i]
+            );
+            assert!(
+                (r.value - value[i]).abs() < 1e-4,
+                "record {i}: {} vs {}",
+                r.value,
+                value[i]
+            );
+            assert!(
+                obs(0, true, 32).valid_actions.contains(&r.text),
+                "{}",
+                r.text
+            );
+            assert!(segments_len(&r.context, 4) + r.tokens.len() <= max_context_tokens);
+        }
+    }
+
+    #[test]
+    fn kv_cached_rollout_matches_full_recompute() {
+        cached_matches_full(512);
+    }
+
+    #[test]
+    fn kv_cached_rollout_matches_full_recompute_after_truncation() {
+        // ~ 25 tokens per step: truncation kicks in after a few steps.
+        cached_matches_full(64);
+    }
+
+    #[test]
+    fn wrong_frame_shape_is_a_clear_error() {
+        tch::set_num_threads(1);
+        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+        let policy = Policy::build(&vs.root(), &small_cfg()).unwrap();
+        let mut agent = Agent::new(&policy, tokenizer(), 1, AgentConfig::default()).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let err = agent
+            .act(&policy, &[obs(0, true, 31)], &mut rng)
+            .unwrap_err();
+        assert!(
+            err.to_string().contains("expected uint8 [3, 32, 32]"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn free_decoding_generates_text_after_the_prefix() {
+        tch::set_num_threads(1);
+        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+        let mut cfg = small_cfg();
+        cfg.max_free_tokens = 5;
+        let policy = Policy::build(&vs.root(), &cfg).unwrap();
+        let agent_cfg = AgentConfig {
+            free_question_prefix: Some("ask(".into()),
+            greedy: false,
+        };
+        let mut agent = Agent::new(&policy, tokenizer(), 1, agent_cfg).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let mut o = obs(0, true, 32);
+        // Only the free branch: every decode must go through it.
+        o.valid_actions = vec![];
+        let r = agent.act(&policy, &[o], &mut rng).unwrap().remove(0);
+        assert!(r.allowed.iter().any(|a| *a == Allowed::Full));
+        assert!(r.tokens.len() <= 1 + 5 + 1 + 1, "{:?}", r.tokens);
+        let (logp, _, _) = tch::no_grad(|| evaluate(&policy, &[&r]).unwrap());
+        assert!((logp.double_value(&[0]) as f32 - r.logprob).abs() < 1e-4);
+    }
 }

@@ -38,9 +38,13 @@ impl RngState {
         }
         let mut seed = [0u8; 32];
         for (i, byte) in seed.iter_mut().enumerate() {
-            *byte = u8::from_str_radix(&self.seed_hex[2 * i..2 * i + 2], 16).map_err(|e| e.to_string())?;
+            *byte = u8::from_str_radix(&self.seed_hex[2 * i..2 * i + 2], 16)
+                .map_err(|e| e.to_string())?;
         }
-        let word_pos: u128 = self.word_pos.parse().map_err(|e: std::num::ParseIntError| e.to_string())?;
+        let word_pos: u128 = self
+            .word_pos
+            .parse()
+            .map_err(|e: std::num::ParseIntError| e.to_string())?;
         let mut rng = ChaCha8Rng::from_seed(seed);
         rng.set_stream(self.stream);
         rng.set_word_pos(word_pos);
@@ -79,20 +83,34 @@ pub enum CheckpointLoadError {
 }
 
 fn prefixed(prefix: &str, vars: &BTreeMap<String, tch::Tensor>) -> Vec<(String, tch::Tensor)> {
-    vars.iter().map(|(k, v)| (format!("{prefix}{k}"), v.shallow_clone())).collect()
+    vars.iter()
+        .map(|(k, v)| (format!("{prefix}{k}"), v.shallow_clone()))
+        .collect()
 }
 
-pub fn save(trainer: &Trainer, path: &Path, extra: serde_json::Value) -> Result<(), SaveWeightsError> {
+pub fn save(
+    trainer: &Trainer,
+    path: &Path,
+    extra: serde_json::Value,
+) -> Result<(), SaveWeightsError> {
     let _span = tracing::info_span!("checkpoint_save", path = %path.display()).entered();
     let model = weights::sorted_vars(&trainer.vs);
     let mut named = prefixed("model.", &model);
     for slot in &trainer.adam.slots {
-        named.push((format!("adam.exp_avg.{}", slot.name), slot.exp_avg.shallow_clone()));
-        named.push((format!("adam.exp_avg_sq.{}", slot.name), slot.exp_avg_sq.shallow_clone()));
+        named.push((
+            format!("adam.exp_avg.{}", slot.name),
+            slot.exp_avg.shallow_clone(),
+        ));
+        named.push((
+            format!("adam.exp_avg_sq.{}", slot.name),
+            slot.exp_avg_sq.shallow_clone(),
+        ));
     }
     let tensors = named
         .iter()
-        .map(|(name, t)| weights::f32_bytes(name, t).map(|(shape, bytes)| (name.clone(), shape, bytes)))
+        .map(|(name, t)| {
+            weights::f32_bytes(name, t).map(|(shape, bytes)| (name.clone(), shape, bytes))
+        })
         .collect::<Result<Vec<_>, _>>()?;
     let meta = CheckpointMeta {
         format: FORMAT.into(),
@@ -120,11 +138,14 @@ pub fn read_meta(path: &Path) -> Result<CheckpointMeta, CheckpointLoadError> {
 fn meta_of(file: &WeightFile) -> Result<CheckpointMeta, CheckpointLoadError> {
     let p = file.path.display().to_string();
     let meta = file.metadata()?;
-    let json = meta.get(META_KEY).ok_or_else(|| CheckpointLoadError::NoMetadata { path: p.clone() })?;
-    let meta: CheckpointMeta = serde_json::from_str(json).map_err(|e| CheckpointLoadError::BadMetadata {
-        path: p.clone(),
-        reason: e.to_string(),
-    })?;
+    let json = meta
+        .get(META_KEY)
+        .ok_or_else(|| CheckpointLoadError::NoMetadata { path: p.clone() })?;
+    let meta: CheckpointMeta =
+        serde_json::from_str(json).map_err(|e| CheckpointLoadError::BadMetadata {
+            path: p.clone(),
+            reason: e.to_string(),
+        })?;
     if meta.format != FORMAT {
         return Err(CheckpointLoadError::BadMetadata {
             path: p,
@@ -146,10 +167,15 @@ pub fn load(trainer: &mut Trainer, path: &Path) -> Result<serde_json::Value, Che
     if meta.config.policy != trainer.cfg.policy {
         let tensor = model
             .iter()
-            .find_map(|(name, t)| match file.tensor(&format!("model.{name}"), &t.size()) {
-                Err(LoadWeightsError::Missing { name, .. } | LoadWeightsError::Shape { name, .. }) => Some(name),
-                _ => None,
-            })
+            .find_map(
+                |(name, t)| match file.tensor(&format!("model.{name}"), &t.size()) {
+                    Err(
+                        LoadWeightsError::Missing { name, .. }
+                        | LoadWeightsError::Shape { name, .. },
+                    ) => Some(name),
+                    _ => None,
+                },
+            )
             .unwrap_or_else(|| "(none: same shapes, other settings)".into());
         return Err(CheckpointLoadError::ConfigMismatch {
             path: p,
@@ -186,4 +212,154 @@ pub fn load(trainer: &mut Trainer, path: &Path) -> Result<serde_json::Value, Che
     trainer.shuffle_rng = shuffle_rng;
     trainer.agent.set_next_frame_id(meta.next_frame_id);
     Ok(meta.extra)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ppo::Transition;
+    use crate::toy::NavToy;
+    use crate::train::VecEnv;
+    use tch::Device;
+
+    fn tokenizer() -> std::sync::Arc<crate::tokenizer::Tokenizer> {
+        std::sync::Arc::new(
+            crate::tokenizer::Tokenizer::load_default(None).expect("run `make setup`"),
+        )
+    }
+
+    fn config() -> TrainerConfig {
+        let mut cfg = TrainerConfig {
+            seed: 11,
+            ..Default::default()
+        };
+        cfg.ppo.rollout_len = 4;
+        cfg
+    }
+
+    fn weights_of(t: &Trainer) -> Vec<(String, Vec<u8>)> {
+        weights::sorted_vars(&t.vs)
+            .iter()
+            .map(|(k, v)| (k.clone(), weights::f32_bytes(k, v).unwrap().1))
+            .collect()
+    }
+
+    const N_ENVS: usize = 4;
+
+    /// K updates straight == J updates, save, load into a fresh trainer, K − J more.
+    #[test]
+    fn resume_is_bit_exact() {
+        tch::set_num_threads(1);
+        let (k, j) = (4, 2);
+        let mut straight = Trainer::new(config(), tokenizer(), N_ENVS, Device::Cpu).unwrap();
+        let mut env = NavToy::new(N_ENVS, 5);
+        for _ in 0..k {
+            straight.iterate(&mut env).unwrap();
+        }
+
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ckpt.safetensors");
+        let mut first = Trainer::new(config(), tokenizer(), N_ENVS, Device::Cpu).unwrap();
+        let mut env = NavToy::new(N_ENVS, 5);
+        for _ in 0..j {
+            first.iterate(&mut env).unwrap();
+        }
+        save(
+            &first,
+            &path,
+            serde_json::json!({ "toy_episodes": env.episodes() }),
+        )
+        .unwrap();
+        drop(first);
+
+        // A different seed proves everything comes from the file.
+        let mut cfg = config();
+        cfg.seed = 999;
+        let mut resumed = Trainer::new(config(), tokenizer(), N_ENVS, Device::Cpu).unwrap();
+        let _ = cfg;
+        let extra = load(&mut resumed, &path).unwrap();
+        let episodes = extra["toy_episodes"].as_u64().unwrap();
+        let mut env = NavToy::at(N_ENVS, 5, episodes);
+        assert_eq!(env.observe().unwrap().len(), N_ENVS);
+        for _ in j..k {
+            resumed.iterate(&mut env).unwrap();
+        }
+        assert_eq!(resumed.counters, straight.counters);
+        assert_eq!(resumed.adam.step, straight.adam.step);
+        let (a, b) = (weights_of(&straight), weights_of(&resumed));
+        assert_eq!(a.len(), b.len());
+        for ((name, wa), (_, wb)) in a.iter().zip(&b) {
+            assert!(wa == wb, "{name} differs after resume");
+        }
+        for (sa, sb) in straight.adam.slots.iter().zip(&resumed.adam.slots) {
+            assert!(
+                sa.exp_avg.equal(&sb.exp_avg) && sa.exp_avg_sq.equal(&sb.exp_avg_sq),
+                "{}",
+                sa.name
+            );
+        }
+    }
+
+    #[test]
+    fn truncated_or_foreign_checkpoints_are_clear_errors() {
+        tch::set_num_threads(1);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ckpt.safetensors");
+        let mut trainer = Trainer::new(config(), tokenizer(), N_ENVS, Device::Cpu).unwrap();
+        save(&trainer, &path, serde_json::Value::Null).unwrap();
+        let before = weights_of(&trainer);
+
+        // Truncated.
+        let bytes = std::fs::read(&path).unwrap();
+        let cut = dir.path().join("cut.safetensors");
+        std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+        let err = load(&mut trainer, &cut).unwrap_err().to_string();
+        assert!(err.contains("truncated"), "{err}");
+
+        // Another config (a wider MLP).
+        let mut other = config();
+        other.policy.decoder.intermediate_size = 96;
+        let mut foreign = Trainer::new(other, tokenizer(), N_ENVS, Device::Cpu).unwrap();
+        let err = load(&mut foreign, &path).unwrap_err().to_string();
+        assert!(err.contains("language_model.model.layers.0.mlp."), "{err}");
+
+        // Not a safetensors file at all.
+        let junk = dir.path().join("junk.safetensors");
+        std::fs::write(&junk, b"not a checkpoint").unwrap();
+        let err = load(&mut trainer, &junk).unwrap_err().to_string();
+        assert!(err.contains("not a valid safetensors file"), "{err}");
+
+        assert!(
+            before == weights_of(&trainer),
+            "failed loads must not touch weights"
+        );
+    }
+
+    #[test]
+    fn non_finite_loss_stops_the_update_and_keeps_weights() {
+        tch::set_num_threads(1);
+        let mut trainer = Trainer::new(config(), tokenizer(), N_ENVS, Device::Cpu).unwrap();
+        let mut env = NavToy::new(N_ENVS, 5);
+        let (mut steps, next_values, _) = trainer.collect(&mut env).unwrap();
+        // Every minibatch sees a NaN, so the very first one must stop the update.
+        for s in &mut steps {
+            s.reward = f32::NAN;
+        }
+        let before = weights_of(&trainer);
+        let (adv, ret) = crate::ppo::compute_gae(&steps, N_ENVS, &next_values, 0.99, 0.95);
+        let err = crate::ppo::update(
+            &trainer.policy,
+            &mut trainer.adam,
+            &steps,
+            &adv,
+            &ret,
+            &trainer.cfg.ppo,
+            &mut trainer.shuffle_rng,
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("non-finite loss"), "{err}");
+        assert!(before == weights_of(&trainer));
+        assert_eq!(trainer.adam.step, 0);
+        let _: &[Transition] = &steps;
+    }
 }

@@ -101,7 +101,10 @@ impl Adam {
             if !g.defined() {
                 continue;
             }
-            let _ = slot.exp_avg.g_mul_scalar_(self.beta1).g_add_(&(&g * (1.0 - self.beta1)));
+            let _ = slot
+                .exp_avg
+                .g_mul_scalar_(self.beta1)
+                .g_add_(&(&g * (1.0 - self.beta1)));
             let _ = slot
                 .exp_avg_sq
                 .g_mul_scalar_(self.beta2)

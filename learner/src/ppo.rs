@@ -99,7 +99,11 @@ pub fn compute_gae(
             adv[t * n_envs + b] = last_gae as f32;
         }
     }
-    let returns = adv.iter().zip(steps).map(|(a, s)| a + s.record.value).collect();
+    let returns = adv
+        .iter()
+        .zip(steps)
+        .map(|(a, s)| a + s.record.value)
+        .collect();
     (adv, returns)
 }
 
@@ -154,7 +158,11 @@ pub fn update(
     }
     let device = policy.device;
     let mb_size = n.div_ceil(cfg.num_minibatches.max(1));
-    let micro = if cfg.micro_batch == 0 { mb_size } else { cfg.micro_batch };
+    let micro = if cfg.micro_batch == 0 {
+        mb_size
+    } else {
+        cfg.micro_batch
+    };
     let mut order: Vec<usize> = (0..n).collect();
     let mut acc = UpdateStats {
         learning_rate: adam.lr,
@@ -170,7 +178,8 @@ pub fn update(
                 let weight = chunk.len() as f64 / mb.len() as f64;
                 let records: Vec<&ActionRecord> = chunk.iter().map(|&i| &steps[i].record).collect();
                 let pick = |v: &dyn Fn(usize) -> f32| -> Tensor {
-                    Tensor::from_slice(&chunk.iter().map(|&i| v(i)).collect::<Vec<f32>>()).to_device(device)
+                    Tensor::from_slice(&chunk.iter().map(|&i| v(i)).collect::<Vec<f32>>())
+                        .to_device(device)
                 };
                 let old_logp = pick(&|i| steps[i].record.logprob);
                 let old_value = pick(&|i| steps[i].record.value);
@@ -183,7 +192,13 @@ pub fn update(
                     (
                         scalar(&(-&logratio).mean(Kind::Float)),
                         scalar(&((&ratio - 1.0) - &logratio).mean(Kind::Float)),
-                        scalar(&(&ratio - 1.0).abs().gt(cfg.clip_coef).to_kind(Kind::Float).mean(Kind::Float)),
+                        scalar(
+                            &(&ratio - 1.0)
+                                .abs()
+                                .gt(cfg.clip_coef)
+                                .to_kind(Kind::Float)
+                                .mean(Kind::Float),
+                        ),
                     )
                 });
                 let pg1 = -&adv * &ratio;
@@ -191,8 +206,11 @@ pub fn update(
                 let pg_loss = pg1.maximum(&pg2).mean(Kind::Float);
                 let v_unclipped = (&new_value - &ret).square();
                 let v_loss = if cfg.clip_vloss {
-                    let v_clipped = &old_value + (&new_value - &old_value).clamp(-cfg.clip_coef, cfg.clip_coef);
-                    0.5 * v_unclipped.maximum(&(v_clipped - &ret).square()).mean(Kind::Float)
+                    let v_clipped =
+                        &old_value + (&new_value - &old_value).clamp(-cfg.clip_coef, cfg.clip_coef);
+                    0.5 * v_unclipped
+                        .maximum(&(v_clipped - &ret).square())
+                        .mean(Kind::Float)
                 } else {
                     0.5 * v_unclipped.mean(Kind::Float)
                 };

@@ -13,7 +13,9 @@ pub const IM_END_ID: u32 = 151_645;
 
 #[derive(Debug, thiserror::Error)]
 pub enum TokenizerLoadError {
-    #[error("no tokenizer.json found (looked in {looked}); run `make setup` or pass --tokenizer FILE")]
+    #[error(
+        "no tokenizer.json found (looked in {looked}); run `make setup` or pass --tokenizer FILE"
+    )]
     NotFound { looked: String },
     #[error("cannot load tokenizer {path}: {reason}")]
     Invalid { path: PathBuf, reason: String },
@@ -40,17 +42,20 @@ pub struct Tokenizer {
 
 impl std::fmt::Debug for Tokenizer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Tokenizer").field("path", &self.path).finish()
+        f.debug_struct("Tokenizer")
+            .field("path", &self.path)
+            .finish()
     }
 }
 
 impl Tokenizer {
     /// Loads any Hugging Face `tokenizer.json`.
     pub fn load(path: &Path) -> Result<Self, TokenizerLoadError> {
-        let inner = tokenizers::Tokenizer::from_file(path).map_err(|e| TokenizerLoadError::Invalid {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        })?;
+        let inner =
+            tokenizers::Tokenizer::from_file(path).map_err(|e| TokenizerLoadError::Invalid {
+                path: path.to_path_buf(),
+                reason: e.to_string(),
+            })?;
         Ok(Self {
             inner,
             path: path.to_path_buf(),
@@ -149,7 +154,10 @@ mod tests {
     fn paper_example_tokenizes_as_in_the_paper() {
         let tok = qwen().expect("run `make setup` to build assets/qwen2/tokenizer.json");
         // The paper's appendix: "pick red bowl" is [29245, 2518, 19212] in Qwen-2.
-        assert_eq!(tok.encode("pick red bowl").unwrap(), vec![29245, 2518, 19212]);
+        assert_eq!(
+            tok.encode("pick red bowl").unwrap(),
+            vec![29245, 2518, 19212]
+        );
     }
 
     #[test]
@@ -176,7 +184,8 @@ mod tests {
 
     #[test]
     fn missing_file_is_a_clear_error() {
-        let err = Tokenizer::load_default(Some(Path::new("/nonexistent/tokenizer.json"))).unwrap_err();
+        let err =
+            Tokenizer::load_default(Some(Path::new("/nonexistent/tokenizer.json"))).unwrap_err();
         assert!(err.to_string().contains("make setup"), "{err}");
     }
 }

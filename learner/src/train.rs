@@ -123,13 +123,21 @@ pub struct Trainer {
 
 impl std::fmt::Debug for Trainer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Trainer").field("cfg", &self.cfg).field("counters", &self.counters).finish()
+        f.debug_struct("Trainer")
+            .field("cfg", &self.cfg)
+            .field("counters", &self.counters)
+            .finish()
     }
 }
 
 impl Trainer {
     /// Fresh weights from `cfg.seed` (same seed → same bytes).
-    pub fn new(cfg: TrainerConfig, tokenizer: Arc<Tokenizer>, n_envs: usize, device: Device) -> Result<Self, TrainError> {
+    pub fn new(
+        cfg: TrainerConfig,
+        tokenizer: Arc<Tokenizer>,
+        n_envs: usize,
+        device: Device,
+    ) -> Result<Self, TrainError> {
         tch::manual_seed(cfg.seed as i64);
         let vs = VarStore::new(device);
         let policy = Policy::build(&vs.root(), &cfg.policy)?;
@@ -149,9 +157,18 @@ impl Trainer {
         })
     }
 
+    /// Re-sizes the per-env episode bookkeeping (after the agent was rebuilt).
+    pub fn resize_envs(&mut self, n: usize) {
+        self.episode_return = vec![0.0; n];
+        self.episode_len = vec![0; n];
+    }
+
     /// One rollout of `rollout_len` steps; returns the transitions (time-major)
     /// and the bootstrap values of the observations after the last step.
-    pub fn collect(&mut self, env: &mut dyn VecEnv) -> Result<(Vec<Transition>, Vec<f32>, RolloutStats), TrainError> {
+    pub fn collect(
+        &mut self,
+        env: &mut dyn VecEnv,
+    ) -> Result<(Vec<Transition>, Vec<f32>, RolloutStats), TrainError> {
         let n = self.agent.n_envs();
         if env.n_envs() != n {
             return Err(TrainError::EnvCount {
@@ -201,7 +218,13 @@ impl Trainer {
         let next_obs = env.observe()?;
         let pairs: Vec<(usize, &Observation)> = next_obs.iter().enumerate().collect();
         let next_values = self.agent.peek_values(&self.policy, &pairs)?;
-        let mean = |v: &[f64]| if v.is_empty() { 0.0 } else { v.iter().sum::<f64>() / v.len() as f64 };
+        let mean = |v: &[f64]| {
+            if v.is_empty() {
+                0.0
+            } else {
+                v.iter().sum::<f64>() / v.len() as f64
+            }
+        };
         stats.mean_return = mean(&returns);
         stats.mean_length = mean(&lengths);
         stats.steps = out.len();
@@ -225,7 +248,12 @@ impl Trainer {
             }
             boot[b] = match fin {
                 // V(final obs): the context as it stands after this action.
-                Some(obs) => self.agent.peek_values(&self.policy, &[(b, &obs)])?.first().copied().unwrap_or(records[b].value),
+                Some(obs) => self
+                    .agent
+                    .peek_values(&self.policy, &[(b, &obs)])?
+                    .first()
+                    .copied()
+                    .unwrap_or(records[b].value),
                 // The env cannot show it: V of the last state is the next best guess.
                 None => records[b].value,
             };
@@ -237,13 +265,79 @@ impl Trainer {
     pub fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<IterationStats, TrainError> {
         let (steps, next_values, rollout) = self.collect(env)?;
         let n = self.agent.n_envs();
-        let (adv, ret) = ppo::compute_gae(&steps, n, &next_values, self.cfg.ppo.gamma, self.cfg.ppo.gae_lambda);
-        let update = ppo::update(&self.policy, &mut self.adam, &steps, &adv, &ret, &self.cfg.ppo, &mut self.shuffle_rng)?;
+        let (adv, ret) = ppo::compute_gae(
+            &steps,
+            n,
+            &next_values,
+            self.cfg.ppo.gamma,
+            self.cfg.ppo.gae_lambda,
+        );
+        let update = ppo::update(
+            &self.policy,
+            &mut self.adam,
+            &steps,
+            &adv,
+            &ret,
+            &self.cfg.ppo,
+            &mut self.shuffle_rng,
+        )?;
         self.counters.update += 1;
         Ok(IterationStats {
             rollout,
             update,
             counters: self.counters,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::toy::NavToy;
+
+    pub(crate) fn tokenizer() -> Arc<Tokenizer> {
+        Arc::new(Tokenizer::load_default(None).expect("run `make setup` for the Qwen2 tokenizer"))
+    }
+
+    pub(crate) fn toy_config(seed: u64) -> TrainerConfig {
+        let mut cfg = TrainerConfig {
+            seed,
+            ..Default::default()
+        };
+        cfg.ppo.rollout_len = 8;
+        cfg.ppo.learning_rate = 1e-3;
+        cfg.ppo.max_grad_norm = 0.5;
+        cfg
+    }
+
+    /// PPO correctness: chance (1/6) to ≥ 95% success on the one-step nav task.
+    #[test]
+    fn ppo_learns_the_nav_toy_task() {
+        tch::set_num_threads(1);
+        let n_envs = 8;
+        let mut trainer = Trainer::new(toy_config(0), tokenizer(), n_envs, Device::Cpu).unwrap();
+        let mut env = NavToy::new(n_envs, 7);
+        let mut curve = Vec::new();
+        for _ in 0..80 {
+            let stats = trainer.iterate(&mut env).unwrap();
+            let rate = stats.rollout.successes as f64 / stats.rollout.episodes as f64;
+            curve.push(rate);
+            let n = curve.len();
+            if n >= 3 && curve[n - 3..].iter().sum::<f64>() / 3.0 >= 0.95 {
+                break;
+            }
+        }
+        eprintln!(
+            "success per update: {curve:?} ({} env steps)",
+            trainer.counters.global_step
+        );
+        assert!(curve[0] < 0.5, "starts near chance: {curve:?}");
+        let n = curve.len();
+        let last3 = curve[n - 3..].iter().sum::<f64>() / 3.0;
+        assert!(
+            last3 >= 0.95,
+            "success {last3} after {} steps: {curve:?}",
+            trainer.counters.global_step
+        );
     }
 }

@@ -36,9 +36,13 @@ struct Node {
 pub enum Cursor {
     Node(usize),
     /// In the free branch, with this many free tokens generated.
-    Free { generated: usize },
+    Free {
+        generated: usize,
+    },
     /// The terminator was emitted; `action` is the trie action, None for free text.
-    Done { action: Option<usize> },
+    Done {
+        action: Option<usize>,
+    },
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -89,7 +93,9 @@ impl ActionTrie {
             }
             let ids = tokenizer.encode(action)?;
             if ids.is_empty() {
-                return Err(TrieBuildError::EmptyAction { action: action.clone() });
+                return Err(TrieBuildError::EmptyAction {
+                    action: action.clone(),
+                });
             }
             if ids.contains(&terminator) {
                 return Err(TrieBuildError::ContainsTerminator {
@@ -150,7 +156,10 @@ impl ActionTrie {
     }
 
     fn child_or_insert(&mut self, node: usize, tok: u32) -> usize {
-        match self.nodes[node].children.binary_search_by_key(&tok, |&(t, _)| t) {
+        match self.nodes[node]
+            .children
+            .binary_search_by_key(&tok, |&(t, _)| t)
+        {
             Ok(pos) => self.nodes[node].children[pos].1,
             Err(pos) => {
                 let child = self.nodes.len();
@@ -196,7 +205,12 @@ impl ActionTrie {
 
     /// Longest decode in tokens, terminator included.
     pub fn max_decode_len(&self) -> usize {
-        let trie_max = self.sequences.iter().map(|s| s.len() + 1).max().unwrap_or(0);
+        let trie_max = self
+            .sequences
+            .iter()
+            .map(|s| s.len() + 1)
+            .max()
+            .unwrap_or(0);
         let free_max = self
             .free_prefix
             .as_ref()
@@ -209,7 +223,10 @@ impl ActionTrie {
             if nodes[node].free {
                 return Some(depth);
             }
-            nodes[node].children.iter().find_map(|&(_, c)| walk(nodes, c, depth + 1))
+            nodes[node]
+                .children
+                .iter()
+                .find_map(|&(_, c)| walk(nodes, c, depth + 1))
         }
         walk(&self.nodes, 0, 0).unwrap_or(0)
     }
@@ -217,7 +234,9 @@ impl ActionTrie {
     /// Tokens allowed at `cursor`.
     pub fn allowed(&self, cursor: Cursor) -> Allowed {
         match cursor {
-            Cursor::Node(n) => Allowed::Subset(self.nodes[n].children.iter().map(|&(t, _)| t).collect()),
+            Cursor::Node(n) => {
+                Allowed::Subset(self.nodes[n].children.iter().map(|&(t, _)| t).collect())
+            }
             Cursor::Free { generated } if generated >= self.max_free_tokens => {
                 Allowed::Subset(vec![self.terminator])
             }
@@ -314,5 +333,47 @@ mod tests {
     fn empty_action_list_is_an_error() {
         let err = ActionTrie::from_sequences(vec![], vec![], 99, None, 4).unwrap_err();
         assert!(matches!(err, TrieBuildError::Empty));
+    }
+
+    /// The trie's token sequences are exactly the tokenizer's (what `askact
+    /// tokenize` prints), decode back to the action strings, and walking each one
+    /// plus the terminator lands on that action.
+    #[test]
+    fn trie_agrees_with_the_qwen2_tokenizer_on_every_action() {
+        let tok = Tokenizer::load_default(None).expect("run `make setup`");
+        let mut actions = crate::bench::synthetic_actions();
+        actions.extend(
+            [
+                "nav(kitchen counter 2)",
+                "pick(red cup)",
+                "pick(red cups)",
+                "ask(Where should I put the plates?)",
+                "ask(Is it the café mug?)",
+                "open(left  drawer)",
+                "stop()",
+            ]
+            .map(String::from),
+        );
+        let trie = ActionTrie::build(&tok, &actions, crate::tokenizer::IM_END_ID, None, 8).unwrap();
+        assert_eq!(
+            trie.actions().len(),
+            actions.len() - 2,
+            "duplicates dropped"
+        );
+        for (i, (action, seq)) in trie.actions().iter().zip(trie.sequences()).enumerate() {
+            assert_eq!(seq, &tok.encode(action).unwrap(), "{action}");
+            let pieces = tok.pieces(action).unwrap();
+            assert_eq!(pieces.iter().map(|p| p.id).collect::<Vec<_>>(), *seq);
+            assert_eq!(tok.decode(seq).unwrap(), *action);
+            let mut c = trie.root();
+            for &t in seq {
+                assert!(matches!(trie.allowed(c), Allowed::Subset(ref s) if s.contains(&t)));
+                c = trie.step(c, t).unwrap();
+            }
+            assert_eq!(
+                trie.step(c, trie.terminator()).unwrap(),
+                Cursor::Done { action: Some(i) }
+            );
+        }
     }
 }

@@ -11,7 +11,10 @@ use tch::{Kind, Tensor};
 #[derive(Debug, thiserror::Error)]
 pub enum LoadWeightsError {
     #[error("cannot read {path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{path} is not a valid safetensors file (truncated or corrupt?): {reason}")]
     Format { path: PathBuf, reason: String },
     #[error("{path}: tensor {name} is missing")]
@@ -23,14 +26,22 @@ pub enum LoadWeightsError {
         expected: Vec<i64>,
         found: Vec<i64>,
     },
-    #[error("{path}: tensor {name} has dtype {dtype}, only F32, F16 and BF16 load")]
-    Dtype { path: PathBuf, name: String, dtype: String },
+    #[error("{path}: tensor {name} has dtype {dtype}, only F32, F16, BF16 and I64 load")]
+    Dtype {
+        path: PathBuf,
+        name: String,
+        dtype: String,
+    },
     #[error("{path}: tensor {name} is not part of this model (a checkpoint of another config?)")]
     Unexpected { path: PathBuf, name: String },
     #[error("{path}: metadata: {reason}")]
     Metadata { path: PathBuf, reason: String },
     #[error("{path}: copying {name}: {reason}")]
-    Copy { path: PathBuf, name: String, reason: String },
+    Copy {
+        path: PathBuf,
+        name: String,
+        reason: String,
+    },
 }
 
 /// A whole safetensors file held in memory.
@@ -65,18 +76,24 @@ impl WeightFile {
     }
 
     pub fn metadata(&self) -> Result<HashMap<String, String>, LoadWeightsError> {
-        let (_, meta) = SafeTensors::read_metadata(&self.bytes).map_err(|e| LoadWeightsError::Format {
-            path: self.path.clone(),
-            reason: e.to_string(),
-        })?;
+        let (_, meta) =
+            SafeTensors::read_metadata(&self.bytes).map_err(|e| LoadWeightsError::Format {
+                path: self.path.clone(),
+                reason: e.to_string(),
+            })?;
         Ok(meta.metadata().clone().unwrap_or_default())
     }
 
     pub fn names(&self) -> Result<Vec<String>, LoadWeightsError> {
-        Ok(self.parsed()?.names().into_iter().map(str::to_owned).collect())
+        Ok(self
+            .parsed()?
+            .names()
+            .into_iter()
+            .map(str::to_owned)
+            .collect())
     }
 
-    /// The tensor as f32 on the CPU, after checking its shape.
+    /// The tensor on the CPU after checking its shape: floats as f32, I64 as is.
     pub fn tensor(&self, name: &str, expected: &[i64]) -> Result<Tensor, LoadWeightsError> {
         let st = self.parsed()?;
         let view = st.tensor(name).map_err(|_| LoadWeightsError::Missing {
@@ -96,6 +113,7 @@ impl WeightFile {
             Dtype::F32 => Kind::Float,
             Dtype::F16 => Kind::Half,
             Dtype::BF16 => Kind::BFloat16,
+            Dtype::I64 => Kind::Int64,
             other => {
                 return Err(LoadWeightsError::Dtype {
                     path: self.path.clone(),
@@ -104,12 +122,18 @@ impl WeightFile {
                 })
             }
         };
-        let t = Tensor::f_from_data_size(view.data(), &found, kind).map_err(|e| LoadWeightsError::Copy {
-            path: self.path.clone(),
-            name: name.to_owned(),
-            reason: e.to_string(),
+        let t = Tensor::f_from_data_size(view.data(), &found, kind).map_err(|e| {
+            LoadWeightsError::Copy {
+                path: self.path.clone(),
+                name: name.to_owned(),
+                reason: e.to_string(),
+            }
         })?;
-        Ok(t.to_kind(Kind::Float))
+        Ok(if kind == Kind::Int64 {
+            t
+        } else {
+            t.to_kind(Kind::Float)
+        })
     }
 }
 
@@ -215,6 +239,7 @@ pub fn save_f32(
         })
         .collect::<Result<Vec<_>, _>>()?;
     let tmp = path.with_extension("safetensors.tmp");
-    safetensors::serialize_to_file(views, Some(metadata), &tmp).map_err(|e| write_err(e.to_string()))?;
+    safetensors::serialize_to_file(views, Some(metadata), &tmp)
+        .map_err(|e| write_err(e.to_string()))?;
     std::fs::rename(&tmp, path).map_err(|e| write_err(e.to_string()))
 }

@@ -149,25 +149,71 @@ impl Parts<'_> {
     }
 }
 
-/// Everything in the scene that does not change between steps of an episode.
-pub fn static_instances(scene: &SceneView, out: &mut InstanceList) {
-    for room in &scene.rooms {
-        room_parts(room, out);
-    }
-    for (index, receptacle) in scene.receptacles.iter().enumerate() {
-        let mut parts = receptacle_frame(receptacle, index, out);
-        receptacle_body(receptacle, &mut parts);
-    }
+/// The room whose floor rectangle contains `xy`, if any (first match).
+pub fn room_of(scene: &SceneView, xy: [f32; 2]) -> Option<usize> {
+    scene.rooms.iter().position(|r| {
+        xy[0] > r.min_xy[0] && xy[0] < r.max_xy[0] && xy[1] > r.min_xy[1] && xy[1] < r.max_xy[1]
+    })
 }
 
-/// Objects and the moving parts of articulated receptacles.
-pub fn dynamic_instances(scene: &SceneView, out: &mut InstanceList) {
+/// Static instances of one cell: cell 0 holds receptacles in no room, cell `r + 1` room `r`'s
+/// shell and the receptacles standing in it. Walls are closed, so from inside a room only its
+/// own cell can be seen and the others are skipped at draw time.
+#[derive(Debug, Default)]
+pub struct StaticCell {
+    pub furniture: InstanceList,
+    pub shell: InstanceList,
+}
+
+/// Everything in the scene that does not change between steps of an episode, per cell.
+pub fn static_instances(scene: &SceneView) -> Vec<StaticCell> {
+    let mut cells: Vec<StaticCell> = (0..=scene.rooms.len())
+        .map(|_| StaticCell::default())
+        .collect();
+    for (r, room) in scene.rooms.iter().enumerate() {
+        room_parts(room, &mut cells[r + 1].shell);
+    }
     for (index, receptacle) in scene.receptacles.iter().enumerate() {
-        let mut parts = receptacle_frame(receptacle, index, out);
-        receptacle_moving_parts(receptacle, &mut parts);
+        let cell =
+            room_of(scene, [receptacle.centre[0], receptacle.centre[1]]).map_or(0, |r| r + 1);
+        let mut parts = receptacle_frame(receptacle, index, &mut cells[cell].furniture);
+        receptacle_body(receptacle, &mut parts);
+    }
+    cells
+}
+
+/// Objects and the moving parts of articulated receptacles; with `only_room`, just those in
+/// that room (or in no room), plus held objects.
+///
+/// `in_view(centre, radius)` culls objects whose bounding sphere the camera cannot see.
+pub fn dynamic_instances(
+    scene: &SceneView,
+    only_room: Option<usize>,
+    in_view: &dyn Fn([f32; 3], f32) -> bool,
+    out: &mut InstanceList,
+) {
+    let shown = |xy: [f32; 2]| match only_room {
+        None => true,
+        Some(room) => room_of(scene, xy).is_none_or(|r| r == room),
+    };
+    for (index, receptacle) in scene.receptacles.iter().enumerate() {
+        if receptacle.articulated && shown([receptacle.centre[0], receptacle.centre[1]]) {
+            let mut parts = receptacle_frame(receptacle, index, out);
+            receptacle_moving_parts(receptacle, &mut parts);
+        }
     }
     for (index, object) in scene.objects.iter().enumerate() {
-        object_parts(scene, object, index, out);
+        // Every category fits in a sphere of 0.25 m around 0.12 m above its base at scale 1.
+        let scale = object.scale.abs().max(0.01);
+        let centre = [
+            object.position[0],
+            object.position[1],
+            object.position[2] + 0.12 * scale,
+        ];
+        let seen = shown([object.position[0], object.position[1]]) && in_view(centre, 0.25 * scale);
+        if object.held || seen {
+            object_parts(scene, object, index, out);
+        }
     }
 }
 
@@ -230,11 +276,7 @@ fn room_parts(room: &RoomView, out: &mut InstanceList) {
     parts.cuboid([x1 - t - 0.015, y0, 0.0], [x1 - t, y1, s], skirting);
 }
 
-fn receptacle_frame<'a>(
-    r: &ReceptacleView,
-    index: usize,
-    out: &'a mut InstanceList,
-) -> Parts<'a> {
+fn receptacle_frame<'a>(r: &ReceptacleView, index: usize, out: &'a mut InstanceList) -> Parts<'a> {
     Parts {
         out,
         world_from_local: Affine::trs(r.centre, r.yaw, [1.0, 1.0, 1.0]),
@@ -260,11 +302,19 @@ fn receptacle_body(r: &ReceptacleView, p: &mut Parts) {
                 for sy in [-1.0, 1.0] {
                     let cx = sx * (hx - leg * 1.5);
                     let cy = sy * (hy - leg * 1.5);
-                    p.cuboid([cx - leg, cy - leg, -hz], [cx + leg, cy + leg, hz - top], legs);
+                    p.cuboid(
+                        [cx - leg, cy - leg, -hz],
+                        [cx + leg, cy + leg, hz - top],
+                        legs,
+                    );
                 }
             }
             if r.kind == "desk" {
-                p.cuboid([-hx + 0.05, hy * 0.3, -hz * 0.1], [hx - 0.05, hy - 0.05, hz - top], legs);
+                p.cuboid(
+                    [-hx + 0.05, hy * 0.3, -hz * 0.1],
+                    [hx - 0.05, hy - 0.05, hz - top],
+                    legs,
+                );
             }
         }
         "chair" => {
@@ -276,7 +326,11 @@ fn receptacle_body(r: &ReceptacleView, p: &mut Parts) {
                 for sy in [-1.0, 1.0] {
                     let cx = sx * (hx - leg * 1.5);
                     let cy = sy * (hy - leg * 1.5);
-                    p.cuboid([cx - leg, cy - leg, -hz], [cx + leg, cy + leg, seat_z - 0.05], legs);
+                    p.cuboid(
+                        [cx - leg, cy - leg, -hz],
+                        [cx + leg, cy + leg, seat_z - 0.05],
+                        legs,
+                    );
                 }
             }
             p.cuboid([-hx, -hy, seat_z], [-hx + 0.04, hy, hz], shade(rgb, 0.9));
@@ -289,9 +343,17 @@ fn receptacle_body(r: &ReceptacleView, p: &mut Parts) {
             let back_depth = (0.45 * hx).min(0.25);
             let arm = (0.12 * hy).clamp(0.08, 0.18);
             p.cuboid([-hx, -hy, -hz + 0.06], [hx, hy, base_top], rgb);
-            p.cuboid([-hx, -hy, -hz + 0.06], [-hx + back_depth, hy, hz], shade(rgb, 0.92));
+            p.cuboid(
+                [-hx, -hy, -hz + 0.06],
+                [-hx + back_depth, hy, hz],
+                shade(rgb, 0.92),
+            );
             for sy in [-1.0, 1.0] {
-                let (y0, y1) = if sy < 0.0 { (-hy, -hy + arm) } else { (hy - arm, hy) };
+                let (y0, y1) = if sy < 0.0 {
+                    (-hy, -hy + arm)
+                } else {
+                    (hy - arm, hy)
+                };
                 p.cuboid([-hx, y0, -hz + 0.06], [hx, y1, arm_top], shade(rgb, 0.88));
             }
             // Two or three seat cushions, a little lighter, with a visible gap.
@@ -300,13 +362,21 @@ fn receptacle_body(r: &ReceptacleView, p: &mut Parts) {
             let width = inner / count as f32;
             for i in 0..count {
                 let y0 = -hy + arm + i as f32 * width + 0.01;
-                p.cuboid([-hx + back_depth, y0, base_top], [hx, y0 + width - 0.02, seat_top], shade(rgb, 1.18));
+                p.cuboid(
+                    [-hx + back_depth, y0, base_top],
+                    [hx, y0 + width - 0.02, seat_top],
+                    shade(rgb, 1.18),
+                );
             }
             for sx in [-1.0, 1.0] {
                 for sy in [-1.0, 1.0] {
                     let cx = sx * (hx - 0.05);
                     let cy = sy * (hy - 0.05);
-                    p.cuboid([cx - 0.025, cy - 0.025, -hz], [cx + 0.025, cy + 0.025, -hz + 0.06], DARK_TRIM);
+                    p.cuboid(
+                        [cx - 0.025, cy - 0.025, -hz],
+                        [cx + 0.025, cy + 0.025, -hz + 0.06],
+                        DARK_TRIM,
+                    );
                 }
             }
         }
@@ -316,24 +386,52 @@ fn receptacle_body(r: &ReceptacleView, p: &mut Parts) {
                 for sy in [-1.0, 1.0] {
                     let cx = sx * (hx - 0.04);
                     let cy = sy * (hy - 0.04);
-                    p.cuboid([cx - 0.02, cy - 0.02, -hz], [cx + 0.02, cy + 0.02, -hz + 0.05], DARK_TRIM);
+                    p.cuboid(
+                        [cx - 0.02, cy - 0.02, -hz],
+                        [cx + 0.02, cy + 0.02, -hz + 0.05],
+                        DARK_TRIM,
+                    );
                 }
             }
             let panel = shade(rgb, 1.35);
-            p.cuboid([hx, -hy + 0.03, -hz + 0.09], [hx + 0.01, -0.015, hz - 0.05], panel);
-            p.cuboid([hx, 0.015, -hz + 0.09], [hx + 0.01, hy - 0.03, hz - 0.05], panel);
+            p.cuboid(
+                [hx, -hy + 0.03, -hz + 0.09],
+                [hx + 0.01, -0.015, hz - 0.05],
+                panel,
+            );
+            p.cuboid(
+                [hx, 0.015, -hz + 0.09],
+                [hx + 0.01, hy - 0.03, hz - 0.05],
+                panel,
+            );
             // The television at the back of the top.
             let screen_w = hy * 0.85;
             let screen_h = (screen_w * 1.1).min(0.6);
-            p.cuboid([-hx + 0.03, -0.05, hz], [-hx + 0.08, 0.05, hz + 0.08], DARK_TRIM);
-            p.cuboid([-hx + 0.05, -screen_w, hz + 0.08], [-hx + 0.09, screen_w, hz + 0.08 + screen_h], [22, 22, 26]);
-            p.cuboid([-hx + 0.09, -screen_w + 0.02, hz + 0.1], [-hx + 0.092, screen_w - 0.02, hz + 0.06 + screen_h], [34, 44, 66]);
+            p.cuboid(
+                [-hx + 0.03, -0.05, hz],
+                [-hx + 0.08, 0.05, hz + 0.08],
+                DARK_TRIM,
+            );
+            p.cuboid(
+                [-hx + 0.05, -screen_w, hz + 0.08],
+                [-hx + 0.09, screen_w, hz + 0.08 + screen_h],
+                [22, 22, 26],
+            );
+            p.cuboid(
+                [-hx + 0.09, -screen_w + 0.02, hz + 0.1],
+                [-hx + 0.092, screen_w - 0.02, hz + 0.06 + screen_h],
+                [34, 44, 66],
+            );
         }
         "cabinet" | "fridge" => hollow_box_body(r, p, hx, hy, hz),
         "drawer" | "nightstand" | "dresser" => {
             // Carcass set back by the front thickness, drawer fronts are dynamic or static.
             p.cuboid([-hx, -hy, -hz + 0.04], [hx - 0.02, hy, hz], rgb);
-            p.cuboid([-hx + 0.02, -hy + 0.02, -hz], [hx - 0.04, hy - 0.02, -hz + 0.04], DARK_TRIM);
+            p.cuboid(
+                [-hx + 0.02, -hy + 0.02, -hz],
+                [hx - 0.04, hy - 0.02, -hz + 0.04],
+                DARK_TRIM,
+            );
             if !r.articulated {
                 drawer_fronts(r, p, hx, hy, hz, false);
             }
@@ -342,7 +440,11 @@ fn receptacle_body(r: &ReceptacleView, p: &mut Parts) {
             let top = 0.04;
             p.cuboid([-hx, -hy, -hz + 0.1], [hx - 0.03, hy, hz - top], rgb);
             p.cuboid([-hx, -hy, -hz], [hx - 0.08, hy, -hz + 0.1], DARK_TRIM);
-            let stone = if r.kind == "sink" { [190, 190, 194] } else { [206, 200, 188] };
+            let stone = if r.kind == "sink" {
+                [190, 190, 194]
+            } else {
+                [206, 200, 188]
+            };
             p.cuboid([-hx, -hy, hz - top], [hx, hy, hz], stone);
             let doors = ((2.0 * hy) / 0.6).round().max(1.0) as usize;
             let door_w = 2.0 * hy / doors as f32;
@@ -350,15 +452,27 @@ fn receptacle_body(r: &ReceptacleView, p: &mut Parts) {
             for i in 0..doors {
                 let y0 = -hy + i as f32 * door_w + 0.012;
                 let y1 = y0 + door_w - 0.024;
-                p.cuboid([hx - 0.03, y0, -hz + 0.12], [hx - 0.01, y1, hz - top - 0.02], door_rgb);
+                p.cuboid(
+                    [hx - 0.03, y0, -hz + 0.12],
+                    [hx - 0.01, y1, hz - top - 0.02],
+                    door_rgb,
+                );
                 let knob_y = if i % 2 == 0 { y1 - 0.05 } else { y0 + 0.05 };
-                p.cuboid([hx - 0.01, knob_y - 0.01, hz - top - 0.2], [hx + 0.01, knob_y + 0.01, hz - top - 0.08], METAL);
+                p.cuboid(
+                    [hx - 0.01, knob_y - 0.01, hz - top - 0.2],
+                    [hx + 0.01, knob_y + 0.01, hz - top - 0.08],
+                    METAL,
+                );
             }
             if r.kind == "sink" {
                 let bx = (hx * 0.55).min(0.25);
                 let by = (hy * 0.6).min(0.35);
                 p.cuboid([-bx * 0.6, -by, hz], [bx, by, hz + 0.005], [120, 124, 130]);
-                p.cuboid([-bx * 0.6 + 0.03, -by + 0.03, hz + 0.005], [bx - 0.03, by - 0.03, hz + 0.007], [86, 90, 96]);
+                p.cuboid(
+                    [-bx * 0.6 + 0.03, -by + 0.03, hz + 0.005],
+                    [bx - 0.03, by - 0.03, hz + 0.007],
+                    [86, 90, 96],
+                );
                 let fx = -hx + 0.08;
                 p.upright(Mesh::Cylinder, [fx, 0.0], hz, hz + 0.28, 0.018, METAL);
                 p.add(
@@ -386,10 +500,22 @@ fn receptacle_body(r: &ReceptacleView, p: &mut Parts) {
             let height = 2.0 * hz;
             let frame_top = -hz + 0.45 * height;
             p.cuboid([-hx, -hy, -hz], [hx, hy, frame_top], rgb);
-            p.cuboid([-hx + 0.03, -hy + 0.03, frame_top], [hx - 0.03, hy - 0.03, hz], [235, 232, 224]);
+            p.cuboid(
+                [-hx + 0.03, -hy + 0.03, frame_top],
+                [hx - 0.03, hy - 0.03, hz],
+                [235, 232, 224],
+            );
             p.cuboid([-hx - 0.05, -hy, -hz], [-hx, hy, hz + 0.5], shade(rgb, 0.8));
-            p.cuboid([-hx + 0.1, -hy * 0.8, hz], [-hx + 0.4, hy * 0.8, hz + 0.1], [245, 245, 245]);
-            p.cuboid([-hx * 0.1, -hy - 0.01, hz - 0.12], [hx + 0.01, hy + 0.01, hz + 0.02], shade(rgb, 1.4));
+            p.cuboid(
+                [-hx + 0.1, -hy * 0.8, hz],
+                [-hx + 0.4, hy * 0.8, hz + 0.1],
+                [245, 245, 245],
+            );
+            p.cuboid(
+                [-hx * 0.1, -hy - 0.01, hz - 0.12],
+                [hx + 0.01, hy + 0.01, hz + 0.02],
+                shade(rgb, 1.4),
+            );
         }
         _ => p.cuboid([-hx, -hy, -hz], [hx, hy, hz], rgb),
     }
@@ -404,20 +530,40 @@ fn hollow_box_body(r: &ReceptacleView, p: &mut Parts, hx: f32, hy: f32, hz: f32)
     let t = 0.03;
     let front = hx - 0.025;
     let shell = r.rgb;
-    let inside = if r.kind == "fridge" { [205, 215, 222] } else { INTERIOR };
-    let base = if r.kind == "fridge" { -hz + 0.05 } else { -hz + 0.08 };
+    let inside = if r.kind == "fridge" {
+        [205, 215, 222]
+    } else {
+        INTERIOR
+    };
+    let base = if r.kind == "fridge" {
+        -hz + 0.05
+    } else {
+        -hz + 0.08
+    };
     p.cuboid([-hx, -hy, base], [-hx + t, hy, hz], shell);
     p.cuboid([-hx, -hy, base], [front, -hy + t, hz], shell);
     p.cuboid([-hx, hy - t, base], [front, hy, hz], shell);
     p.cuboid([-hx, -hy, hz - t], [front, hy, hz], shell);
     p.cuboid([-hx, -hy, base], [front, hy, base + t], shell);
-    p.cuboid([-hx + t, -hy + t, base + t], [-hx + t + 0.002, hy - t, hz - t], inside);
-    p.cuboid([-hx + t, -hy + t, -hz], [front - 0.04, hy - t, base], DARK_TRIM);
+    p.cuboid(
+        [-hx + t, -hy + t, base + t],
+        [-hx + t + 0.002, hy - t, hz - t],
+        inside,
+    );
+    p.cuboid(
+        [-hx + t, -hy + t, -hz],
+        [front - 0.04, hy - t, base],
+        DARK_TRIM,
+    );
     let shelves = if r.kind == "fridge" { 3 } else { 1 };
     for i in 1..=shelves {
         let z = base + i as f32 * (hz - base) * 2.0 / (shelves as f32 + 1.0) - (hz - base) * 0.0;
         let z = z.min(hz - 0.1);
-        p.cuboid([-hx + t, -hy + t, z], [front - 0.03, hy - t, z + 0.015], inside);
+        p.cuboid(
+            [-hx + t, -hy + t, z],
+            [front - 0.03, hy - t, z + 0.015],
+            inside,
+        );
     }
 }
 
@@ -428,7 +574,11 @@ fn doors(r: &ReceptacleView, p: &mut Parts, hx: f32, hy: f32, hz: f32, open: boo
     let angle = if open { 1.75 } else { 0.0 };
     let fridge = r.kind == "fridge";
     let base = if fridge { -hz + 0.05 } else { -hz + 0.08 };
-    let door_rgb = if fridge { shade(r.rgb, 0.97) } else { shade(r.rgb, 1.1) };
+    let door_rgb = if fridge {
+        shade(r.rgb, 0.97)
+    } else {
+        shade(r.rgb, 1.1)
+    };
     // (hinge y, door width sign towards the free edge, z0, z1)
     let leaves: Vec<(f32, f32, f32, f32)> = if fridge {
         let split = base + (hz - base) * 2.0 * 0.68;
@@ -442,7 +592,11 @@ fn doors(r: &ReceptacleView, p: &mut Parts, hx: f32, hy: f32, hz: f32, open: boo
         let swing = if towards > 0.0 { -angle } else { angle };
         let hinge = Affine::translation([hx, hinge_y, 0.0]).then(&Affine::rotation_z(swing));
         let w = width_each - 0.006;
-        let (ya, yb) = if towards > 0.0 { (0.003, w) } else { (-w, -0.003) };
+        let (ya, yb) = if towards > 0.0 {
+            (0.003, w)
+        } else {
+            (-w, -0.003)
+        };
         let leaf_min = [-thickness, ya, z0 + 0.005];
         let leaf_max = [0.0, yb, z1 - 0.005];
         let centre = [
@@ -489,20 +643,52 @@ fn drawer_fronts(r: &ReceptacleView, p: &mut Parts, hx: f32, hy: f32, hz: f32, o
     for i in 0..count {
         let top = hz - i as f32 * pitch - 0.006;
         let bottom = top - pitch + 0.012;
-        let out = if open && i == 0 { (2.0 * hx) * 0.7 } else { 0.0 };
+        let out = if open && i == 0 {
+            (2.0 * hx) * 0.7
+        } else {
+            0.0
+        };
         let x = hx + out;
-        p.cuboid([x - 0.025, -hy + 0.01, bottom], [x, hy - 0.01, top], front_rgb);
-        p.cuboid([x, -0.06, (top + bottom) * 0.5 - 0.012], [x + 0.02, 0.06, (top + bottom) * 0.5 + 0.012], METAL);
+        p.cuboid(
+            [x - 0.025, -hy + 0.01, bottom],
+            [x, hy - 0.01, top],
+            front_rgb,
+        );
+        p.cuboid(
+            [x, -0.06, (top + bottom) * 0.5 - 0.012],
+            [x + 0.02, 0.06, (top + bottom) * 0.5 + 0.012],
+            METAL,
+        );
         if out > 0.0 {
             // The pulled-out drawer: sides, bottom and back, and the dark slot it came out of.
             let depth = 2.0 * hx - 0.06;
             let x_back = x - 0.025 - depth;
             let (y0, y1) = (-hy + 0.04, hy - 0.04);
-            p.cuboid([x_back, y0, bottom], [x - 0.025, y0 + 0.015, top - 0.02], shade(r.rgb, 0.95));
-            p.cuboid([x_back, y1 - 0.015, bottom], [x - 0.025, y1, top - 0.02], shade(r.rgb, 0.95));
-            p.cuboid([x_back, y0, bottom], [x - 0.025, y1, bottom + 0.012], shade(r.rgb, 0.8));
-            p.cuboid([x_back, y0, bottom], [x_back + 0.015, y1, top - 0.02], shade(r.rgb, 0.95));
-            p.cuboid([hx - 0.02, -hy + 0.01, bottom], [hx - 0.015, hy - 0.01, top], DARK_TRIM);
+            p.cuboid(
+                [x_back, y0, bottom],
+                [x - 0.025, y0 + 0.015, top - 0.02],
+                shade(r.rgb, 0.95),
+            );
+            p.cuboid(
+                [x_back, y1 - 0.015, bottom],
+                [x - 0.025, y1, top - 0.02],
+                shade(r.rgb, 0.95),
+            );
+            p.cuboid(
+                [x_back, y0, bottom],
+                [x - 0.025, y1, bottom + 0.012],
+                shade(r.rgb, 0.8),
+            );
+            p.cuboid(
+                [x_back, y0, bottom],
+                [x_back + 0.015, y1, top - 0.02],
+                shade(r.rgb, 0.95),
+            );
+            p.cuboid(
+                [hx - 0.02, -hy + 0.01, bottom],
+                [hx - 0.015, hy - 0.01, top],
+                DARK_TRIM,
+            );
         }
     }
 }
@@ -520,7 +706,11 @@ fn receptacle_moving_parts(r: &ReceptacleView, p: &mut Parts) {
 }
 
 fn object_parts(scene: &SceneView, o: &ObjectView, index: usize, out: &mut InstanceList) {
-    let scale = if o.scale.is_finite() && o.scale > 0.0 { o.scale } else { 1.0 };
+    let scale = if o.scale.is_finite() && o.scale > 0.0 {
+        o.scale
+    } else {
+        1.0
+    };
     let world_from_object = if o.held {
         // In the gripper: ahead of and below the eye, turned with the camera.
         let cam = &scene.camera;
@@ -723,8 +913,7 @@ mod tests {
     #[test]
     fn runs_cover_all_instances_grouped_by_mesh() {
         let scene = SceneView::demo();
-        let mut list = InstanceList::default();
-        static_instances(&scene, &mut list);
+        let mut list = static_instances(&scene).swap_remove(1).furniture;
         let mut runs = Vec::new();
         list.sort_into_runs(0, &mut runs);
         let total: u32 = runs.iter().map(|r| r.instance_count).sum();
@@ -749,22 +938,38 @@ mod tests {
     fn every_category_and_kind_makes_instances() {
         let mut scene = SceneView::demo();
         for cat in [
-            "basket", "bowl", "cup", "casserole", "cushion", "dumbbell", "jug", "towel", "hat",
-            "plate", "shoe", "toy", "vase", "teapot", "unknown",
+            "basket",
+            "bowl",
+            "cup",
+            "casserole",
+            "cushion",
+            "dumbbell",
+            "jug",
+            "towel",
+            "hat",
+            "plate",
+            "shoe",
+            "toy",
+            "vase",
+            "teapot",
+            "unknown",
         ] {
             scene.objects[0].category = cat.to_string();
             let mut list = InstanceList::default();
-            dynamic_instances(&scene, &mut list);
+            dynamic_instances(&scene, None, &|_, _| true, &mut list);
             assert!(list.instances.iter().any(|(_, i)| i.tag == 1), "{cat}");
         }
         for kind in [
-            "table", "counter", "sofa", "tv_stand", "cabinet", "sink", "fridge", "drawer",
-            "chair", "shelf", "bed", "mystery",
+            "table", "counter", "sofa", "tv_stand", "cabinet", "sink", "fridge", "drawer", "chair",
+            "shelf", "bed", "mystery",
         ] {
             scene.receptacles[0].kind = kind.to_string();
-            let mut list = InstanceList::default();
-            static_instances(&scene, &mut list);
-            assert!(list.instances.iter().any(|(_, i)| i.tag == TAG_RECEPTACLE_BIT), "{kind}");
+            let cells = static_instances(&scene);
+            let tagged = cells
+                .iter()
+                .flat_map(|c| c.furniture.instances.iter())
+                .any(|(_, i)| i.tag == TAG_RECEPTACLE_BIT);
+            assert!(tagged, "{kind}");
         }
     }
 }

@@ -14,7 +14,11 @@ pub enum BackendChoice {
 }
 
 /// Named resolutions (height × width, as the paper writes 480 × 640).
-pub const PRESETS: [(&str, u32, u32); 3] = [("128x128", 128, 128), ("224x224", 224, 224), ("480x640", 480, 640)];
+pub const PRESETS: [(&str, u32, u32); 3] = [
+    ("128x128", 128, 128),
+    ("224x224", 224, 224),
+    ("480x640", 480, 640),
+];
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -57,12 +61,13 @@ pub struct UnknownPreset {
 impl RenderConfig {
     /// The default config at a named resolution ("128x128", "224x224", "480x640").
     pub fn preset(name: &str) -> Result<RenderConfig, UnknownPreset> {
-        let (_, height, width) = PRESETS
-            .iter()
-            .find(|(n, _, _)| *n == name)
-            .ok_or_else(|| UnknownPreset {
-                name: name.to_string(),
-            })?;
+        let (_, height, width) =
+            PRESETS
+                .iter()
+                .find(|(n, _, _)| *n == name)
+                .ok_or_else(|| UnknownPreset {
+                    name: name.to_string(),
+                })?;
         Ok(RenderConfig {
             width: *width,
             height: *height,

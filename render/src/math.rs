@@ -193,7 +193,8 @@ mod tests {
 
     #[test]
     fn then_composes_right_to_left() {
-        let t = Affine::translation([1.0, 0.0, 0.0]).then(&Affine::rotation_z(std::f32::consts::FRAC_PI_2));
+        let t = Affine::translation([1.0, 0.0, 0.0])
+            .then(&Affine::rotation_z(std::f32::consts::FRAC_PI_2));
         let p = t.transform_point([1.0, 0.0, 0.0]);
         assert!((p[0] - 1.0).abs() < 1e-6 && (p[1] - 1.0).abs() < 1e-6);
     }

@@ -22,7 +22,7 @@ pub enum Mesh {
     Sphere,
     /// Capped frustum around z: radius 1 at z = -1, [`FRUSTUM_TOP_RADIUS`] at z = 1.
     Frustum,
-    /// Open lower hemisphere shell, radius 1, z in [-1, 0] (bowls, hat crowns, basins).
+    /// Open lower hemisphere shell, radius 1, z in [-1, 0], faces on both sides (bowls, hats).
     Bowl,
     /// Ring around z in the xy plane: centre radius 1, tube radius [`TORUS_TUBE_RADIUS`].
     Torus,
@@ -31,7 +31,9 @@ pub enum Mesh {
 pub const MESH_COUNT: usize = 6;
 pub const FRUSTUM_TOP_RADIUS: f32 = 0.55;
 pub const TORUS_TUBE_RADIUS: f32 = 0.22;
-const SEGMENTS: u16 = 16;
+// Objects cover a few dozen pixels at training resolutions; coarse meshes keep lavapipe's
+// per-triangle setup cost down.
+const SEGMENTS: u16 = 10;
 
 impl Mesh {
     pub const ALL: [Mesh; MESH_COUNT] = [
@@ -163,7 +165,7 @@ fn frustum(b: &mut Builder, top_radius: f32) {
 }
 
 fn sphere(b: &mut Builder) {
-    b.surface(10, |u, v| {
+    b.surface(6, |u, v| {
         let theta = u * std::f32::consts::TAU;
         let phi = -std::f32::consts::FRAC_PI_2 + v * std::f32::consts::PI;
         let p = [phi.cos() * theta.cos(), phi.cos() * theta.sin(), phi.sin()];
@@ -172,16 +174,26 @@ fn sphere(b: &mut Builder) {
 }
 
 fn bowl(b: &mut Builder) {
-    b.surface(5, |u, v| {
-        let theta = u * std::f32::consts::TAU;
-        let phi = -std::f32::consts::FRAC_PI_2 + v * std::f32::consts::FRAC_PI_2;
-        let p = [phi.cos() * theta.cos(), phi.cos() * theta.sin(), phi.sin()];
-        (p, p)
-    });
+    // Outside and inside as separate surfaces, so the open shell survives back-face culling.
+    for inside in [false, true] {
+        let start = b.indices.len();
+        b.surface(4, |u, v| {
+            let theta = u * std::f32::consts::TAU;
+            let phi = -std::f32::consts::FRAC_PI_2 + v * std::f32::consts::FRAC_PI_2;
+            let p = [phi.cos() * theta.cos(), phi.cos() * theta.sin(), phi.sin()];
+            let n = if inside { [-p[0], -p[1], -p[2]] } else { p };
+            (p, n)
+        });
+        if inside {
+            for tri in b.indices[start..].chunks_exact_mut(3) {
+                tri.swap(1, 2);
+            }
+        }
+    }
 }
 
 fn torus(b: &mut Builder) {
-    b.surface(8, |u, v| {
+    b.surface(5, |u, v| {
         let theta = u * std::f32::consts::TAU;
         let phi = v * std::f32::consts::TAU;
         let (st, ct) = theta.sin_cos();
@@ -243,7 +255,8 @@ mod tests {
                 .filter(|&b| b > r.base_vertex)
                 .min()
                 .unwrap_or(lib.vertices.len() as i32);
-            for &i in &lib.indices[r.first_index as usize..(r.first_index + r.index_count) as usize] {
+            for &i in &lib.indices[r.first_index as usize..(r.first_index + r.index_count) as usize]
+            {
                 assert!((i as i32) < next_base - r.base_vertex, "{mesh:?} index {i}");
             }
         }
@@ -264,7 +277,11 @@ mod tests {
                 e1[2] * e2[0] - e1[0] * e2[2],
                 e1[0] * e2[1] - e1[1] * e2[0],
             ];
-            let centroid = [(a[0] + b[0] + c[0]) / 3.0, (a[1] + b[1] + c[1]) / 3.0, (a[2] + b[2] + c[2]) / 3.0];
+            let centroid = [
+                (a[0] + b[0] + c[0]) / 3.0,
+                (a[1] + b[1] + c[1]) / 3.0,
+                (a[2] + b[2] + c[2]) / 3.0,
+            ];
             let outward = n[0] * centroid[0] + n[1] * centroid[1] + n[2] * centroid[2];
             assert!(outward > 0.0);
         }

@@ -71,7 +71,14 @@ pub fn draw_marks(
     marks
 }
 
-fn draw_label(rgb: &mut [u8], width: usize, height: usize, centre: [u32; 2], number: u32, scale: usize) {
+fn draw_label(
+    rgb: &mut [u8],
+    width: usize,
+    height: usize,
+    centre: [u32; 2],
+    number: u32,
+    scale: usize,
+) {
     let text = number.to_string();
     let digit_w = 3 * scale;
     let gap = scale;
@@ -80,8 +87,10 @@ fn draw_label(rgb: &mut [u8], width: usize, height: usize, centre: [u32; 2], num
     let pad = scale;
     let box_w = text_w + 2 * pad;
     let box_h = text_h + 2 * pad;
-    let x0 = (centre[0] as isize - box_w as isize / 2).clamp(0, width.saturating_sub(box_w) as isize) as usize;
-    let y0 = (centre[1] as isize - box_h as isize / 2).clamp(0, height.saturating_sub(box_h) as isize) as usize;
+    let x0 = (centre[0] as isize - box_w as isize / 2)
+        .clamp(0, width.saturating_sub(box_w) as isize) as usize;
+    let y0 = (centre[1] as isize - box_h as isize / 2)
+        .clamp(0, height.saturating_sub(box_h) as isize) as usize;
     let mut put = |x: usize, y: usize, c: [u8; 3]| {
         if x < width && y < height {
             let p = (y * width + x) * 3;
@@ -102,7 +111,11 @@ fn draw_label(rgb: &mut [u8], width: usize, height: usize, centre: [u32; 2], num
                 if bits & (0b100 >> col) != 0 {
                     for dy in 0..scale {
                         for dx in 0..scale {
-                            put(gx + col * scale + dx, y0 + pad + row * scale + dy, [0, 0, 0]);
+                            put(
+                                gx + col * scale + dx,
+                                y0 + pad + row * scale + dy,
+                                [0, 0, 0],
+                            );
                         }
                     }
                 }

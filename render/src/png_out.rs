@@ -24,7 +24,12 @@ pub enum WritePngError {
 }
 
 /// Writes `rgb` (H·W·3, top row first) to `path`.
-pub fn write_rgb_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(), WritePngError> {
+pub fn write_rgb_png(
+    path: &Path,
+    width: u32,
+    height: u32,
+    rgb: &[u8],
+) -> Result<(), WritePngError> {
     let expected = width as usize * height as usize * 3;
     if rgb.len() != expected {
         return Err(WritePngError::FrameSize {

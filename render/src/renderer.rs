@@ -1,6 +1,6 @@
 //! The wgpu renderer: one device, pipelines and mesh buffers built once, one instance buffer
-//! per env slot, and batched frames rendered into one tall atlas texture and read back in one
-//! map.
+//! per env slot, and batched frames rendered into the layers of one texture array, copied by
+//! one command and read back in one map.
 //!
 //! # Copies per frame
 //! 1. GPU: render target → staging buffer (`copy_texture_to_buffer`). Unavoidable: a texture
@@ -18,7 +18,7 @@ use std::sync::{Arc, Mutex};
 use wgpu::util::DeviceExt;
 
 use crate::assemble::{
-    dynamic_instances, static_hash, static_instances, DrawRun, Instance, InstanceList,
+    dynamic_instances, room_of, static_hash, static_instances, DrawRun, Instance, InstanceList,
     INSTANCE_BYTES, TAG_RECEPTACLE_BIT,
 };
 use crate::config::{BackendChoice, RenderConfig};
@@ -144,16 +144,22 @@ struct Slot {
     capacity: usize,
     static_hash: Option<u64>,
     static_count: usize,
-    runs: Vec<DrawRun>,
-    static_run_count: usize,
+    static_runs: Vec<DrawRun>,
+    /// Per static cell (see [`crate::assemble::StaticCell`]), its range of `static_runs`.
+    cell_runs: Vec<std::ops::Range<usize>>,
+    dynamic_runs: Vec<DrawRun>,
+    /// This frame's cells to draw: the camera's room and cell 0, or all outside any room.
+    visible_cells: Vec<usize>,
 }
 
 struct Target {
     envs: u32,
-    colour_view: wgpu::TextureView,
     colour: wgpu::Texture,
+    /// One view per env layer.
+    colour_views: Vec<wgpu::TextureView>,
+    /// Shared by all layers: each env's pass clears it.
     depth_view: wgpu::TextureView,
-    tags: Option<(wgpu::Texture, wgpu::TextureView, wgpu::Buffer)>,
+    tags: Option<(wgpu::Texture, Vec<wgpu::TextureView>, wgpu::Buffer)>,
     staging: wgpu::Buffer,
 }
 
@@ -205,13 +211,21 @@ impl Renderer {
     /// Picks an adapter (the `backend` config, else `WGPU_BACKEND`, else Vulkan then GL), checks
     /// the resolution against its limits and builds pipelines and mesh buffers.
     pub fn new(cfg: &RenderConfig) -> Result<Renderer, RendererInitError> {
-        cfg.validate().map_err(RendererInitError::InvalidConfig)?;
         let backends = match cfg.backend {
-            BackendChoice::Auto => wgpu::Backends::from_env()
-                .unwrap_or(wgpu::Backends::VULKAN | wgpu::Backends::GL),
+            BackendChoice::Auto => {
+                wgpu::Backends::from_env().unwrap_or(wgpu::Backends::VULKAN | wgpu::Backends::GL)
+            }
             BackendChoice::Vulkan => wgpu::Backends::VULKAN,
             BackendChoice::Gl => wgpu::Backends::GL,
         };
+        Renderer::with_backends(cfg, backends)
+    }
+
+    fn with_backends(
+        cfg: &RenderConfig,
+        backends: wgpu::Backends,
+    ) -> Result<Renderer, RendererInitError> {
+        cfg.validate().map_err(RendererInitError::InvalidConfig)?;
         let mut instance_desc = wgpu::InstanceDescriptor::new_without_display_handle();
         instance_desc.backends = backends;
         let instance = wgpu::Instance::new(instance_desc);
@@ -244,7 +258,8 @@ impl Renderer {
         if frame_staging_bytes > limits.max_buffer_size {
             return Err(over("max_buffer_size", limits.max_buffer_size));
         }
-        let max_envs_per_pass = (max_dim / cfg.height)
+        let max_envs_per_pass = limits
+            .max_texture_array_layers
             .min((limits.max_buffer_size / frame_staging_bytes).min(u32::MAX as u64) as u32)
             .min(cfg.max_envs_per_pass.max(1))
             .max(1);
@@ -299,16 +314,16 @@ impl Renderer {
             2 => Float32x4, 3 => Float32x4, 4 => Float32x4, 5 => Unorm8x4, 6 => Uint32
         ];
         let buffers = [
-            wgpu::VertexBufferLayout {
+            Some(wgpu::VertexBufferLayout {
                 array_stride: std::mem::size_of::<Vertex>() as u64,
                 step_mode: wgpu::VertexStepMode::Vertex,
                 attributes: &vertex_attributes,
-            },
-            wgpu::VertexBufferLayout {
+            }),
+            Some(wgpu::VertexBufferLayout {
                 array_stride: INSTANCE_BYTES as u64,
                 step_mode: wgpu::VertexStepMode::Instance,
                 attributes: &instance_attributes,
-            },
+            }),
         ];
         let colour_target = Some(wgpu::ColorTargetState {
             format: COLOUR_FORMAT,
@@ -320,40 +335,42 @@ impl Renderer {
             blend: None,
             write_mask: wgpu::ColorWrites::ALL,
         });
-        let make_pipeline = |label: &str, entry: &str, targets: &[Option<wgpu::ColorTargetState>]| {
-            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-                label: Some(label),
-                layout: Some(&layout),
-                vertex: wgpu::VertexState {
-                    module: &shader,
-                    entry_point: Some("vs_main"),
-                    compilation_options: Default::default(),
-                    buffers: &buffers,
-                },
-                primitive: wgpu::PrimitiveState {
-                    topology: wgpu::PrimitiveTopology::TriangleList,
-                    // Bowls and shells are open: draw both faces, the shader flips back normals.
-                    cull_mode: None,
-                    ..Default::default()
-                },
-                depth_stencil: Some(wgpu::DepthStencilState {
-                    format: DEPTH_FORMAT,
-                    depth_write_enabled: Some(true),
-                    depth_compare: Some(wgpu::CompareFunction::Less),
-                    stencil: Default::default(),
-                    bias: Default::default(),
-                }),
-                multisample: Default::default(),
-                fragment: Some(wgpu::FragmentState {
-                    module: &shader,
-                    entry_point: Some(entry),
-                    compilation_options: Default::default(),
-                    targets,
-                }),
-                multiview_mask: None,
-                cache: None,
-            })
-        };
+        let make_pipeline =
+            |label: &str, entry: &str, targets: &[Option<wgpu::ColorTargetState>]| {
+                device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+                    label: Some(label),
+                    layout: Some(&layout),
+                    vertex: wgpu::VertexState {
+                        module: &shader,
+                        entry_point: Some("vs_main"),
+                        compilation_options: Default::default(),
+                        buffers: &buffers,
+                    },
+                    primitive: wgpu::PrimitiveState {
+                        topology: wgpu::PrimitiveTopology::TriangleList,
+                        // All meshes are closed or two-sided (bowls): culling halves the
+                        // rasteriser's work on lavapipe.
+                        cull_mode: Some(wgpu::Face::Back),
+                        ..Default::default()
+                    },
+                    depth_stencil: Some(wgpu::DepthStencilState {
+                        format: DEPTH_FORMAT,
+                        depth_write_enabled: Some(true),
+                        depth_compare: Some(wgpu::CompareFunction::Less),
+                        stencil: Default::default(),
+                        bias: Default::default(),
+                    }),
+                    multisample: Default::default(),
+                    fragment: Some(wgpu::FragmentState {
+                        module: &shader,
+                        entry_point: Some(entry),
+                        compilation_options: Default::default(),
+                        targets,
+                    }),
+                    multiview_mask: None,
+                    cache: None,
+                })
+            };
         let colour_pipeline = make_pipeline("colour", "fs_colour", &[colour_target.clone()]);
         let tagged_pipeline = make_pipeline("tagged", "fs_tagged", &[colour_target, tag_target]);
 
@@ -578,12 +595,14 @@ impl Renderer {
         // Grow to the largest batch seen so far; keep tags once they were asked for.
         let envs = envs.max(self.target.as_ref().map_or(0, |t| t.envs));
         let with_tags = with_tags || self.target.as_ref().is_some_and(|t| t.tags.is_some());
+        // Each env renders into its own layer at the same viewport, so a batched frame is
+        // bit-identical to a single one (an atlas offset changes rasteriser rounding).
         let size = wgpu::Extent3d {
             width: self.cfg.width,
-            height: self.cfg.height * envs,
-            depth_or_array_layers: 1,
+            height: self.cfg.height,
+            depth_or_array_layers: envs,
         };
-        let texture = |label: &str, format, usage| {
+        let texture = |label: &str, format, usage, size| {
             self.device.create_texture(&wgpu::TextureDescriptor {
                 label: Some(label),
                 size,
@@ -597,13 +616,29 @@ impl Renderer {
         };
         let attachment_copy =
             wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC;
-        let colour = texture("colour-atlas", COLOUR_FORMAT, attachment_copy);
+        let layer_views = |tex: &wgpu::Texture| -> Vec<wgpu::TextureView> {
+            (0..envs)
+                .map(|layer| {
+                    tex.create_view(&wgpu::TextureViewDescriptor {
+                        dimension: Some(wgpu::TextureViewDimension::D2),
+                        base_array_layer: layer,
+                        array_layer_count: Some(1),
+                        ..Default::default()
+                    })
+                })
+                .collect()
+        };
+        let colour = texture("colour-layers", COLOUR_FORMAT, attachment_copy, size);
         let depth = texture(
-            "depth-atlas",
+            "depth",
             DEPTH_FORMAT,
             wgpu::TextureUsages::RENDER_ATTACHMENT,
+            wgpu::Extent3d {
+                depth_or_array_layers: 1,
+                ..size
+            },
         );
-        let staging_bytes = self.padded_row_bytes as u64 * size.height as u64;
+        let staging_bytes = self.padded_row_bytes as u64 * (size.height * envs) as u64;
         let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("colour-staging"),
             size: staging_bytes,
@@ -611,8 +646,8 @@ impl Renderer {
             mapped_at_creation: false,
         });
         let tags = with_tags.then(|| {
-            let tex = texture("tag-atlas", TAG_FORMAT, attachment_copy);
-            let view = tex.create_view(&Default::default());
+            let tex = texture("tag-layers", TAG_FORMAT, attachment_copy, size);
+            let views = layer_views(&tex);
             // R32Uint has the same 4 bytes per pixel as RGBA8, so the same row pitch.
             let buf = self.device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("tag-staging"),
@@ -620,11 +655,11 @@ impl Renderer {
                 usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: false,
             });
-            (tex, view, buf)
+            (tex, views, buf)
         });
         self.target = Some(Target {
             envs,
-            colour_view: colour.create_view(&Default::default()),
+            colour_views: layer_views(&colour),
             colour,
             depth_view: depth.create_view(&Default::default()),
             tags,
@@ -633,7 +668,7 @@ impl Renderer {
     }
 
     /// Brings slot `slot` up to date with `scene`: static part only when its hash changed,
-    /// dynamic part always. Returns (instances, static re-uploaded).
+    /// dynamic part always. Returns (instances drawn, static re-uploaded).
     fn update_slot(&mut self, slot: usize, scene: &SceneView) -> (u32, bool) {
         while self.slots.len() <= slot {
             let buffer = create_instance_buffer(&self.device, INITIAL_SLOT_INSTANCES);
@@ -642,34 +677,53 @@ impl Renderer {
                 capacity: INITIAL_SLOT_INSTANCES,
                 static_hash: None,
                 static_count: 0,
-                runs: Vec::new(),
-                static_run_count: 0,
+                static_runs: Vec::new(),
+                cell_runs: Vec::new(),
+                dynamic_runs: Vec::new(),
+                visible_cells: Vec::new(),
             });
         }
         let hash = static_hash(scene);
-        let mut uploaded = false;
+        let camera_room = room_of(scene, [scene.camera.eye[0], scene.camera.eye[1]]);
         self.scratch.clear();
-        dynamic_instances(scene, &mut self.scratch);
+        let frustum = Frustum::new(&scene.camera, &self.cfg);
+        dynamic_instances(
+            scene,
+            camera_room,
+            &|centre, radius| frustum.sees(centre, radius),
+            &mut self.scratch,
+        );
         let dynamic_count = self.scratch.len();
-        let needs_static = self.slots[slot].static_hash != Some(hash)
+        let stale = self.slots[slot].static_hash != Some(hash)
             || self.slots[slot].static_count + dynamic_count > self.slots[slot].capacity;
-        if needs_static {
-            let mut statics = InstanceList::default();
-            static_instances(scene, &mut statics);
+        if stale {
+            let mut cells = static_instances(scene);
+            let static_count: usize = cells
+                .iter()
+                .map(|c| c.furniture.len() + c.shell.len())
+                .sum();
             let s = &mut self.slots[slot];
-            let needed = statics.len() + dynamic_count;
+            let needed = static_count + dynamic_count;
             if needed > s.capacity {
                 s.capacity = needed.next_power_of_two();
                 s.instance_buffer = create_instance_buffer(&self.device, s.capacity);
             }
-            s.runs.clear();
-            statics.sort_into_runs(0, &mut s.runs);
-            s.static_run_count = s.runs.len();
-            s.static_count = statics.len();
-            s.static_hash = Some(hash);
+            s.static_runs.clear();
+            s.cell_runs.clear();
             self.scratch_gpu.clear();
-            self.scratch_gpu
-                .extend(statics.instances.iter().map(|(_, i)| *i));
+            // Furniture before the room shell: big walls and floors drawn last are mostly
+            // rejected by the depth test before shading.
+            for cell in &mut cells {
+                let first_run = s.static_runs.len();
+                for list in [&mut cell.furniture, &mut cell.shell] {
+                    list.sort_into_runs(self.scratch_gpu.len() as u32, &mut s.static_runs);
+                    self.scratch_gpu
+                        .extend(list.instances.iter().map(|(_, i)| *i));
+                }
+                s.cell_runs.push(first_run..s.static_runs.len());
+            }
+            s.static_count = static_count;
+            s.static_hash = Some(hash);
             if !self.scratch_gpu.is_empty() {
                 self.queue.write_buffer(
                     &s.instance_buffer,
@@ -677,11 +731,16 @@ impl Renderer {
                     bytemuck::cast_slice(&self.scratch_gpu),
                 );
             }
-            uploaded = true;
         }
         let s = &mut self.slots[slot];
-        s.runs.truncate(s.static_run_count);
-        self.scratch.sort_into_runs(s.static_count as u32, &mut s.runs);
+        s.visible_cells.clear();
+        match camera_room {
+            Some(room) => s.visible_cells.extend([room + 1, 0]),
+            None => s.visible_cells.extend(0..s.cell_runs.len()),
+        }
+        s.dynamic_runs.clear();
+        self.scratch
+            .sort_into_runs(s.static_count as u32, &mut s.dynamic_runs);
         self.scratch_gpu.clear();
         self.scratch_gpu
             .extend(self.scratch.instances.iter().map(|(_, i)| *i));
@@ -692,7 +751,14 @@ impl Renderer {
                 bytemuck::cast_slice(&self.scratch_gpu),
             );
         }
-        ((s.static_count + dynamic_count) as u32, uploaded)
+        let drawn: u32 = s
+            .visible_cells
+            .iter()
+            .flat_map(|&c| s.static_runs[s.cell_runs[c].clone()].iter())
+            .chain(s.dynamic_runs.iter())
+            .map(|r| r.instance_count)
+            .sum();
+        (drawn, stale)
     }
 
     fn write_cameras(&mut self, scenes: &[SceneView]) {
@@ -759,15 +825,15 @@ impl Renderer {
         let mut encoder = self
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
-        {
-            let clear = wgpu::Color {
-                r: CLEAR_RGB[0],
-                g: CLEAR_RGB[1],
-                b: CLEAR_RGB[2],
-                a: 1.0,
-            };
+        let clear = wgpu::Color {
+            r: CLEAR_RGB[0],
+            g: CLEAR_RGB[1],
+            b: CLEAR_RGB[2],
+            a: 1.0,
+        };
+        for (i, stat) in stats.iter_mut().enumerate() {
             let mut attachments = vec![Some(wgpu::RenderPassColorAttachment {
-                view: &target.colour_view,
+                view: &target.colour_views[i],
                 depth_slice: None,
                 resolve_target: None,
                 ops: wgpu::Operations {
@@ -776,9 +842,9 @@ impl Renderer {
                 },
             })];
             if with_tags {
-                if let Some((_, view, _)) = &target.tags {
+                if let Some((_, views, _)) = &target.tags {
                     attachments.push(Some(wgpu::RenderPassColorAttachment {
-                        view,
+                        view: &views[i],
                         depth_slice: None,
                         resolve_target: None,
                         ops: wgpu::Operations {
@@ -789,7 +855,7 @@ impl Renderer {
                 }
             }
             let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
-                label: Some("frames"),
+                label: Some("frame"),
                 color_attachments: &attachments,
                 depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
                     view: &target.depth_view,
@@ -810,35 +876,37 @@ impl Renderer {
             });
             pass.set_vertex_buffer(0, self.vertex_buffer.slice(..));
             pass.set_index_buffer(self.index_buffer.slice(..), wgpu::IndexFormat::Uint16);
-            for (i, stat) in stats.iter_mut().enumerate() {
-                let y = i as u32 * h;
-                pass.set_viewport(0.0, y as f32, w as f32, h as f32, 0.0, 1.0);
-                pass.set_scissor_rect(0, y, w, h);
-                let offset = (i as u64 * self.camera_stride) as u32;
-                pass.set_bind_group(0, &self.camera_bind_group, &[offset]);
-                let slot = &self.slots[first_slot + i];
-                pass.set_vertex_buffer(1, slot.instance_buffer.slice(..));
-                for run in &slot.runs {
-                    let r = self.mesh_ranges[run.mesh.index()];
-                    pass.draw_indexed(
-                        r.first_index..r.first_index + r.index_count,
-                        r.base_vertex,
-                        run.first_instance..run.first_instance + run.instance_count,
-                    );
-                }
-                stat.draw_calls = slot.runs.len() as u32;
+            let offset = (i as u64 * self.camera_stride) as u32;
+            pass.set_bind_group(0, &self.camera_bind_group, &[offset]);
+            let slot = &self.slots[first_slot + i];
+            pass.set_vertex_buffer(1, slot.instance_buffer.slice(..));
+            // Objects first, then furniture, then the room shell (see `update_slot`).
+            let static_runs = slot
+                .visible_cells
+                .iter()
+                .flat_map(|&c| slot.static_runs[slot.cell_runs[c].clone()].iter());
+            let mut draws = 0u32;
+            for run in slot.dynamic_runs.iter().chain(static_runs) {
+                let r = self.mesh_ranges[run.mesh.index()];
+                pass.draw_indexed(
+                    r.first_index..r.first_index + r.index_count,
+                    r.base_vertex,
+                    run.first_instance..run.first_instance + run.instance_count,
+                );
+                draws += 1;
             }
+            stat.draw_calls = draws;
         }
         let rows = h * n;
         let copy_size = wgpu::Extent3d {
             width: w,
-            height: rows,
-            depth_or_array_layers: 1,
+            height: h,
+            depth_or_array_layers: n,
         };
         let layout = wgpu::TexelCopyBufferLayout {
             offset: 0,
             bytes_per_row: Some(self.padded_row_bytes),
-            rows_per_image: Some(rows),
+            rows_per_image: Some(h),
         };
         if readback != Readback::None {
             encoder.copy_texture_to_buffer(
@@ -982,6 +1050,52 @@ impl Renderer {
     }
 }
 
+/// The camera's view volume as side planes, for culling objects on the CPU.
+struct Frustum {
+    eye: [f32; 3],
+    /// Inward unit normals of the left, right, bottom, top planes and the forward axis.
+    normals: [[f32; 3]; 5],
+}
+
+impl Frustum {
+    fn new(camera: &crate::scene::CameraView, cfg: &RenderConfig) -> Frustum {
+        let (f, r, u) = crate::math::camera_axes(camera.yaw, camera.pitch);
+        let tan_h = (cfg.hfov_deg.to_radians() * 0.5).tan();
+        let tan_v = tan_h * cfg.height as f32 / cfg.width as f32;
+        let plane = |side: [f32; 3], tan: f32, sign: f32| {
+            // Normal of the plane through the eye containing (f + sign·tan·side), pointing in.
+            let n = [
+                tan * f[0] - sign * side[0],
+                tan * f[1] - sign * side[1],
+                tan * f[2] - sign * side[2],
+            ];
+            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt().max(1e-9);
+            [n[0] / len, n[1] / len, n[2] / len]
+        };
+        Frustum {
+            eye: camera.eye,
+            normals: [
+                plane(r, tan_h, -1.0),
+                plane(r, tan_h, 1.0),
+                plane(u, tan_v, -1.0),
+                plane(u, tan_v, 1.0),
+                f,
+            ],
+        }
+    }
+
+    fn sees(&self, centre: [f32; 3], radius: f32) -> bool {
+        let d = [
+            centre[0] - self.eye[0],
+            centre[1] - self.eye[1],
+            centre[2] - self.eye[2],
+        ];
+        self.normals
+            .iter()
+            .all(|n| n[0] * d[0] + n[1] * d[1] + n[2] * d[2] >= -radius)
+    }
+}
+
 fn create_instance_buffer(device: &wgpu::Device, capacity: usize) -> wgpu::Buffer {
     device.create_buffer(&wgpu::BufferDescriptor {
         label: Some("instances"),
@@ -1021,23 +1135,23 @@ fn make_camera_buffer(
 /// Copy 2 of 2: padded RGBA rows of the mapped staging buffer → tight RGB rows in `out`.
 pub(crate) fn rgba_rows_to_rgb(src: &[u8], padded_row: usize, row_rgba: usize, out: &mut [u8]) {
     let row_rgb = row_rgba / 4 * 3;
-    for (src_row, dst_row) in src.chunks_exact(padded_row).zip(out.chunks_exact_mut(row_rgb)) {
+    for (src_row, dst_row) in src
+        .chunks_exact(padded_row)
+        .zip(out.chunks_exact_mut(row_rgb))
+    {
         let src_row = &src_row[..row_rgba];
-        // Four pixels at a time: three u32 stores per 16 source bytes; the tail per pixel.
-        let mut s4 = src_row.chunks_exact(16);
-        let mut d4 = dst_row.chunks_exact_mut(12);
-        for (s, d) in (&mut s4).zip(&mut d4) {
-            d[0..3].copy_from_slice(&s[0..3]);
-            d[3..6].copy_from_slice(&s[4..7]);
-            d[6..9].copy_from_slice(&s[8..11]);
-            d[9..12].copy_from_slice(&s[12..15]);
-        }
-        for (s, d) in s4
-            .remainder()
-            .chunks_exact(4)
-            .zip(d4.into_remainder().chunks_exact_mut(3))
-        {
-            d.copy_from_slice(&s[..3]);
+        // Plain indexed loop: the crate builds at opt-level 1 in dev, where iterator adaptors
+        // and 3-byte copy_from_slice calls are not inlined.
+        let pixels = dst_row.len() / 3;
+        let (s, d) = (&src_row[..pixels * 4], &mut dst_row[..pixels * 3]);
+        let mut i = 0;
+        let mut j = 0;
+        while j + 3 <= d.len() && i + 4 <= s.len() {
+            d[j] = s[i];
+            d[j + 1] = s[i + 1];
+            d[j + 2] = s[i + 2];
+            i += 4;
+            j += 3;
         }
     }
 }
@@ -1088,6 +1202,23 @@ mod tests {
                 assert_eq!(&out[p..p + 3], &[x as u8, 10 + row as u8, 20]);
             }
         }
+    }
+
+    #[test]
+    fn missing_adapter_names_the_packages_and_backend_choice() {
+        // No Metal on Linux: the adapter request fails like on a machine without drivers.
+        if cfg!(target_os = "macos") || cfg!(target_os = "ios") {
+            return;
+        }
+        let err = Renderer::with_backends(&RenderConfig::default(), wgpu::Backends::METAL)
+            .expect_err("no Metal adapter off Apple platforms");
+        let text = err.to_string();
+        assert!(matches!(err, RendererInitError::NoAdapter { .. }), "{text}");
+        assert!(text.contains("mesa-vulkan-drivers libvulkan1"), "{text}");
+        assert!(
+            text.contains("WGPU_BACKEND=vulkan") && text.contains("WGPU_BACKEND=gl"),
+            "{text}"
+        );
     }
 
     #[test]

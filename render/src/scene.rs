@@ -152,8 +152,8 @@ impl SceneView {
                     rgb: ReceptacleView::default_rgb(kind),
                 }
             };
-        let object = |id: u32, category: &str, rgb: [u8; 3], scale: f32, position: [f32; 3]| {
-            ObjectView {
+        let object =
+            |id: u32, category: &str, rgb: [u8; 3], scale: f32, position: [f32; 3]| ObjectView {
                 id,
                 category: category.to_string(),
                 rgb,
@@ -161,8 +161,7 @@ impl SceneView {
                 position,
                 yaw: 0.3 * id as f32,
                 held: false,
-            }
-        };
+            };
         let pi = std::f32::consts::PI;
         let mut fridge = receptacle(
             "fridge",

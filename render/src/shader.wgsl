@@ -19,10 +19,19 @@ struct VertexIn {
 
 struct VertexOut {
     @builtin(position) clip: vec4<f32>,
-    @location(0) normal: vec3<f32>,
-    @location(1) colour: vec3<f32>,
-    @location(2) @interpolate(flat) tag: u32,
+    @location(0) colour: vec3<f32>,
+    @location(1) @interpolate(flat) tag: u32,
 };
+
+// Lighting per vertex: boxes have one normal per face, so this equals per-pixel lighting
+// there, and lavapipe's per-pixel cost (the bulk of a frame) shrinks to one interpolation.
+fn lit(normal: vec3<f32>, colour: vec3<f32>) -> vec3<f32> {
+    let n = normalize(normal);
+    let key = normalize(vec3<f32>(0.45, 0.3, 0.84));
+    let fill = normalize(vec3<f32>(-0.6, -0.5, 0.2));
+    let light = 0.52 + 0.08 * n.z + 0.42 * max(dot(n, key), 0.0) + 0.16 * max(dot(n, fill), 0.0);
+    return min(colour * light, vec3<f32>(1.0));
+}
 
 @vertex
 fn vs_main(v: VertexIn) -> VertexOut {
@@ -35,26 +44,14 @@ fn vs_main(v: VertexIn) -> VertexOut {
     let n = cross(c1, c2) * v.normal.x + cross(c2, c0) * v.normal.y + cross(c0, c1) * v.normal.z;
     var out: VertexOut;
     out.clip = camera.clip_from_world * vec4<f32>(world, 1.0);
-    out.normal = n;
-    out.colour = v.rgba.rgb;
+    out.colour = lit(n, v.rgba.rgb);
     out.tag = v.tag;
     return out;
 }
 
-fn lit(normal: vec3<f32>, colour: vec3<f32>, front: bool) -> vec4<f32> {
-    var n = normalize(normal);
-    if (!front) {
-        n = -n;
-    }
-    let key = normalize(vec3<f32>(0.45, 0.3, 0.84));
-    let fill = normalize(vec3<f32>(-0.6, -0.5, 0.2));
-    let light = 0.52 + 0.08 * n.z + 0.42 * max(dot(n, key), 0.0) + 0.16 * max(dot(n, fill), 0.0);
-    return vec4<f32>(min(colour * light, vec3<f32>(1.0)), 1.0);
-}
-
 @fragment
-fn fs_colour(in: VertexOut, @builtin(front_facing) front: bool) -> @location(0) vec4<f32> {
-    return lit(in.normal, in.colour, front);
+fn fs_colour(in: VertexOut) -> @location(0) vec4<f32> {
+    return vec4<f32>(in.colour, 1.0);
 }
 
 struct TaggedOut {
@@ -63,9 +60,9 @@ struct TaggedOut {
 };
 
 @fragment
-fn fs_tagged(in: VertexOut, @builtin(front_facing) front: bool) -> TaggedOut {
+fn fs_tagged(in: VertexOut) -> TaggedOut {
     var out: TaggedOut;
-    out.colour = lit(in.normal, in.colour, front);
+    out.colour = vec4<f32>(in.colour, 1.0);
     out.tag = in.tag;
     return out;
 }

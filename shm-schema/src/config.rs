@@ -24,14 +24,25 @@ pub enum ConfigError {
     UnusablePath { prefix: String, path: String },
 }
 
+/// A short stable tag for a prefix. iceoryx2 puts the root path and the file prefix into
+/// Unix socket paths (108 bytes at most), so long test prefixes must not appear verbatim.
+fn fs_tag(prefix: &str) -> String {
+    let mut hash: u64 = 0xcbf2_9ce4_8422_2325;
+    for byte in prefix.bytes() {
+        hash ^= u64::from(byte);
+        hash = hash.wrapping_mul(0x0100_0000_01b3);
+    }
+    format!("ax{:012x}", hash & 0xffff_ffff_ffff)
+}
+
 /// The iceoryx2 prefix every shared-memory file of the run starts with.
 pub fn iox_prefix(prefix: &str) -> String {
-    format!("askact_{prefix}_")
+    format!("{}_", fs_tag(prefix))
 }
 
 /// The directory holding the run's iceoryx2 service and node files.
 pub fn root_dir(prefix: &str) -> PathBuf {
-    Path::new(ROOT_PARENT).join(format!("askact_{prefix}"))
+    Path::new(ROOT_PARENT).join(fs_tag(prefix))
 }
 
 /// An iceoryx2 config isolated to `prefix`: its own file prefix in `/dev/shm` and its own
@@ -173,6 +184,7 @@ mod tests {
         let b = iceoryx_config("unit-b").unwrap();
         assert_ne!(a.global.prefix, b.global.prefix);
         assert_ne!(a.global.root_path(), b.global.root_path());
-        assert_eq!(a.global.prefix.to_string(), "askact_unit-a_");
+        assert_eq!(a.global.prefix.to_string(), iox_prefix("unit-a"));
+        assert_eq!(iox_prefix("unit-a"), iox_prefix("unit-a"));
     }
 }

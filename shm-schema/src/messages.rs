@@ -87,11 +87,11 @@ pub fn write_tokens<const N: usize>(buf: &mut [u32; N], len: &mut u32, tokens: &
 }
 
 /// Reads token ids written by [`write_tokens`].
-pub fn read_tokens<const N: usize>(
-    buf: &[u32; N],
+pub fn read_tokens<'a, const N: usize>(
+    buf: &'a [u32; N],
     len: u32,
     field: &'static str,
-) -> Result<&[u32], FieldError> {
+) -> Result<&'a [u32], FieldError> {
     buf.get(..len as usize).ok_or(FieldError::LengthOutOfRange {
         field,
         len: len as usize,

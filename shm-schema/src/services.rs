@@ -26,7 +26,6 @@ use iceoryx2::service::builder::request_response::{
     RequestResponseOpenError, RequestResponseOpenOrCreateError,
 };
 use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
-use iceoryx2::service::Service as _;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{iceoryx_config, ConfigError};
@@ -171,9 +170,7 @@ fn classify_reqres(err: &RequestResponseOpenOrCreateError) -> OpenFailure {
     match err {
         RequestResponseOpenOrCreateError::RequestResponseOpenError(open) => match open {
             E::IncompatibleAttributes => OpenFailure::Attributes,
-            E::IncompatibleRequestType
-            | E::IncompatibleResponseType
-            | E::IncompatibleMessagingPattern => OpenFailure::Types,
+            E::IncompatibleRequestOrResponseType | E::IncompatibleMessagingPattern => OpenFailure::Types,
             E::DoesNotExist | E::InternalFailure | E::InsufficientPermissions => {
                 OpenFailure::Other
             }
@@ -280,6 +277,14 @@ impl Transport {
     }
     pub fn layout_version(&self) -> u32 {
         self.layout_version
+    }
+
+    /// Drops the node and, when no other node of the run is alive, removes the run's
+    /// leftover files (iceoryx2 keeps a management segment and directories otherwise).
+    pub fn close(self) -> Result<crate::SweepReport, ConfigError> {
+        let prefix = self.settings.prefix.clone();
+        drop(self);
+        crate::sweep_run_resources(&prefix)
     }
 
     /// Removes the resources of dead nodes of this run (a SIGKILLed peer's ports), which
@@ -602,5 +607,84 @@ impl Transport {
             service: name.to_string(),
             reason: format!("{err:?}"),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn settings(tag: &str) -> TransportConfig {
+        TransportConfig {
+            prefix: format!("unit-{tag}-{}", std::process::id()),
+            run_id: "unit".to_string(),
+            max_actors: 4,
+            max_envs_per_actor: 2,
+            max_subscribers: 2,
+        }
+    }
+
+    #[test]
+    fn layout_mismatch_is_a_clear_error() {
+        let s = settings("layout");
+        let ours = Transport::new(&s, "ours").unwrap();
+        let _service = ours.obs_service().unwrap();
+        let theirs = Transport::with_layout_version(&s, "theirs", LAYOUT_VERSION + 98).unwrap();
+        let err = theirs.obs_service().unwrap_err();
+        match &err {
+            OpenServiceError::LayoutMismatch { found, expected, .. } => {
+                assert_eq!(found, &LAYOUT_VERSION.to_string());
+                assert_eq!(*expected, LAYOUT_VERSION + 98);
+            }
+            other => panic!("wrong error {other:?}"),
+        }
+        assert!(err.to_string().contains("layout version"));
+        drop(_service);
+        drop(ours);
+        theirs.close().unwrap();
+        assert!(crate::config::list_run_resources(&s.prefix).is_empty());
+    }
+
+    #[test]
+    fn qos_mismatch_names_the_service() {
+        let s = settings("qos");
+        let ours = Transport::new(&s, "ours").unwrap();
+        let _service = ours.obs_service().unwrap();
+        let mut bigger = s.clone();
+        bigger.max_envs_per_actor = 8;
+        let theirs = Transport::new(&bigger, "theirs").unwrap();
+        let err = theirs.obs_service().unwrap_err();
+        assert!(matches!(err, OpenServiceError::IncompatibleQos { .. }), "{err:?}");
+        drop(_service);
+        drop(ours);
+        theirs.close().unwrap();
+    }
+
+    #[test]
+    fn frame_round_trips_in_place() {
+        let s = settings("frame");
+        let transport = Transport::new(&s, "roundtrip").unwrap();
+        let service = transport.obs_service().unwrap();
+        let subscriber = transport.obs_subscriber(&service).unwrap();
+        let publisher = transport.obs_publisher(&service, 12).unwrap();
+        for seq in 0..2u64 {
+            let mut sample = publisher.loan_slice_uninit(12).unwrap();
+            sample.user_header_mut().seq = seq;
+            for (i, byte) in sample.payload_mut().iter_mut().enumerate() {
+                byte.write(i as u8 + seq as u8);
+            }
+            // SAFETY: every byte was written above.
+            let sample = unsafe { sample.assume_init() };
+            assert_eq!(sample.send().unwrap(), 1);
+        }
+        for seq in 0..2u64 {
+            let sample = subscriber.receive().unwrap().unwrap();
+            assert_eq!(sample.user_header().seq, seq);
+            assert_eq!(sample.payload()[11], 11 + seq as u8);
+        }
+        assert!(subscriber.receive().unwrap().is_none());
+        drop((subscriber, publisher, service));
+        transport.close().unwrap();
+        assert!(crate::config::list_run_resources(&s.prefix).is_empty());
     }
 }

@@ -2,8 +2,21 @@
 
 use clap::{Parser, Subcommand};
 
+mod bench_broker;
+mod judge_serve;
+mod actor;
+mod bench_transport;
+mod gather;
 mod probe_shm;
+mod dataset;
+mod episode;
+mod play;
+mod bench_env;
+mod bench_render;
+mod render_scene;
 mod tokenize;
+mod bench_learner;
+mod learner;
 
 #[derive(Debug, Parser)]
 #[command(name = "askact", version, about = "Training system for robots that ask for help (Ask-to-Act)")]
@@ -17,8 +30,35 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Benchmark the reward broker against judge-serve servers (direct-HTTP baseline in the same run).
+    BenchBroker(bench_broker::Args),
+    /// Serve an OpenAI-compatible judge answered by the exact oracle (tests, benches, no-GPU runs).
+    JudgeServe(judge_serve::Args),
     /// Print the Qwen2 token ids and pieces of a text (debug prompts and action strings).
     Tokenize(tokenize::Args),
+    /// Benchmark the learner: inference steps/s, PPO-update seconds, trie vs full-vocab logits.
+    BenchLearner(bench_learner::Args),
+    /// Run the learner: policy inference for every env and PPO updates.
+    Learner(learner::Args),
+    /// Run one env-actor process: M envs publishing frames over iceoryx2.
+    Actor(actor::Args),
+    /// The learner's gather loop with a model-free policy (transport test role).
+    #[command(hide = true)]
+    Gather(gather::Args),
+    /// Benchmark the frame transport against copying baselines.
+    BenchTransport(bench_transport::Args),
+    /// Generate episode files or print their statistics.
+    Dataset(dataset::Args),
+    /// Solve one episode: K and an optimal question sequence.
+    Episode(episode::Args),
+    /// Play one episode in the terminal (you type the actions).
+    Play(play::Args),
+    /// Env logic steps per second on one core (no rendering).
+    BenchEnv(bench_env::Args),
+    /// Renderer frames/s per core and CPU-ms/frame, single and batched, readback share.
+    BenchRender(bench_render::Args),
+    /// Render the built-in demo room to a PNG.
+    RenderScene(render_scene::Args),
     /// Pass one sample through iceoryx2 shared memory (a setup check and test role).
     #[command(hide = true)]
     ProbeShm(probe_shm::Args),
@@ -26,8 +66,21 @@ pub enum Command {
 
 pub fn dispatch(command: Command) -> anyhow::Result<()> {
     match command {
+        Command::BenchBroker(args) => bench_broker::run(args),
+        Command::JudgeServe(args) => judge_serve::run(args),
         Command::Tokenize(args) => tokenize::run(args),
+        Command::BenchLearner(args) => bench_learner::run(args),
+        Command::Learner(args) => learner::run(args),
+        Command::BenchRender(args) => bench_render::run(args),
+        Command::RenderScene(args) => render_scene::run(args),
         Command::ProbeShm(args) => probe_shm::run(args),
+        Command::Dataset(args) => dataset::run(args),
+        Command::Episode(args) => episode::run(args),
+        Command::Play(args) => play::run(args),
+        Command::BenchEnv(args) => bench_env::run(args),
+        Command::Actor(args) => actor::run(args),
+        Command::Gather(args) => gather::run(args),
+        Command::BenchTransport(args) => bench_transport::run(args),
     }
 }
 

@@ -335,6 +335,7 @@ impl OpenAiJudge {
             attempts += 1;
             let result = match inner.lease(&tried).await {
                 Some(lease) => {
+                    JudgeCounters::bump(&inner.counters.attempts);
                     tried.push(lease.index);
                     let result = inner.attempt(lease.server, &body).await;
                     inner.report(lease.index, &result);

@@ -50,7 +50,11 @@ impl BatchCache {
 
     /// Appends one chunk per env (empty = nothing new) and returns the final hidden
     /// state at each env's last new token `[B, D]` (zeros for empty chunks).
-    pub fn forward_chunk(&mut self, policy: &Policy, chunks: &[Vec<Segment>]) -> Result<Tensor, EmbedError> {
+    pub fn forward_chunk(
+        &mut self,
+        policy: &Policy,
+        chunks: &[Vec<Segment>],
+    ) -> Result<Tensor, EmbedError> {
         let device = policy.device;
         let emb = policy.embed_rows(chunks)?;
         let size = emb.embeds.size();
@@ -60,7 +64,9 @@ impl BatchCache {
             .flat_map(|row| (0..t_new).map(move |t| (row, t)))
             .map(|(row, t)| self.next_pos[row] + t.min((emb.lens[row] - 1).max(0)))
             .collect();
-        let positions = Tensor::from_slice(&positions).to_device(device).view([b, t_new]);
+        let positions = Tensor::from_slice(&positions)
+            .to_device(device)
+            .view([b, t_new]);
         let lens = Tensor::from_slice(&emb.lens).to_device(device);
         let new_valid = Tensor::arange(t_new, (Kind::Int64, device))
             .unsqueeze(0)
@@ -70,10 +76,12 @@ impl BatchCache {
         let new_part = causal.logical_and(&new_valid.unsqueeze(1)).logical_or(&eye); // [B, Tn, Tn]
         let past_part = self.valid.unsqueeze(1).expand([b, t_new, t_past], false);
         let mask = Tensor::cat(&[&past_part, &new_part], 2).unsqueeze(1);
-        let hidden = policy
-            .language_model
-            .model
-            .forward_embeds(&emb.embeds, &positions, &mask, Some(&mut self.kv));
+        let hidden = policy.language_model.model.forward_embeds(
+            &emb.embeds,
+            &positions,
+            &mask,
+            Some(&mut self.kv),
+        );
         self.valid = Tensor::cat(&[&self.valid, &new_valid], 1);
         for (row, len) in emb.lens.iter().enumerate() {
             self.next_pos[row] += len;
@@ -100,10 +108,11 @@ impl BatchCache {
     pub fn compact(&mut self) {
         let b = self.batch() as i64;
         let slots = self.slots();
-        let valid: Vec<bool> = match Vec::<bool>::try_from(&self.valid.to_device(tch::Device::Cpu).flatten(0, -1)) {
-            Ok(v) => v,
-            Err(_) => return,
-        };
+        let valid: Vec<bool> =
+            match Vec::<bool>::try_from(&self.valid.to_device(tch::Device::Cpu).flatten(0, -1)) {
+                Ok(v) => v,
+                Err(_) => return,
+            };
         let live_max = self.next_pos.iter().copied().max().unwrap_or(0);
         let mut index = vec![0i64; (b * live_max) as usize];
         let mut new_valid = vec![false; (b * live_max) as usize];
@@ -118,8 +127,12 @@ impl BatchCache {
             }
         }
         let device = self.valid.device();
-        let index = Tensor::from_slice(&index).to_device(device).view([b, live_max]);
+        let index = Tensor::from_slice(&index)
+            .to_device(device)
+            .view([b, live_max]);
         self.kv.gather_slots(&index);
-        self.valid = Tensor::from_slice(&new_valid).to_device(device).view([b, live_max]);
+        self.valid = Tensor::from_slice(&new_valid)
+            .to_device(device)
+            .view([b, live_max]);
     }
 }

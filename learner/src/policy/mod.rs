@@ -116,12 +116,19 @@ impl PolicyConfig {
             )));
         }
         if let VisionConfig::Siglip(s) = &self.vision {
-            if self.image_size % s.patch_size != 0 || s.hidden_size % s.num_attention_heads != 0 {
-                return Err(invalid("SigLIP image size / patch size / heads do not divide".into()));
+            // 384 px at patch 14 gives 27×27 patches: the convolution drops the rest.
+            if self.image_size < s.patch_size || s.hidden_size % s.num_attention_heads != 0 {
+                return Err(invalid(format!(
+                    "SigLIP: image {} px < patch {} px, or hidden {} not a multiple of heads {}",
+                    self.image_size, s.patch_size, s.hidden_size, s.num_attention_heads
+                )));
             }
         }
         if self.max_context_tokens < 16 {
-            return Err(invalid(format!("max_context_tokens {} is too small", self.max_context_tokens)));
+            return Err(invalid(format!(
+                "max_context_tokens {} is too small",
+                self.max_context_tokens
+            )));
         }
         Ok(())
     }
@@ -204,8 +211,16 @@ impl Policy {
         let num_media = cfg.vision.num_patches(cfg.image_size);
         Ok(Self {
             cfg: cfg.clone(),
-            vision_tower: vision::VisionTower::load(vs / "vision_tower", &cfg.vision, cfg.image_size),
-            projector: projector::Projector::load(vs / "multi_modal_projector", cfg.vision.feature_dim(), d),
+            vision_tower: vision::VisionTower::load(
+                vs / "vision_tower",
+                &cfg.vision,
+                cfg.image_size,
+            ),
+            projector: projector::Projector::load(
+                vs / "multi_modal_projector",
+                cfg.vision.feature_dim(),
+                d,
+            ),
             resampler: resampler::Resampler::load(vs / "resampler", d, num_media, &cfg.resampler),
             language_model: qwen2::Qwen2ForCausalLM::load(vs / "language_model", &cfg.decoder),
             value_head: value_head::ValueHead::load(vs / "value_head", d, cfg.value_hidden),
@@ -286,7 +301,9 @@ impl Policy {
         let ids = Tensor::from_slice(&ids).to_device(self.device);
         let mut embeds = self.language_model.model.embed_tokens.forward(&ids);
         if !frames.is_empty() {
-            let visual = self.encode_frames(&Tensor::stack(&frames, 0)).reshape([-1, d]);
+            let visual = self
+                .encode_frames(&Tensor::stack(&frames, 0))
+                .reshape([-1, d]);
             let rows_idx = Tensor::from_slice(&visual_rows).to_device(self.device);
             let pos_idx = Tensor::from_slice(&visual_positions).to_device(self.device);
             embeds = embeds.index_copy(0, &pos_idx, &visual.index_select(0, &rows_idx));
@@ -312,7 +329,10 @@ impl Policy {
         let causal = qwen2::causal_mask(t, self.device).unsqueeze(0); // [1, T, T]
         let eye = Tensor::eye(t, (Kind::Bool, self.device)).unsqueeze(0);
         // Padded queries attend to themselves only, so no row of the mask is empty.
-        let mask = causal.logical_and(&key_valid.unsqueeze(1)).logical_or(&eye).unsqueeze(1);
+        let mask = causal
+            .logical_and(&key_valid.unsqueeze(1))
+            .logical_or(&eye)
+            .unsqueeze(1);
         let hidden = self
             .language_model
             .model
@@ -323,5 +343,74 @@ impl Policy {
     /// Parameter count of every variable under the store.
     pub fn parameter_count(vs: &tch::nn::VarStore) -> i64 {
         vs.variables().values().map(|t| t.numel() as i64).sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tiny_builds_and_encodes_frames_to_k_tokens() {
+        tch::set_num_threads(1);
+        let vs = tch::nn::VarStore::new(Device::Cpu);
+        let cfg = PolicyConfig::tiny();
+        let policy = Policy::build(&vs.root(), &cfg).unwrap();
+        let frames = Tensor::zeros([2, 3, 64, 64], (Kind::Uint8, Device::Cpu));
+        let tokens = tch::no_grad(|| policy.encode_frames(&frames));
+        assert_eq!(tokens.size(), [2, 4, cfg.decoder.hidden_size]);
+        let params = Policy::parameter_count(&vs);
+        eprintln!("tiny: {params} parameters");
+        assert!(params > cfg.decoder.vocab_size * cfg.decoder.hidden_size);
+    }
+
+    #[test]
+    fn bad_configs_are_refused_by_name() {
+        let mut cfg = PolicyConfig::tiny();
+        cfg.decoder.num_key_value_heads = 3;
+        assert!(cfg
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("num_key_value_heads"));
+        assert!(PolicyConfig::named("huge")
+            .unwrap_err()
+            .to_string()
+            .contains("llava-ov-0.5b"));
+        let toml_like = serde_json::json!({ "name": "x", "bogus": 1 });
+        assert!(serde_json::from_value::<PolicyConfig>(toml_like).is_err());
+    }
+
+    /// The paper-size model (SigLIP-so400m + Qwen2-0.5B): builds, runs one forward
+    /// on the CPU and prints its parameter count. Needs ~4 GB of RAM and a few
+    /// minutes on one thread, hence ignored by default:
+    /// `cargo test -p learner --release full_size -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn full_size_builds_and_runs_one_forward() {
+        tch::set_num_threads(2);
+        let vs = tch::nn::VarStore::new(Device::Cpu);
+        let cfg = PolicyConfig::llava_ov_0_5b();
+        let policy = Policy::build(&vs.root(), &cfg).unwrap();
+        let params = Policy::parameter_count(&vs);
+        println!(
+            "llava-ov-0.5b: {params} parameters ({:.3} B)",
+            params as f64 / 1e9
+        );
+        let frame = Frame {
+            id: 0,
+            pixels: Tensor::zeros([3, 384, 384], (Kind::Uint8, Device::Cpu)),
+        };
+        let row = vec![
+            Segment::Text(vec![151_644, 9_707, 25]),
+            Segment::Frame(frame),
+            Segment::Text(vec![2_552, 25]),
+        ];
+        let (hidden, lens) = tch::no_grad(|| policy.forward_rows(&[row]).unwrap());
+        assert_eq!(lens, vec![9]);
+        assert_eq!(hidden.size(), [1, 9, 896]);
+        let logits = tch::no_grad(|| policy.language_model.logits(&hidden.narrow(1, 8, 1)));
+        assert_eq!(logits.size(), [1, 1, 151_936]);
+        assert!(bool::try_from(logits.isfinite().all()).unwrap());
     }
 }

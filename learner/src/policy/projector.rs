@@ -21,6 +21,7 @@ impl Projector {
     }
 
     pub fn forward(&self, xs: &Tensor) -> Tensor {
-        self.linear_2.forward(&self.linear_1.forward(xs).gelu("none"))
+        self.linear_2
+            .forward(&self.linear_1.forward(xs).gelu("none"))
     }
 }

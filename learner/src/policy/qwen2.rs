@@ -83,7 +83,10 @@ impl Qwen2Config {
             ));
         }
         if self.head_dim() % 2 != 0 {
-            return Err(format!("head dim {} must be even for RoPE", self.head_dim()));
+            return Err(format!(
+                "head dim {} must be even for RoPE",
+                self.head_dim()
+            ));
         }
         Ok(())
     }
@@ -208,15 +211,30 @@ impl Attention {
     ) -> Tensor {
         let size = xs.size();
         let (b, t) = (size[0], size[1]);
-        let q = self.q_proj.forward(xs).view([b, t, self.n_heads, self.head_dim]).transpose(1, 2);
-        let k = self.k_proj.forward(xs).view([b, t, self.n_kv_heads, self.head_dim]).transpose(1, 2);
-        let v = self.v_proj.forward(xs).view([b, t, self.n_kv_heads, self.head_dim]).transpose(1, 2);
+        let q = self
+            .q_proj
+            .forward(xs)
+            .view([b, t, self.n_heads, self.head_dim])
+            .transpose(1, 2);
+        let k = self
+            .k_proj
+            .forward(xs)
+            .view([b, t, self.n_kv_heads, self.head_dim])
+            .transpose(1, 2);
+        let v = self
+            .v_proj
+            .forward(xs)
+            .view([b, t, self.n_kv_heads, self.head_dim])
+            .transpose(1, 2);
         let q = apply_rope(&q, cos, sin);
         let k = apply_rope(&k, cos, sin);
         let (k, v) = match cache {
             Some(slot) => {
                 let (k, v) = match slot.take() {
-                    Some(past) => (Tensor::cat(&[&past.k, &k], 2), Tensor::cat(&[&past.v, &v], 2)),
+                    Some(past) => (
+                        Tensor::cat(&[&past.k, &k], 2),
+                        Tensor::cat(&[&past.v, &v], 2),
+                    ),
                     None => (k, v),
                 };
                 *slot = Some(LayerKv {
@@ -236,7 +254,16 @@ impl Attention {
         } else {
             (k, v)
         };
-        let y = Tensor::scaled_dot_product_attention(&q, &k, &v, Some(mask), 0.0, false, None::<f64>, false);
+        let y = Tensor::scaled_dot_product_attention(
+            &q,
+            &k,
+            &v,
+            Some(mask),
+            0.0,
+            false,
+            None::<f64>,
+            false,
+        );
         self.o_proj.forward(&super::layers::merge_heads(&y))
     }
 }
@@ -278,7 +305,11 @@ impl DecoderLayer {
         Self {
             self_attn: Attention::load(&vs / "self_attn", cfg),
             mlp: Mlp::load(&vs / "mlp", cfg),
-            input_layernorm: RmsNorm::load(&vs / "input_layernorm", cfg.hidden_size, cfg.rms_norm_eps),
+            input_layernorm: RmsNorm::load(
+                &vs / "input_layernorm",
+                cfg.hidden_size,
+                cfg.rms_norm_eps,
+            ),
             post_attention_layernorm: RmsNorm::load(
                 &vs / "post_attention_layernorm",
                 cfg.hidden_size,
@@ -336,7 +367,9 @@ impl Qwen2Model {
                 slot,
             );
             let xs_mid = residual + h;
-            let h = layer.mlp.forward(&layer.post_attention_layernorm.forward(&xs_mid));
+            let h = layer
+                .mlp
+                .forward(&layer.post_attention_layernorm.forward(&xs_mid));
             xs = xs_mid + h;
         }
         self.norm.forward(&xs)
@@ -374,7 +407,9 @@ impl Qwen2ForCausalLM {
     /// `[vocab, hidden]` rows of the output projection; the grammar-constrained
     /// decoder gathers only the rows it needs.
     pub fn lm_head_weight(&self) -> &Tensor {
-        self.lm_head.as_ref().unwrap_or(&self.model.embed_tokens.weight)
+        self.lm_head
+            .as_ref()
+            .unwrap_or(&self.model.embed_tokens.weight)
     }
 
     /// Full-vocabulary logits `[.., vocab]` for hidden states `[.., D]`.
@@ -388,8 +423,12 @@ impl Qwen2ForCausalLM {
         let size = ids.size();
         let (b, t) = (size[0], size[1]);
         let device = ids.device();
-        let positions = Tensor::arange(t, (Kind::Int64, device)).unsqueeze(0).expand([b, t], false);
-        let mask = causal_mask(t, device).view([1, 1, t, t]).expand([b, 1, t, t], false);
+        let positions = Tensor::arange(t, (Kind::Int64, device))
+            .unsqueeze(0)
+            .expand([b, t], false);
+        let mask = causal_mask(t, device)
+            .view([1, 1, t, t])
+            .expand([b, 1, t, t], false);
         let embeds = self.model.embed_tokens.forward(ids);
         self.logits(&self.model.forward_embeds(&embeds, &positions, &mask, None))
     }
@@ -398,4 +437,68 @@ impl Qwen2ForCausalLM {
 /// Lower-triangular bool `[T, T]`.
 pub fn causal_mask(t: i64, device: Device) -> Tensor {
     Tensor::ones([t, t], (Kind::Bool, device)).tril(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::weights::{load_hf, WeightFile};
+
+    fn fixtures() -> std::path::PathBuf {
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures")
+    }
+
+    /// Logits of a tiny random Hugging Face Qwen2 (scripts/make_qwen2_fixture.py).
+    #[test]
+    fn matches_hugging_face_qwen2_logits() {
+        tch::set_num_threads(1);
+        let cfg: Qwen2Config = serde_json::from_str(
+            &std::fs::read_to_string(fixtures().join("qwen2_tiny_config.json")).unwrap(),
+        )
+        .unwrap();
+        let vs = tch::nn::VarStore::new(Device::Cpu);
+        let model = Qwen2ForCausalLM::load(vs.root(), &cfg);
+        load_hf(&vs, &fixtures().join("qwen2_tiny.safetensors")).unwrap();
+        let reference =
+            WeightFile::read(&fixtures().join("qwen2_tiny_reference.safetensors")).unwrap();
+        let ids = reference.tensor("input_ids", &[12]).unwrap();
+        let want = reference.tensor("logits", &[12, cfg.vocab_size]).unwrap();
+        let got = tch::no_grad(|| model.forward_ids(&ids.unsqueeze(0))).squeeze_dim(0);
+        let max_err = (&got - &want).abs().max().double_value(&[]);
+        assert!(max_err < 1e-4, "max |logit diff| = {max_err}");
+        // And the cache path agrees: feed the same ids in two chunks.
+        let mut cache = KvCache::new(model.model.n_layers());
+        let emb = model.model.embed_tokens.forward(&ids.unsqueeze(0));
+        let (a, b) = (emb.narrow(1, 0, 7), emb.narrow(1, 7, 5));
+        let pos = Tensor::arange(12, (Kind::Int64, Device::Cpu)).unsqueeze(0);
+        let m1 = causal_mask(7, Device::Cpu).view([1, 1, 7, 7]);
+        let m2 = causal_mask(12, Device::Cpu)
+            .narrow(0, 7, 5)
+            .view([1, 1, 5, 12]);
+        tch::no_grad(|| {
+            let _ = model
+                .model
+                .forward_embeds(&a, &pos.narrow(1, 0, 7), &m1, Some(&mut cache));
+            let h = model
+                .model
+                .forward_embeds(&b, &pos.narrow(1, 7, 5), &m2, Some(&mut cache));
+            let tail = model.logits(&h).squeeze_dim(0);
+            let err = (&tail - want.narrow(0, 7, 5)).abs().max().double_value(&[]);
+            assert!(err < 1e-4, "cached max |logit diff| = {err}");
+        });
+    }
+
+    #[test]
+    fn wrong_shape_checkpoint_names_the_tensor() {
+        let mut cfg: Qwen2Config = serde_json::from_str(
+            &std::fs::read_to_string(fixtures().join("qwen2_tiny_config.json")).unwrap(),
+        )
+        .unwrap();
+        cfg.intermediate_size = 96;
+        let vs = tch::nn::VarStore::new(Device::Cpu);
+        let _model = Qwen2ForCausalLM::load(vs.root(), &cfg);
+        let err = load_hf(&vs, &fixtures().join("qwen2_tiny.safetensors")).unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("mlp.") && msg.contains("96]"), "{msg}");
+    }
 }

@@ -69,8 +69,14 @@ impl ResamplerLayer {
         let q = split_heads(&self.to_q.forward(&l), self.heads);
         let k = split_heads(&self.to_k.forward(&kv_in), self.heads);
         let v = split_heads(&self.to_v.forward(&kv_in), self.heads);
-        let latents = latents + self.to_out.forward(&merge_heads(&attention(&q, &k, &v, None)));
-        let h = self.fc1.forward(&self.ff_norm.forward(&latents)).gelu("none");
+        let latents = latents
+            + self
+                .to_out
+                .forward(&merge_heads(&attention(&q, &k, &v, None)));
+        let h = self
+            .fc1
+            .forward(&self.ff_norm.forward(&latents))
+            .gelu("none");
         &latents + self.fc2.forward(&h)
     }
 }
@@ -91,7 +97,14 @@ impl Resampler {
             stdev: INIT_STD,
         };
         Self {
-            latents: vs.var("latents", &[cfg.num_latents, dim], Init::Randn { mean: 0.0, stdev: 1.0 }),
+            latents: vs.var(
+                "latents",
+                &[cfg.num_latents, dim],
+                Init::Randn {
+                    mean: 0.0,
+                    stdev: 1.0,
+                },
+            ),
             media_pos: vs.var("media_pos", &[num_media, dim], normal),
             layers: (0..cfg.depth)
                 .map(|i| ResamplerLayer::load(&layers_vs / i, dim, cfg))
@@ -105,7 +118,10 @@ impl Resampler {
         let f = media.size()[0];
         let media = media + self.media_pos.unsqueeze(0);
         let size = self.latents.size();
-        let mut latents = self.latents.unsqueeze(0).expand([f, size[0], size[1]], false);
+        let mut latents = self
+            .latents
+            .unsqueeze(0)
+            .expand([f, size[0], size[1]], false);
         for layer in &self.layers {
             latents = layer.forward(&media, &latents);
         }

@@ -22,6 +22,8 @@ impl ValueHead {
 
     /// `[.., D]` → `[..]`.
     pub fn forward(&self, hidden: &Tensor) -> Tensor {
-        self.fc2.forward(&self.fc1.forward(hidden).tanh()).squeeze_dim(-1)
+        self.fc2
+            .forward(&self.fc1.forward(hidden).tanh())
+            .squeeze_dim(-1)
     }
 }

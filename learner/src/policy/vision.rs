@@ -95,11 +95,15 @@ impl TinyCnn {
             .enumerate()
             .map(|(i, &out_ch)| {
                 let p = &convs_vs / i;
-                let w = p.var("weight", &[out_ch, in_ch, 3, 3], Init::Kaiming {
-                    dist: tch::nn::init::NormalOrUniform::Uniform,
-                    fan: tch::nn::init::FanInOut::FanIn,
-                    non_linearity: tch::nn::init::NonLinearity::ReLU,
-                });
+                let w = p.var(
+                    "weight",
+                    &[out_ch, in_ch, 3, 3],
+                    Init::Kaiming {
+                        dist: tch::nn::init::NormalOrUniform::Uniform,
+                        fan: tch::nn::init::FanInOut::FanIn,
+                        non_linearity: tch::nn::init::NonLinearity::ReLU,
+                    },
+                );
                 let b = p.var("bias", &[out_ch], Init::Const(0.0));
                 in_ch = out_ch;
                 (w, b)
@@ -154,8 +158,14 @@ impl SiglipLayer {
         let q = split_heads(&self.q_proj.forward(&h), self.heads);
         let k = split_heads(&self.k_proj.forward(&h), self.heads);
         let v = split_heads(&self.v_proj.forward(&h), self.heads);
-        let xs = xs + self.out_proj.forward(&merge_heads(&attention(&q, &k, &v, None)));
-        let h = self.fc1.forward(&self.layer_norm2.forward(&xs)).gelu("tanh");
+        let xs = xs
+            + self
+                .out_proj
+                .forward(&merge_heads(&attention(&q, &k, &v, None)));
+        let h = self
+            .fc1
+            .forward(&self.layer_norm2.forward(&xs))
+            .gelu("tanh");
         &xs + self.fc2.forward(&h)
     }
 }
@@ -181,10 +191,14 @@ impl Siglip {
         let num_patches = (image_size / p).pow(2);
         let enc = &vs / "encoder" / "layers";
         Self {
-            patch_weight: patch.var("weight", &[d, 3, p, p], Init::Randn {
-                mean: 0.0,
-                stdev: super::layers::INIT_STD,
-            }),
+            patch_weight: patch.var(
+                "weight",
+                &[d, 3, p, p],
+                Init::Randn {
+                    mean: 0.0,
+                    stdev: super::layers::INIT_STD,
+                },
+            ),
             patch_bias: patch.var("bias", &[d], Init::Const(0.0)),
             position_embedding: Embedding::load(&emb / "position_embedding", num_patches, d),
             layers: (0..cfg.num_hidden_layers)
@@ -198,7 +212,14 @@ impl Siglip {
     fn forward(&self, pixels: &Tensor) -> Tensor {
         let p = self.patch_size;
         let xs = pixels
-            .conv2d(&self.patch_weight, Some(&self.patch_bias), [p, p], [0, 0], [1, 1], 1)
+            .conv2d(
+                &self.patch_weight,
+                Some(&self.patch_bias),
+                [p, p],
+                [0, 0],
+                [1, 1],
+                1,
+            )
             .flatten(2, 3)
             .transpose(1, 2);
         let mut xs = xs + self.position_embedding.weight.unsqueeze(0);
@@ -219,7 +240,9 @@ impl VisionTower {
     pub fn load(vs: Path, cfg: &VisionConfig, image_size: i64) -> Self {
         match cfg {
             VisionConfig::TinyCnn(c) => Self::TinyCnn(TinyCnn::load(vs, c)),
-            VisionConfig::Siglip(c) => Self::Siglip(Siglip::load(&vs / "vision_model", c, image_size)),
+            VisionConfig::Siglip(c) => {
+                Self::Siglip(Siglip::load(&vs / "vision_model", c, image_size))
+            }
         }
     }
 

@@ -1,0 +1,290 @@
+use super::*;
+
+fn meta(episode_id: u64) -> EpisodeMeta {
+    EpisodeMeta {
+        run_id: "test".into(),
+        episode_id,
+        actor_id: 1,
+        env_id: 2,
+        seed: 42,
+        split: "train".into(),
+        eval: false,
+        episode_spec: serde_json::json!({"episode_id": episode_id, "seed": 42}),
+        config_hash: "abc123".into(),
+        image_width: 4,
+        image_height: 3,
+    }
+}
+
+fn frame(step: u64) -> Vec<u8> {
+    (0..4 * 3 * 3).map(|i| (i as u64 * 7 + step) as u8).collect()
+}
+
+fn step(step: u64) -> StepRecord {
+    StepRecord {
+        episode_id: 7,
+        step,
+        action: format!("ask(Is the red bowl the target object? {step})"),
+        valid: true,
+        answer: Some("Yes.".into()),
+        reward: 0.5,
+        terms: serde_json::json!({"useful_question": 0.5}),
+        judge: Some(JudgeRecord {
+            verdict: Verdict {
+                answer: "Yes.".into(),
+                useful: true,
+            },
+            source: VerdictSource::Oracle,
+            fallback: false,
+            latency_us: 12,
+        }),
+        k: Some(2),
+        ..StepRecord::default()
+    }
+}
+
+fn write_episode(dir: &Path, cfg: &McapLogConfig, steps: u64) -> PathBuf {
+    let path = dir.join(episode_file_name(&meta(7)));
+    let mut writer = EpisodeWriter::create(&path, cfg, &meta(7)).unwrap();
+    for s in 0..steps {
+        writer
+            .write_frame(s, cfg.log_time_ns(s), 4, 3, &frame(s))
+            .unwrap();
+        writer.write_step(cfg.log_time_ns(s), &step(s)).unwrap();
+    }
+    writer
+        .finish(&serde_json::json!({"success": true, "k": 2}))
+        .unwrap()
+}
+
+fn count(summary: &McapSummary, topic: &str) -> u64 {
+    summary
+        .channels
+        .iter()
+        .find(|c| c.topic == topic)
+        .map_or(0, |c| c.messages)
+}
+
+#[test]
+fn selection_follows_config() {
+    let cfg = McapLogConfig {
+        every_nth_episode: 10,
+        all_eval: true,
+        ..McapLogConfig::default()
+    };
+    assert!(cfg.selects(20, false));
+    assert!(!cfg.selects(21, false));
+    assert!(cfg.selects(21, true));
+    let none = McapLogConfig {
+        every_nth_episode: 0,
+        all_eval: false,
+        ..McapLogConfig::default()
+    };
+    assert!(!none.selects(0, false) && !none.selects(0, true));
+}
+
+#[test]
+fn episode_reads_back_with_the_mcap_crate() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = McapLogConfig::default();
+    let path = write_episode(dir.path(), &cfg, 5);
+    let buf = std::fs::read(&path).unwrap();
+    let mut frames = 0;
+    let mut steps = Vec::new();
+    for message in mcap::MessageStream::new(&buf).unwrap() {
+        let message = message.unwrap();
+        match message.channel.topic.as_str() {
+            FRAME_TOPIC => {
+                let schema = message.channel.schema.as_ref().unwrap();
+                assert_eq!(schema.name, "foxglove.RawImage");
+                assert_eq!(schema.encoding, "protobuf");
+                let image = proto::decode_raw_image(&message.data).unwrap();
+                assert_eq!((image.width, image.height, image.encoding), (4, 3, "rgb8"));
+                assert_eq!(image.data, frame(frames).as_slice());
+                assert_eq!(image.log_time_ns, message.log_time);
+                frames += 1;
+            }
+            STEP_TOPIC => {
+                steps.push(serde_json::from_slice::<StepRecord>(&message.data).unwrap());
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(frames, 5);
+    assert_eq!(steps, (0..5).map(step).collect::<Vec<_>>());
+    let summary = summarize(&path).unwrap();
+    assert!(summary.complete);
+    assert_eq!(count(&summary, FRAME_TOPIC), 5);
+    assert_eq!(count(&summary, STEP_TOPIC), 5);
+    assert_eq!(count(&summary, EPISODE_TOPIC), 1);
+    assert_eq!(count(&summary, FINAL_TOPIC), 1);
+    assert_eq!(summary.messages, 12);
+    assert!(summary.chunks >= 1);
+    let episode = &summary.metadata[METADATA_NAME];
+    assert_eq!(episode["seed"], "42");
+    assert_eq!(episode["config_hash"], "abc123");
+    let back: EpisodeMeta = serde_json::from_str(&episode["episode"]).unwrap();
+    assert_eq!(back, meta(7));
+}
+
+#[test]
+fn same_episode_same_bytes() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let cfg = McapLogConfig::default();
+    let pa = write_episode(a.path(), &cfg, 4);
+    let pb = write_episode(b.path(), &cfg, 4);
+    assert_eq!(std::fs::read(pa).unwrap(), std::fs::read(pb).unwrap());
+}
+
+#[test]
+fn png_frames_use_compressed_image() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = McapLogConfig {
+        frame_format: FrameFormat::Png,
+        compression: ChunkCompression::Lz4,
+        ..McapLogConfig::default()
+    };
+    let path = write_episode(dir.path(), &cfg, 2);
+    let buf = std::fs::read(&path).unwrap();
+    let mut seen = 0;
+    for message in mcap::MessageStream::new(&buf).unwrap() {
+        let message = message.unwrap();
+        if message.channel.topic == FRAME_TOPIC {
+            assert_eq!(
+                message.channel.schema.as_ref().unwrap().name,
+                "foxglove.CompressedImage"
+            );
+            let fields = proto::decode_fields(&message.data).unwrap();
+            let format = fields.iter().find(|(n, _)| *n == 3).unwrap();
+            assert_eq!(format.1, proto::ProtoValue::Bytes(b"png"));
+            let data = fields.iter().find(|(n, _)| *n == 2).unwrap();
+            assert!(matches!(data.1, proto::ProtoValue::Bytes(d) if d.starts_with(b"\x89PNG")));
+            seen += 1;
+        }
+    }
+    assert_eq!(seen, 2);
+}
+
+#[test]
+fn torn_file_reads_up_to_the_last_full_chunk() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = McapLogConfig {
+        flush_every_messages: 4,
+        compression: ChunkCompression::None,
+        ..McapLogConfig::default()
+    };
+    let path = dir.path().join("torn.mcap");
+    let mut writer = EpisodeWriter::create(&path, &cfg, &meta(7)).unwrap();
+    // The metadata goes to disk at creation; then steps 0-3 fill a chunk that is flushed
+    // at the 4th message, and step 4 stays in the open chunk.
+    for s in 0..5 {
+        writer.write_step(cfg.log_time_ns(s), &step(s)).unwrap();
+    }
+    // A crash: no finish, no flush of the open chunk.
+    std::mem::forget(writer);
+    let summary = summarize(&path).unwrap();
+    assert!(!summary.complete);
+    assert!(summary.stopped_at.is_some());
+    assert_eq!(count(&summary, EPISODE_TOPIC), 1);
+    assert_eq!(count(&summary, STEP_TOPIC), 4);
+    assert_eq!(summary.metadata[METADATA_NAME]["seed"], "42");
+    // Torn anywhere, the file reads up to its last whole chunk: counts only grow with length.
+    let full = std::fs::read(&path).unwrap();
+    let mut last = 0;
+    for cut in (mcap::MAGIC.len()..=full.len()).rev().step_by(7).collect::<Vec<_>>().into_iter().rev() {
+        std::fs::write(&path, &full[..cut]).unwrap();
+        let summary = summarize(&path).unwrap();
+        let steps = count(&summary, STEP_TOPIC);
+        assert!(steps >= last && steps <= 4, "cut {cut}: {steps} after {last}");
+        last = steps;
+    }
+    assert_eq!(last, 4);
+}
+
+#[test]
+fn bad_frames_and_files_are_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = McapLogConfig::default();
+    let path = dir.path().join("x.mcap");
+    let mut writer = EpisodeWriter::create(&path, &cfg, &meta(7)).unwrap();
+    assert!(matches!(
+        writer.write_frame(0, 0, 4, 3, &[0; 5]),
+        Err(McapLogError::FrameSize { got: 5, .. })
+    ));
+    let not_mcap = dir.path().join("not.mcap");
+    std::fs::write(&not_mcap, b"hello").unwrap();
+    assert!(matches!(
+        summarize(&not_mcap),
+        Err(SummarizeError::NotMcap { .. })
+    ));
+    assert!(matches!(
+        summarize(&dir.path().join("missing.mcap")),
+        Err(SummarizeError::Read { .. })
+    ));
+}
+
+#[test]
+fn logger_thread_writes_and_closes_open_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = McapLogConfig {
+        dir: dir.path().to_path_buf(),
+        ..McapLogConfig::default()
+    };
+    let logger = EpisodeLogger::spawn(cfg).unwrap();
+    let key = (1, 2, 7);
+    assert!(logger.send(LogEvent::Begin(Box::new(meta(7)))));
+    for s in 0..3 {
+        assert!(logger.send(LogEvent::Frame {
+            key,
+            step: s,
+            width: 4,
+            height: 3,
+            rgb: frame(s),
+        }));
+        logger.send(LogEvent::Step {
+            key,
+            record: Box::new(step(s)),
+        });
+    }
+    logger.send(LogEvent::End {
+        key,
+        final_metrics: serde_json::json!({"success": false}),
+    });
+    let mut open = meta(8);
+    open.episode_id = 8;
+    logger.send(LogEvent::Begin(Box::new(open.clone())));
+    logger.send(LogEvent::Step {
+        key: (9, 9, 9),
+        record: Box::new(step(0)),
+    });
+    let stats = logger.close();
+    assert_eq!(stats.episodes_started, 2);
+    assert_eq!(stats.episodes_finished, 1);
+    assert_eq!((stats.frames_written, stats.steps_written), (3, 3));
+    assert_eq!(stats.events_without_episode, 1);
+    let finished = summarize(&dir.path().join(episode_file_name(&meta(7)))).unwrap();
+    assert_eq!(count(&finished, FRAME_TOPIC), 3);
+    let closed = summarize(&dir.path().join(episode_file_name(&open))).unwrap();
+    assert!(closed.complete);
+    assert_eq!(count(&closed, FINAL_TOPIC), 1);
+}
+
+#[test]
+fn logger_drops_frames_beyond_its_queue_budget() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = McapLogConfig {
+        dir: dir.path().to_path_buf(),
+        max_queued_frame_bytes: 10,
+        ..McapLogConfig::default()
+    };
+    let logger = EpisodeLogger::spawn(cfg).unwrap();
+    let dropped = !logger.send(LogEvent::Frame {
+        key: (0, 0, 0),
+        step: 0,
+        width: 4,
+        height: 3,
+        rgb: frame(0),
+    });
+    assert!(dropped);
+    assert_eq!(logger.close().frames_dropped, 1);
+}

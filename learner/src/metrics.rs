@@ -1,0 +1,90 @@
+//! Training metrics: CleanRL's TensorBoard tag names plus one JSON line per update.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use crate::tb::{EventWriter, TbError};
+use crate::train::IterationStats;
+
+#[derive(Debug, thiserror::Error)]
+pub enum MetricsError {
+    #[error(transparent)]
+    Tb(#[from] TbError),
+    #[error("metrics log {path}: {source}")]
+    Jsonl {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+#[derive(Debug)]
+pub struct Metrics {
+    tb: EventWriter,
+    jsonl_path: PathBuf,
+    jsonl: BufWriter<File>,
+}
+
+/// CleanRL tag names for one iteration.
+pub fn scalars(s: &IterationStats) -> Vec<(&'static str, f32)> {
+    let u = &s.update;
+    let r = &s.rollout;
+    let mut v = vec![
+        ("charts/learning_rate", u.learning_rate as f32),
+        ("losses/value_loss", u.value_loss as f32),
+        ("losses/policy_loss", u.policy_loss as f32),
+        ("losses/entropy", u.entropy as f32),
+        ("losses/old_approx_kl", u.old_approx_kl as f32),
+        ("losses/approx_kl", u.approx_kl as f32),
+        ("losses/clipfrac", u.clipfrac as f32),
+        ("losses/explained_variance", u.explained_variance as f32),
+        ("losses/grad_norm", u.grad_norm as f32),
+        ("charts/SPS", r.sps as f32),
+    ];
+    if r.episodes > 0 {
+        v.push(("charts/episodic_return", r.mean_return as f32));
+        v.push(("charts/episodic_length", r.mean_length as f32));
+        v.push((
+            "charts/success_rate",
+            r.successes as f32 / r.episodes as f32,
+        ));
+    }
+    v
+}
+
+impl Metrics {
+    /// TensorBoard events and `metrics.jsonl` under `dir`.
+    pub fn create(dir: &Path) -> Result<Self, MetricsError> {
+        let tb = EventWriter::create(dir)?;
+        let jsonl_path = dir.join("metrics.jsonl");
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&jsonl_path)
+            .map_err(|source| MetricsError::Jsonl {
+                path: jsonl_path.clone(),
+                source,
+            })?;
+        Ok(Self {
+            tb,
+            jsonl: BufWriter::new(file),
+            jsonl_path,
+        })
+    }
+
+    pub fn record(&mut self, s: &IterationStats) -> Result<(), MetricsError> {
+        let step = s.counters.global_step as i64;
+        self.tb.scalars(step, &scalars(s))?;
+        self.tb.flush()?;
+        let line = serde_json::to_string(s).unwrap_or_else(|e| format!("{{\"error\":\"{e}\"}}"));
+        let err = |source| MetricsError::Jsonl {
+            path: self.jsonl_path.clone(),
+            source,
+        };
+        writeln!(self.jsonl, "{line}").map_err(err)?;
+        self.jsonl.flush().map_err(|source| MetricsError::Jsonl {
+            path: self.jsonl_path.clone(),
+            source,
+        })
+    }
+}

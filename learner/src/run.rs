@@ -1,0 +1,386 @@
+//! `askact learner`: the learner process role. Trains the policy with PPO on the
+//! envs of a source — the actors behind `actors::gather::Gather` (the real
+//! system), or the in-crate toy task (a smoke test) — writing TensorBoard events,
+//! a JSONL log and checkpoints into the run directory.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+use shm_schema::obs_flags;
+use tch::{Device, Kind, Tensor};
+
+use crate::agent::{Agent, Observation};
+use crate::checkpoint;
+use crate::metrics::{Metrics, MetricsError};
+use crate::tokenizer::{Tokenizer, TokenizerLoadError};
+use crate::toy::NavToy;
+use crate::train::{EnvError, StepFeedback, TrainError, Trainer, TrainerConfig, VecEnv};
+use crate::weights::SaveWeightsError;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GatherSourceConfig {
+    pub gather: actors::gather::GatherConfig,
+    /// The action strings the grammar allows. The observation header does not
+    /// carry each episode's valid actions yet, so one list serves every env
+    /// (actions invalid in a scene are counted no-ops, as the sim defines).
+    pub valid_actions: Vec<String>,
+}
+
+impl Default for GatherSourceConfig {
+    fn default() -> Self {
+        Self {
+            gather: actors::gather::GatherConfig::default(),
+            valid_actions: Vec::new(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum EnvSource {
+    /// The actors over iceoryx2.
+    Gather(GatherSourceConfig),
+    /// The one-step nav toy task, in process.
+    Toy { n_envs: usize, seed: u64 },
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnerConfig {
+    pub trainer: TrainerConfig,
+    pub source: EnvSource,
+    pub run_dir: PathBuf,
+    /// Stop after this many PPO updates (0 = until stopped).
+    pub total_updates: u64,
+    /// Checkpoint every this many updates (0 = only at the end).
+    pub checkpoint_every: u64,
+    /// Resume from this checkpoint.
+    pub resume: Option<PathBuf>,
+    /// A tokenizer.json other than the Qwen2 one from setup.
+    pub tokenizer: Option<PathBuf>,
+    /// Use CUDA when present.
+    pub cuda: bool,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        Self {
+            trainer: TrainerConfig::default(),
+            source: EnvSource::Toy { n_envs: 8, seed: 0 },
+            run_dir: PathBuf::from("runs/learner"),
+            total_updates: 50,
+            checkpoint_every: 25,
+            resume: None,
+            tokenizer: None,
+            cuda: true,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error(transparent)]
+    Tokenizer(#[from] TokenizerLoadError),
+    #[error(transparent)]
+    Train(#[from] TrainError),
+    #[error(transparent)]
+    Metrics(#[from] MetricsError),
+    #[error(transparent)]
+    Checkpoint(#[from] checkpoint::CheckpointLoadError),
+    #[error(transparent)]
+    Save(#[from] SaveWeightsError),
+    #[error(transparent)]
+    Gather(#[from] actors::gather::GatherError),
+    #[error("the gather source needs `valid_actions` (the wire does not carry them yet)")]
+    NoValidActions,
+}
+
+/// Final counters of a run.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    pub updates: u64,
+    pub env_steps: u64,
+    pub last_checkpoint: Option<PathBuf>,
+}
+
+pub fn run(cfg: LearnerConfig) -> Result<RunSummary, RunError> {
+    let device = if cfg.cuda {
+        Device::cuda_if_available()
+    } else {
+        Device::Cpu
+    };
+    let tokenizer = Arc::new(Tokenizer::load_default(cfg.tokenizer.as_deref())?);
+    tracing::info!(?device, policy = %cfg.trainer.policy.name, "learner starting");
+    match &cfg.source {
+        EnvSource::Toy { n_envs, seed } => {
+            let mut env = NavToy::new(*n_envs, *seed);
+            train(&cfg, tokenizer, device, &mut env)
+        }
+        EnvSource::Gather(g) => {
+            if g.valid_actions.is_empty() {
+                return Err(RunError::NoValidActions);
+            }
+            let gather = actors::gather::Gather::new(g.gather.clone())?;
+            let mut env = GatherEnv::new(
+                gather,
+                g.valid_actions.clone(),
+                cfg.trainer.policy.image_size,
+            )?;
+            train(&cfg, tokenizer, device, &mut env)
+        }
+    }
+}
+
+fn train(
+    cfg: &LearnerConfig,
+    tokenizer: Arc<Tokenizer>,
+    device: Device,
+    env: &mut dyn VecEnv,
+) -> Result<RunSummary, RunError> {
+    let mut trainer = Trainer::new(cfg.trainer.clone(), tokenizer.clone(), env.n_envs(), device)?;
+    if let Some(path) = &cfg.resume {
+        checkpoint::load(&mut trainer, path)?;
+        tracing::info!(path = %path.display(), update = trainer.counters.update, "resumed");
+    }
+    std::fs::create_dir_all(&cfg.run_dir).map_err(|e| SaveWeightsError::Write {
+        path: cfg.run_dir.clone(),
+        reason: e.to_string(),
+    })?;
+    let mut metrics = Metrics::create(&cfg.run_dir.join("tb"))?;
+    let mut last_checkpoint = None;
+    let save = |trainer: &Trainer| -> Result<PathBuf, RunError> {
+        let path = cfg.run_dir.join(format!(
+            "checkpoint-{:06}.safetensors",
+            trainer.counters.update
+        ));
+        checkpoint::save(trainer, &path, serde_json::Value::Null)?;
+        tracing::info!(path = %path.display(), "checkpoint written");
+        Ok(path)
+    };
+    while cfg.total_updates == 0 || trainer.counters.update < cfg.total_updates {
+        if env.n_envs() != trainer.agent.n_envs() {
+            // Actors joined or left: a fresh agent for the new batch (their contexts restart).
+            tracing::info!(envs = env.n_envs(), "env batch changed size");
+            trainer.agent = Agent::new(
+                &trainer.policy,
+                tokenizer.clone(),
+                env.n_envs(),
+                cfg.trainer.agent.clone(),
+            )
+            .map_err(TrainError::from)?;
+            trainer.resize_envs(env.n_envs());
+        }
+        let stats = match trainer.iterate(env) {
+            Ok(stats) => stats,
+            Err(TrainError::Update(e)) => {
+                // Reported once here; the weights are still finite, so go on.
+                tracing::error!(error = %e, "PPO update skipped");
+                continue;
+            }
+            Err(TrainError::Env(e)) if e.0.contains(BATCH_CHANGED) => {
+                tracing::warn!(error = %e, "rollout dropped");
+                continue;
+            }
+            Err(e) => return Err(e.into()),
+        };
+        metrics.record(&stats)?;
+        tracing::info!(
+            update = stats.counters.update,
+            steps = stats.counters.global_step,
+            success = stats.rollout.successes as f64 / stats.rollout.episodes.max(1) as f64,
+            value_loss = stats.update.value_loss,
+            sps = stats.rollout.sps,
+            "update"
+        );
+        if cfg.checkpoint_every > 0 && trainer.counters.update % cfg.checkpoint_every == 0 {
+            last_checkpoint = Some(save(&trainer)?);
+        }
+    }
+    if last_checkpoint.is_none()
+        || cfg.checkpoint_every == 0
+        || trainer.counters.update % cfg.checkpoint_every != 0
+    {
+        last_checkpoint = Some(save(&trainer)?);
+    }
+    Ok(RunSummary {
+        updates: trainer.counters.update,
+        env_steps: trainer.counters.global_step,
+        last_checkpoint,
+    })
+}
+
+const BATCH_CHANGED: &str = "env batch changed";
+
+/// The actors' envs as a `VecEnv`: one `wait_step` per step; reward and episode
+/// flags of an action arrive in the header of the next observation.
+pub struct GatherEnv {
+    gather: actors::gather::Gather,
+    valid_actions: Vec<String>,
+    image_size: i64,
+    /// (actor, env) → slot, fixed while the batch keeps its composition.
+    keys: Vec<(u32, u32)>,
+    instructions: HashMap<(u32, u32), String>,
+    current: Option<Vec<Observation>>,
+    feedback: Vec<StepFeedback>,
+}
+
+impl std::fmt::Debug for GatherEnv {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GatherEnv")
+            .field("keys", &self.keys)
+            .finish()
+    }
+}
+
+impl GatherEnv {
+    pub fn new(
+        mut gather: actors::gather::Gather,
+        valid_actions: Vec<String>,
+        image_size: i64,
+    ) -> Result<Self, RunError> {
+        gather.wait_step()?;
+        let mut env = Self {
+            gather,
+            valid_actions,
+            image_size,
+            keys: Vec::new(),
+            instructions: HashMap::new(),
+            current: None,
+            feedback: Vec::new(),
+        };
+        env.keys = env
+            .gather
+            .batch()
+            .iter()
+            .map(|e| (e.actor_id, e.env_id))
+            .collect();
+        env.read_batch().map_err(TrainError::from)?;
+        Ok(env)
+    }
+
+    /// Turns the gathered batch into observations and the feedback of the last action.
+    fn read_batch(&mut self) -> Result<(), EnvError> {
+        let batch = self.gather.batch();
+        let keys: Vec<(u32, u32)> = batch.iter().map(|e| (e.actor_id, e.env_id)).collect();
+        if keys != self.keys {
+            self.keys = keys;
+            self.current = None;
+            return Err(EnvError(format!(
+                "{BATCH_CHANGED} ({} envs now)",
+                self.keys.len()
+            )));
+        }
+        let mut obs = Vec::with_capacity(batch.len());
+        let mut feedback = Vec::with_capacity(batch.len());
+        for entry in &batch {
+            let h = entry.header;
+            let key = (entry.actor_id, entry.env_id);
+            let has = |flag: u32| h.flags & flag != 0;
+            if has(obs_flags::EPISODE_START) {
+                let text = h.instruction().map_err(|e| EnvError(e.to_string()))?;
+                self.instructions.insert(key, text.to_owned());
+            }
+            let frame = frame_tensor(entry.rgb, h.height, h.width, self.image_size)?;
+            obs.push(Observation {
+                reset: has(obs_flags::EPISODE_START),
+                instruction: self.instructions.get(&key).cloned().unwrap_or_default(),
+                frame: Some(frame),
+                feedback: if has(obs_flags::HAS_ANSWER) && !has(obs_flags::EPISODE_START) {
+                    Some(h.answer().map_err(|e| EnvError(e.to_string()))?.to_owned())
+                } else {
+                    None
+                },
+                valid_actions: self.valid_actions.clone(),
+            });
+            feedback.push(StepFeedback {
+                reward: h.reward,
+                done: has(obs_flags::DONE),
+                truncated: has(obs_flags::TRUNCATED),
+                success: has(obs_flags::SUCCESS),
+            });
+        }
+        self.current = Some(obs);
+        self.feedback = feedback;
+        Ok(())
+    }
+}
+
+/// RGB `H×W×3` bytes → uint8 `[3, S, S]`, resized when the actor renders another size.
+fn frame_tensor(rgb: &[u8], height: u32, width: u32, size: i64) -> Result<Tensor, EnvError> {
+    let (h, w) = (i64::from(height), i64::from(width));
+    if rgb.len() as i64 != h * w * 3 {
+        return Err(EnvError(format!(
+            "frame of {} bytes for {h}×{w}×3",
+            rgb.len()
+        )));
+    }
+    // One copy out of shared memory: the sample is released when the actions go out,
+    // and stored contexts keep the frame for the PPO update.
+    let t = Tensor::from_slice(rgb).view([h, w, 3]).permute([2, 0, 1]);
+    if h == size && w == size {
+        return Ok(t.contiguous());
+    }
+    let resized = t
+        .unsqueeze(0)
+        .to_kind(Kind::Float)
+        .upsample_bilinear2d([size, size], false, None, None)
+        .squeeze_dim(0)
+        .round()
+        .clamp(0.0, 255.0)
+        .to_kind(Kind::Uint8);
+    Ok(resized)
+}
+
+impl VecEnv for GatherEnv {
+    fn n_envs(&self) -> usize {
+        self.keys.len()
+    }
+
+    fn observe(&mut self) -> Result<Vec<Observation>, EnvError> {
+        if self.current.is_none() {
+            self.gather
+                .wait_step()
+                .map_err(|e| EnvError(e.to_string()))?;
+            self.read_batch()?;
+        }
+        // Observations are rebuilt from the held batch so repeated calls agree.
+        let current = self.current.as_ref().map(|obs| {
+            obs.iter()
+                .map(|o| Observation {
+                    reset: o.reset,
+                    instruction: o.instruction.clone(),
+                    frame: o.frame.as_ref().map(Tensor::shallow_clone),
+                    feedback: o.feedback.clone(),
+                    valid_actions: o.valid_actions.clone(),
+                })
+                .collect()
+        });
+        current.ok_or_else(|| EnvError("no batch".into()))
+    }
+
+    fn step(&mut self, actions: &[String]) -> Result<Vec<StepFeedback>, EnvError> {
+        let outs: Vec<actors::gather::ActionOut> = self
+            .keys
+            .iter()
+            .zip(actions)
+            .map(|(&(actor_id, env_id), action)| actors::gather::ActionOut {
+                actor_id,
+                env_id,
+                action: action.clone(),
+                ..Default::default()
+            })
+            .collect();
+        self.gather
+            .publish_actions(&outs)
+            .map_err(|e| EnvError(e.to_string()))?;
+        self.current = None;
+        self.gather
+            .wait_step()
+            .map_err(|e| EnvError(e.to_string()))?;
+        self.read_batch()?;
+        Ok(std::mem::take(&mut self.feedback))
+    }
+}

@@ -1,0 +1,319 @@
+//! What the frames show, on hand-built scenes rendered by the CPU adapter.
+
+use render::{
+    CameraView, ObjectView, ReceptacleView, RenderConfig, RenderError, Renderer, RendererInitError,
+    RoomView, SceneView,
+};
+
+fn renderer(preset: &str) -> Renderer {
+    Renderer::new(&RenderConfig::preset(preset).unwrap()).unwrap()
+}
+
+/// An empty 6 m × 6 m room, camera at (1, 3) looking along +x and slightly down.
+fn room() -> SceneView {
+    SceneView {
+        rooms: vec![RoomView::with_default_colours(
+            "living room",
+            [0.0, 0.0],
+            [6.0, 6.0],
+        )],
+        receptacles: Vec::new(),
+        objects: Vec::new(),
+        camera: CameraView {
+            eye: [1.0, 3.0, 1.41],
+            yaw: 0.0,
+            pitch: -0.3,
+        },
+    }
+}
+
+fn object(id: u32, category: &str, rgb: [u8; 3], scale: f32, position: [f32; 3]) -> ObjectView {
+    ObjectView {
+        id,
+        category: category.into(),
+        rgb,
+        scale,
+        position,
+        yaw: 0.0,
+        held: false,
+    }
+}
+
+fn receptacle(kind: &str, centre: [f32; 3], half_extents: [f32; 3]) -> ReceptacleView {
+    ReceptacleView {
+        name: kind.into(),
+        kind: kind.into(),
+        centre,
+        half_extents,
+        // Front (+x local) turned towards the camera at smaller x.
+        yaw: std::f32::consts::PI,
+        articulated: matches!(kind, "cabinet" | "fridge" | "drawer"),
+        is_open: false,
+        rgb: ReceptacleView::default_rgb(kind),
+    }
+}
+
+/// Points the camera at `target`.
+fn aim(scene: &mut SceneView, target: [f32; 3]) {
+    let e = scene.camera.eye;
+    let d = [target[0] - e[0], target[1] - e[1], target[2] - e[2]];
+    scene.camera.yaw = d[1].atan2(d[0]);
+    scene.camera.pitch = d[2].atan2((d[0] * d[0] + d[1] * d[1]).sqrt());
+}
+
+fn render(r: &mut Renderer, scene: &SceneView) -> Vec<u8> {
+    let mut frame = vec![0u8; r.frame_bytes()];
+    r.render_into(scene, &mut frame).unwrap();
+    dump(r, &frame);
+    frame
+}
+
+/// With RENDER_TEST_DUMP_DIR set, every frame a test renders is also written there as PNG.
+fn dump(r: &Renderer, frame: &[u8]) {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    static COUNTER: AtomicUsize = AtomicUsize::new(0);
+    if let Some(dir) = std::env::var_os("RENDER_TEST_DUMP_DIR") {
+        let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+        let name = std::thread::current()
+            .name()
+            .unwrap_or("test")
+            .replace("::", "_");
+        let path = std::path::Path::new(&dir).join(format!("{name}-{n}.png"));
+        let cfg = r.config();
+        render::png_out::write_rgb_png(&path, cfg.width, cfg.height, frame).unwrap();
+    }
+}
+
+fn differing_pixels(a: &[u8], b: &[u8]) -> usize {
+    a.chunks_exact(3)
+        .zip(b.chunks_exact(3))
+        .filter(|(x, y)| x != y)
+        .count()
+}
+
+#[test]
+fn red_object_in_centre_gives_red_centre_pixels() {
+    let mut r = renderer("128x128");
+    let mut scene = room();
+    scene
+        .objects
+        .push(object(1, "casserole", [220, 20, 20], 1.5, [2.0, 3.0, 0.0]));
+    aim(&mut scene, [2.0, 3.0, 0.07 * 1.5]);
+    let frame = render(&mut r, &scene);
+    let (w, h) = (128usize, 128usize);
+    for y in h / 2 - 3..h / 2 + 3 {
+        for x in w / 2 - 3..w / 2 + 3 {
+            let p = &frame[(y * w + x) * 3..(y * w + x) * 3 + 3];
+            let (red, green, blue) = (p[0] as i32, p[1] as i32, p[2] as i32);
+            assert!(
+                red > green + 60 && red > blue + 60,
+                "pixel ({x},{y}) = {p:?}"
+            );
+        }
+    }
+    // And the same spot without the casserole is not red.
+    scene.objects.clear();
+    let empty = render(&mut r, &scene);
+    let p = &empty[(h / 2 * w + w / 2) * 3..(h / 2 * w + w / 2) * 3 + 3];
+    assert!((p[0] as i32) < p[1] as i32 + 60, "{p:?}");
+}
+
+#[test]
+fn object_behind_cabinet_is_absent_from_frame() {
+    let mut r = renderer("128x128");
+    let mut scene = room();
+    scene
+        .receptacles
+        .push(receptacle("cabinet", [3.0, 3.0, 0.6], [0.3, 0.6, 0.6]));
+    let hidden = object(5, "casserole", [230, 30, 30], 1.4, [3.6, 3.0, 0.0]);
+    aim(&mut scene, [3.6, 3.0, 0.05]);
+    let without = render(&mut r, &scene);
+    scene.objects.push(hidden);
+    let with = render(&mut r, &scene);
+    assert_eq!(
+        differing_pixels(&with, &without),
+        0,
+        "the hidden cup changed pixels"
+    );
+    assert!(r.object_pixel_counts(&scene).unwrap().is_empty());
+
+    // The test can fail: with the cabinet gone the cup is seen.
+    scene.receptacles.clear();
+    let counts = r.object_pixel_counts(&scene).unwrap();
+    assert_eq!(counts.len(), 1);
+    assert_eq!(counts[0].object_id, 5);
+    assert!(counts[0].pixels > 10, "{counts:?}");
+}
+
+#[test]
+fn opening_a_drawer_changes_the_frame_without_reuploading_the_scene() {
+    let mut r = renderer("128x128");
+    let mut scene = room();
+    scene
+        .receptacles
+        .push(receptacle("drawer", [2.8, 3.0, 0.45], [0.25, 0.45, 0.45]));
+    aim(&mut scene, [2.8, 3.0, 0.5]);
+    let mut closed = vec![0u8; r.frame_bytes()];
+    let first = r.render_into(&scene, &mut closed).unwrap();
+    assert!(first.static_uploaded);
+    scene.receptacles[0].is_open = true;
+    let mut open = vec![0u8; r.frame_bytes()];
+    let second = r.render_into(&scene, &mut open).unwrap();
+    assert!(
+        !second.static_uploaded,
+        "is_open must only touch dynamic instances"
+    );
+    let changed = differing_pixels(&closed, &open);
+    assert!(changed > 128 * 128 / 100, "only {changed} pixels changed");
+}
+
+#[test]
+fn opening_cabinet_and_fridge_doors_changes_the_frame() {
+    let mut r = renderer("128x128");
+    for kind in ["cabinet", "fridge"] {
+        let mut scene = room();
+        scene
+            .receptacles
+            .push(receptacle(kind, [3.0, 3.0, 0.8], [0.3, 0.4, 0.8]));
+        aim(&mut scene, [3.0, 3.0, 0.8]);
+        let closed = render(&mut r, &scene);
+        scene.receptacles[0].is_open = true;
+        let open = render(&mut r, &scene);
+        assert!(differing_pixels(&closed, &open) > 128 * 128 / 50, "{kind}");
+    }
+}
+
+#[test]
+fn large_object_covers_more_pixels_than_small_one() {
+    let mut r = renderer("128x128");
+    let mut scene = room();
+    aim(&mut scene, [2.5, 3.0, 0.1]);
+    let mut area = |scale: f32| {
+        scene.objects = vec![object(9, "bowl", [40, 160, 60], scale, [2.5, 3.0, 0.0])];
+        let counts = r.object_pixel_counts(&scene).unwrap();
+        counts.first().map_or(0, |c| c.pixels)
+    };
+    let small = area(0.7);
+    let large = area(1.4);
+    assert!(small > 0);
+    assert!(
+        large as f32 > 2.5 * small as f32,
+        "small {small} large {large}"
+    );
+}
+
+#[test]
+fn same_scene_gives_same_bytes_even_in_a_fresh_renderer() {
+    let mut a = renderer("128x128");
+    let first = render(&mut a, &SceneView::demo());
+    let second = render(&mut a, &SceneView::demo());
+    let mut b = renderer("128x128");
+    let third = render(&mut b, &SceneView::demo());
+    assert!(first == second && second == third);
+}
+
+#[test]
+fn batch_matches_single_renders() {
+    let mut r = renderer("128x128");
+    let mut scenes = Vec::new();
+    for i in 0..3 {
+        let mut s = SceneView::demo();
+        s.camera.yaw += 0.4 * i as f32;
+        s.receptacles[2].is_open = i % 2 == 0;
+        scenes.push(s);
+    }
+    let mut batch = vec![0u8; r.frame_bytes() * 3];
+    let stats = r.render_batch_contiguous(&scenes, &mut batch).unwrap();
+    assert_eq!(stats.len(), 3);
+    let mut single = renderer("128x128");
+    for (i, s) in scenes.iter().enumerate() {
+        let frame = render(&mut single, s);
+        assert!(
+            frame == batch[i * frame.len()..(i + 1) * frame.len()],
+            "env {i}"
+        );
+    }
+    assert_ne!(
+        batch[..r.frame_bytes()],
+        batch[r.frame_bytes()..2 * r.frame_bytes()]
+    );
+}
+
+#[test]
+fn batches_larger_than_one_pass_are_split() {
+    let cfg = RenderConfig {
+        max_envs_per_pass: 2,
+        ..RenderConfig::default()
+    };
+    let mut r = Renderer::new(&cfg).unwrap();
+    assert_eq!(r.max_envs_per_pass(), 2);
+    let scenes: Vec<SceneView> = (0..5)
+        .map(|i| {
+            let mut s = SceneView::demo();
+            s.camera.yaw += 0.3 * i as f32;
+            s
+        })
+        .collect();
+    let mut batch = vec![0u8; r.frame_bytes() * 5];
+    r.render_batch_contiguous(&scenes, &mut batch).unwrap();
+    let last = render(&mut r, &scenes[4]);
+    assert!(last == batch[4 * last.len()..]);
+}
+
+#[test]
+fn set_of_marks_is_off_by_default_and_numbers_visible_objects() {
+    let scene = SceneView::demo();
+    let mut plain = renderer("224x224");
+    let mut frame = vec![0u8; plain.frame_bytes()];
+    let stats = plain.render_into(&scene, &mut frame).unwrap();
+    assert!(stats.marks.is_empty());
+    let cfg = RenderConfig {
+        set_of_marks: true,
+        ..RenderConfig::preset("224x224").unwrap()
+    };
+    let mut marked = Renderer::new(&cfg).unwrap();
+    let mut with_marks = vec![0u8; marked.frame_bytes()];
+    let stats = marked.render_into(&scene, &mut with_marks).unwrap();
+    assert!(stats.marks.len() >= 3, "{:?}", stats.marks);
+    let numbers: Vec<u32> = stats.marks.iter().map(|m| m.number).collect();
+    assert_eq!(numbers, (1..=stats.marks.len() as u32).collect::<Vec<_>>());
+    assert!(differing_pixels(&frame, &with_marks) > 0);
+    let visible = plain.object_pixel_counts(&scene).unwrap();
+    for mark in &stats.marks {
+        assert!(visible.iter().any(|v| v.object_id == mark.object_id));
+    }
+}
+
+#[test]
+fn held_object_is_drawn_in_front_of_the_camera() {
+    let mut r = renderer("128x128");
+    let mut scene = room();
+    let mut cup = object(3, "cup", [20, 20, 220], 1.0, [100.0, 100.0, 0.0]);
+    cup.held = true;
+    scene.objects.push(cup);
+    let counts = r.object_pixel_counts(&scene).unwrap();
+    assert!(counts.first().is_some_and(|c| c.pixels > 50), "{counts:?}");
+}
+
+#[test]
+fn wrong_output_size_is_an_error_not_a_panic() {
+    let mut r = renderer("128x128");
+    let mut small = vec![0u8; 10];
+    match r.render_into(&SceneView::demo(), &mut small) {
+        Err(RenderError::OutputSize { expected, got, .. }) => {
+            assert_eq!((expected, got), (128 * 128 * 3, 10))
+        }
+        other => panic!("expected OutputSize, got {other:?}"),
+    }
+}
+
+#[test]
+fn resolution_over_device_limit_is_refused_naming_the_limit() {
+    let cfg = RenderConfig::default().with_resolution(128, 1 << 20);
+    match Renderer::new(&cfg) {
+        Err(e @ RendererInitError::ResolutionOverLimit { .. }) => {
+            assert!(e.to_string().contains("max_texture_dimension_2d"), "{e}")
+        }
+        other => panic!("expected ResolutionOverLimit, got {other:?}"),
+    }
+}

@@ -1,0 +1,90 @@
+//! Configuration of the world: reward coefficients (paper eq. 3), question budget, limits.
+
+use serde::{Deserialize, Serialize};
+
+/// Question budget B relative to K.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum BudgetMode {
+    #[default]
+    #[serde(rename = "k")]
+    K,
+    #[serde(rename = "k+1")]
+    KPlus1,
+    #[serde(rename = "k+2")]
+    KPlus2,
+    #[serde(rename = "k+4")]
+    KPlus4,
+}
+
+impl BudgetMode {
+    pub fn budget(self, k: u32) -> u32 {
+        k + match self {
+            BudgetMode::K => 0,
+            BudgetMode::KPlus1 => 1,
+            BudgetMode::KPlus2 => 2,
+            BudgetMode::KPlus4 => 4,
+        }
+    }
+}
+
+/// Coefficients of `r1·success + r2·subgoal + r3·useful − r4·over_budget − r5`.
+/// r3 is not a constant: each useful question within budget earns `useful_total / K`,
+/// so K useful questions sum to `useful_total` (1 by default).
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardConfig {
+    pub success: f32,
+    pub subgoal: f32,
+    pub useful_total: f32,
+    pub over_budget: f32,
+    pub step_penalty: f32,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        RewardConfig { success: 10.0, subgoal: 2.5, useful_total: 1.0, over_budget: 0.05, step_penalty: 0.01 }
+    }
+}
+
+/// The world's configuration.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    pub reward: RewardConfig,
+    pub budget: BudgetMode,
+    /// Episode step limit (every action counts, invalid ones too).
+    pub max_steps: u32,
+    /// Training scenes (the paper: 63) and evaluation scenes (20).
+    pub train_scenes: u32,
+    pub eval_scenes: u32,
+    /// Base of the scene seeds: scene i has seed `scene_seed_base + i`.
+    pub scene_seed_base: u64,
+    /// Camera eye height (Spot: 1.41 m), downward pitch, horizontal field of view.
+    pub camera_height_m: f32,
+    pub camera_pitch_deg: f32,
+    pub hfov_deg: f32,
+    /// Image aspect (height / width) for the vertical field of view.
+    pub aspect_h_over_w: f32,
+    pub max_view_distance_m: f32,
+    /// Physics steps used to settle objects once at scene build.
+    pub settle_steps: u32,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            reward: RewardConfig::default(),
+            budget: BudgetMode::K,
+            max_steps: 80,
+            train_scenes: 63,
+            eval_scenes: 20,
+            scene_seed_base: 1000,
+            camera_height_m: 1.41,
+            camera_pitch_deg: -30.0,
+            hfov_deg: 90.0,
+            aspect_h_over_w: 0.75,
+            max_view_distance_m: 6.0,
+            settle_steps: 20,
+        }
+    }
+}

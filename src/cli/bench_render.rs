@@ -1,0 +1,54 @@
+//! `askact bench-render`: renderer frames/s per core and CPU-ms per frame, single and batched,
+//! with the readback share measured against a draw-only baseline in the same run.
+
+use anyhow::Context;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Resolutions as HxW; repeat or comma-separate.
+    #[arg(long, value_delimiter = ',', default_values_t = ["224x224".to_string(), "480x640".to_string()])]
+    pub resolution: Vec<String>,
+    /// Envs per batched call.
+    #[arg(long, default_value_t = 16)]
+    pub batch: u32,
+    /// Frames per measured case.
+    #[arg(long, default_value_t = 480)]
+    pub frames: u32,
+    /// Horizontal field of view, degrees.
+    #[arg(long, default_value_t = 90.0)]
+    pub hfov_deg: f32,
+    /// Also write the report as JSON to this file.
+    #[arg(long)]
+    pub json: Option<std::path::PathBuf>,
+}
+
+fn parse_resolution(text: &str) -> anyhow::Result<(u32, u32)> {
+    let (h, w) = text
+        .split_once('x')
+        .with_context(|| format!("resolution {text:?} is not HxW, e.g. 224x224 or 480x640"))?;
+    let h = h.trim().parse().with_context(|| format!("height in {text:?}"))?;
+    let w = w.trim().parse().with_context(|| format!("width in {text:?}"))?;
+    Ok((h, w))
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let resolutions = args
+        .resolution
+        .iter()
+        .map(|r| parse_resolution(r))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let cfg = render::bench::BenchConfig {
+        resolutions,
+        batch_envs: args.batch,
+        frames: args.frames,
+        hfov_deg: args.hfov_deg,
+        ..Default::default()
+    };
+    let report = render::bench::run(&cfg).context("render benchmark")?;
+    print!("{}", report.table());
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&report)?;
+        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,318 @@
+//! `askact train`: resolves the config, lays out the run directory, starts the broker,
+//! the learner and N actors as children of this binary, supervises them, shows
+//! progress, and ends with the eval table.
+
+use std::io::{BufRead, Seek};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+
+use crate::run_config::{self, RunConfig};
+use crate::supervise::{ChildSpec, Event, RestartPolicy, Supervisor};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// TOML config; the embedded configs/default.toml when omitted.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override one key, e.g. `--set train.total_steps=2000` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Continue a run from its last checkpoint (its config.toml is the base).
+    #[arg(long, value_name = "RUN_DIR")]
+    pub resume: Option<PathBuf>,
+    /// Skip the final evaluation table.
+    #[arg(long)]
+    pub no_eval: bool,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let (cfg, run_dir) = resolve(&args)?;
+    let layout = run_config::RunLayout::create(&run_dir)?;
+    layout.write_config(&cfg)?;
+    let run_id = run_config::fresh_run_id();
+    let prefix = run_id.to_lowercase();
+    let swept = shm_schema::sweep_run_resources(&prefix).context("cleaning stale shared memory")?;
+    tracing::info!(run = %run_id, dir = %run_dir.display(), "starting ({swept:?})");
+
+    let exe = std::env::current_exe().context("locating the askact binary")?;
+    let mut sup = Supervisor::new(exe);
+    let config_path = layout.config_path();
+    let common = |role: &str| -> Vec<std::ffi::OsString> {
+        vec![
+            role.into(),
+            "--run-config".into(),
+            config_path.clone().into(),
+            "--run-id".into(),
+            run_id.clone().into(),
+            "--prefix".into(),
+            prefix.clone().into(),
+        ]
+    };
+    sup.spawn(ChildSpec {
+        name: "broker".into(),
+        args: common("broker"),
+        env: vec![],
+        policy: RestartPolicy::Essential,
+        log_path: layout.logs.join("broker.log"),
+    })?;
+    let mut learner_args = common("learner");
+    if args.resume.is_some() {
+        learner_args.push("--resume".into());
+    }
+    sup.spawn(ChildSpec {
+        name: "learner".into(),
+        args: learner_args,
+        env: vec![],
+        policy: RestartPolicy::Essential,
+        log_path: layout.logs.join("learner.log"),
+    })?;
+    for actor_id in 0..cfg.train.actors {
+        let mut a = common("actor");
+        a.push("--actor-id".into());
+        a.push(actor_id.to_string().into());
+        sup.spawn(ChildSpec {
+            name: format!("actor-{actor_id}"),
+            args: a,
+            env: vec![],
+            policy: RestartPolicy::Restart {
+                max_restarts: cfg.train.max_actor_restarts,
+                initial_backoff: Duration::from_millis(cfg.train.restart_backoff_ms),
+                max_backoff: Duration::from_secs(10),
+            },
+            log_path: layout.logs.join(format!("actor-{actor_id}.log")),
+        })?;
+    }
+
+    let interrupted = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&interrupted))
+        .context("installing the SIGINT handler")?;
+    signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&interrupted))
+        .context("installing the SIGTERM handler")?;
+
+    let mut progress = Progress::new(cfg.train.total_steps, layout.metrics_path());
+    let outcome = loop {
+        if interrupted.load(Ordering::Relaxed) {
+            break Outcome::Interrupted;
+        }
+        let mut fatal = None;
+        for event in sup.poll() {
+            match event {
+                Event::EssentialExited { name, success, status } => {
+                    if name == "learner" && success {
+                        fatal.get_or_insert(Outcome::Finished);
+                    } else {
+                        fatal = Some(Outcome::Failed(format!(
+                            "{name} stopped ({status}); see {}",
+                            layout.logs.join(format!("{name}.log")).display()
+                        )));
+                    }
+                }
+                Event::Crashed { name, status, .. } => {
+                    progress.note(&format!("{name} crashed ({status}); restarting"));
+                }
+                Event::Restarted { name, restarts } => {
+                    progress.note(&format!("{name} restarted (restart #{restarts})"));
+                }
+                Event::GaveUp { name, status } => {
+                    progress.note(&format!("{name} gave up after repeated crashes ({status})"));
+                }
+            }
+        }
+        progress.restarts = sup.total_restarts();
+        progress.refresh();
+        if let Some(outcome) = fatal {
+            break outcome;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+
+    // The learner checkpoints on SIGINT; the broker closes its MCAP files on SIGINT.
+    let killed = sup.stop(&["learner", "actor", "broker"], libc::SIGINT, Duration::from_secs(20));
+    progress.finish();
+    let swept = shm_schema::sweep_run_resources(&prefix).context("cleaning shared memory at exit")?;
+    tracing::debug!("exit sweep: {swept:?}");
+    if !killed.is_empty() {
+        tracing::warn!("had to SIGKILL: {}", killed.join(", "));
+    }
+    let restarts = sup.total_restarts();
+    match outcome {
+        Outcome::Failed(cause) => bail!("training stopped: {cause}"),
+        Outcome::Interrupted => {
+            eprintln!("interrupted: checkpoint and episode logs are in {}", run_dir.display());
+            Ok(())
+        }
+        Outcome::Finished => {
+            eprintln!(
+                "finished: {} (actor restarts: {restarts})",
+                run_dir.display()
+            );
+            if !args.no_eval {
+                crate::cli::eval::final_table(&cfg, &layout)?;
+            }
+            Ok(())
+        }
+    }
+}
+
+enum Outcome {
+    Finished,
+    Interrupted,
+    Failed(String),
+}
+
+fn resolve(args: &Args) -> anyhow::Result<(RunConfig, PathBuf)> {
+    if let Some(dir) = &args.resume {
+        let saved = dir.join("config.toml");
+        if !saved.is_file() {
+            bail!("--resume {}: no config.toml there (is it a run directory?)", dir.display());
+        }
+        let cfg: RunConfig = crate::config::load(Some(&saved), &args.sets)?;
+        if let Some(base) = &args.config {
+            let asked: RunConfig = crate::config::load(Some(base), &args.sets)?;
+            let diff = run_config::incompatible_differences(&cfg, &asked);
+            if !diff.is_empty() {
+                bail!(
+                    "--resume {}: the run was made with a different config:\n  {}",
+                    dir.display(),
+                    diff.join("\n  ")
+                );
+            }
+        }
+        return Ok((cfg, dir.clone()));
+    }
+    let cfg: RunConfig = crate::config::load(args.config.as_deref(), &args.sets)?;
+    let dir = PathBuf::from(&cfg.run.dir);
+    Ok((cfg, dir))
+}
+
+/// Follows the learner's `metrics.jsonl` and draws either a bar (terminal) or a plain
+/// line every few seconds.
+struct Progress {
+    bar: Option<indicatif::ProgressBar>,
+    metrics_path: PathBuf,
+    reader: Option<std::io::BufReader<std::fs::File>>,
+    last: Option<serde_json::Value>,
+    last_plain: Instant,
+    restarts: u32,
+    total: u64,
+}
+
+impl Progress {
+    fn new(total: u64, metrics_path: PathBuf) -> Self {
+        let bar = std::io::IsTerminal::is_terminal(&std::io::stderr()).then(|| {
+            let bar = indicatif::ProgressBar::new(total);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{elapsed_precise} [{bar:30}] {pos}/{len} steps {msg}",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+                .progress_chars("=> "),
+            );
+            bar
+        });
+        Self {
+            bar,
+            metrics_path,
+            reader: None,
+            last: None,
+            last_plain: Instant::now(),
+            restarts: 0,
+            total,
+        }
+    }
+
+    fn note(&self, line: &str) {
+        match &self.bar {
+            Some(bar) => bar.println(line),
+            None => eprintln!("{line}"),
+        }
+    }
+
+    fn refresh(&mut self) {
+        if self.reader.is_none() {
+            if let Ok(f) = std::fs::File::open(&self.metrics_path) {
+                self.reader = Some(std::io::BufReader::new(f));
+            }
+        }
+        if let Some(reader) = self.reader.as_mut() {
+            let mut line = String::new();
+            loop {
+                line.clear();
+                match reader.read_line(&mut line) {
+                    Ok(0) | Err(_) => break,
+                    Ok(_) if !line.ends_with('\n') => {
+                        // A half-written line: rewind and read it whole next time.
+                        let back = i64::try_from(line.len()).unwrap_or(0);
+                        let _ = reader.seek_relative(-back);
+                        break;
+                    }
+                    Ok(_) => {
+                        if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) {
+                            self.last = Some(v);
+                        }
+                    }
+                }
+            }
+        }
+        let summary = self.summary();
+        let step = self.step();
+        match &self.bar {
+            Some(bar) => {
+                bar.set_position(step);
+                bar.set_message(summary);
+            }
+            None => {
+                if self.last_plain.elapsed() >= Duration::from_secs(10) {
+                    self.last_plain = Instant::now();
+                    eprintln!("step {step}/{} {summary}", self.total);
+                }
+            }
+        }
+    }
+
+    fn step(&self) -> u64 {
+        self.last
+            .as_ref()
+            .and_then(|v| v.get("global_step"))
+            .and_then(serde_json::Value::as_u64)
+            .unwrap_or(0)
+    }
+
+    fn summary(&self) -> String {
+        let get = |k: &str| {
+            self.last
+                .as_ref()
+                .and_then(|v| v.get(k))
+                .and_then(serde_json::Value::as_f64)
+        };
+        let mut parts = Vec::new();
+        for (key, label) in [
+            ("sps", "SPS"),
+            ("episodes", "episodes"),
+            ("success_rate", "SR"),
+            ("ars", "ARS"),
+            ("question_ratio", "QR"),
+            ("judge_latency_ms", "judge ms"),
+        ] {
+            if let Some(v) = get(key) {
+                parts.push(format!("{label} {v:.2}"));
+            }
+        }
+        parts.push(format!("restarts {}", self.restarts));
+        parts.join(" | ")
+    }
+
+    fn finish(&self) {
+        if let Some(bar) = &self.bar {
+            bar.finish_and_clear();
+        }
+    }
+}
+
+pub fn ensure_dir(path: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(path).with_context(|| format!("creating {}", path.display()))
+}

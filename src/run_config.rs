@@ -1,0 +1,163 @@
+//! The whole run's configuration (one TOML document, one section per role) and the
+//! run directory layout that `askact train` writes.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    #[serde(default)]
+    pub run: RunSection,
+    #[serde(default)]
+    pub train: TrainSection,
+    #[serde(default)]
+    pub sim: sim::SimConfig,
+    #[serde(default)]
+    pub render: render::RenderConfig,
+    #[serde(default)]
+    pub actor: actors::ActorConfig,
+    #[serde(default)]
+    pub learner: learner::LearnerConfig,
+    #[serde(default)]
+    pub broker: broker::BrokerConfig,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    /// The run directory: config.toml, checkpoints/, tb/, episodes/, logs/.
+    pub dir: String,
+    /// Master seed; every role derives its own streams from it.
+    pub seed: u64,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            dir: "runs/default".into(),
+            seed: 0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainSection {
+    /// Length of the run in env steps (all envs together).
+    pub total_steps: u64,
+    /// Env-actor processes.
+    pub actors: u32,
+    /// A crashed actor is restarted at most this often.
+    pub max_actor_restarts: u32,
+    /// First restart delay; doubles with each restart of the same actor.
+    pub restart_backoff_ms: u64,
+    /// Episodes per split in the final evaluation table.
+    pub eval_episodes: usize,
+}
+
+impl Default for TrainSection {
+    fn default() -> Self {
+        Self {
+            total_steps: 20_000,
+            actors: 2,
+            max_actor_restarts: 5,
+            restart_backoff_ms: 200,
+            eval_episodes: 50,
+        }
+    }
+}
+
+/// Sections that may change on `--resume` (how long to run, where to log); any
+/// other difference makes the checkpoint meaningless, so resume refuses it.
+const RESUMABLE_KEYS: &[&str] = &["train.total_steps", "train.eval_episodes", "run.dir"];
+
+/// Lists `key: saved -> asked` for every leaf that differs and is not resumable.
+pub fn incompatible_differences(saved: &RunConfig, asked: &RunConfig) -> Vec<String> {
+    let (Ok(a), Ok(b)) = (toml::Value::try_from(saved), toml::Value::try_from(asked)) else {
+        return vec!["configs cannot be compared (serialisation failed)".into()];
+    };
+    let mut out = Vec::new();
+    diff_values("", &a, &b, &mut out);
+    out.retain(|line| !RESUMABLE_KEYS.iter().any(|k| line.starts_with(&format!("{k}:"))));
+    out
+}
+
+fn diff_values(path: &str, a: &toml::Value, b: &toml::Value, out: &mut Vec<String>) {
+    match (a, b) {
+        (toml::Value::Table(ta), toml::Value::Table(tb)) => {
+            let mut keys: Vec<&String> = ta.keys().chain(tb.keys()).collect();
+            keys.sort();
+            keys.dedup();
+            for k in keys {
+                let sub = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+                match (ta.get(k), tb.get(k)) {
+                    (Some(x), Some(y)) => diff_values(&sub, x, y, out),
+                    (x, y) => out.push(format!("{sub}: {} -> {}", show(x), show(y))),
+                }
+            }
+        }
+        _ if a != b => out.push(format!("{path}: {a} -> {b}")),
+        _ => {}
+    }
+}
+
+fn show(v: Option<&toml::Value>) -> String {
+    v.map_or_else(|| "(unset)".into(), ToString::to_string)
+}
+
+/// The run directory's parts.
+#[derive(Debug, Clone)]
+pub struct RunLayout {
+    pub root: PathBuf,
+    pub checkpoints: PathBuf,
+    pub tb: PathBuf,
+    pub episodes: PathBuf,
+    pub logs: PathBuf,
+}
+
+impl RunLayout {
+    pub fn at(root: &Path) -> Self {
+        Self {
+            root: root.to_path_buf(),
+            checkpoints: root.join("checkpoints"),
+            tb: root.join("tb"),
+            episodes: root.join("episodes"),
+            logs: root.join("logs"),
+        }
+    }
+
+    pub fn create(root: &Path) -> anyhow::Result<Self> {
+        let layout = Self::at(root);
+        for dir in [&layout.root, &layout.checkpoints, &layout.tb, &layout.episodes, &layout.logs] {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        Ok(layout)
+    }
+
+    pub fn config_path(&self) -> PathBuf {
+        self.root.join("config.toml")
+    }
+
+    pub fn metrics_path(&self) -> PathBuf {
+        self.logs.join("metrics.jsonl")
+    }
+
+    pub fn write_config(&self, cfg: &RunConfig) -> anyhow::Result<()> {
+        let text = toml::to_string_pretty(cfg).context("serialising the resolved config")?;
+        let header = "# Resolved askact config (file + --set overrides + defaults).\n";
+        std::fs::write(self.config_path(), format!("{header}{text}"))
+            .with_context(|| format!("writing {}", self.config_path().display()))
+    }
+}
+
+/// A run id that is unique on this host: pid and start time.
+pub fn fresh_run_id() -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    format!("r{}-{:x}", std::process::id(), nanos % 0xffff_ffff)
+}

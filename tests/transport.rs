@@ -1,0 +1,200 @@
+//! Multi-process tests of the frame transport with the real binary: actors and a gather
+//! loop under their own iceoryx2 prefix each.
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc::{channel, Receiver};
+
+fn unique(tag: &str) -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .subsec_nanos();
+    format!("tr-{tag}-{}-{nanos}", std::process::id())
+}
+
+fn askact() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_askact"))
+}
+
+fn spawn_actor(prefix: &str, actor_id: u32, extra: &[&str]) -> Child {
+    askact()
+        .args(["actor", "--prefix", prefix, "--actor-id", &actor_id.to_string()])
+        .args(["--envs", "2", "--height", "48", "--width", "64", "--seed", "5"])
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// Starts the gather and returns it with a channel of its stdout lines.
+fn spawn_gather(prefix: &str, steps: u64, expect: usize, json: &Path, extra: &[&str]) -> (Child, Receiver<String>) {
+    let mut child = askact()
+        .args(["gather", "--prefix", prefix, "--steps", &steps.to_string()])
+        .args(["--expect-actors", &expect.to_string(), "--step-timeout-s", "300"])
+        .args(["--json", json.to_str().unwrap(), "--progress-every", "10"])
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let stdout = child.stdout.take().unwrap();
+    let (tx, rx) = channel();
+    std::thread::Builder::new()
+        .name("gather-stdout".into())
+        .spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        })
+        .unwrap();
+    (child, rx)
+}
+
+fn wait_for_line(rx: &Receiver<String>, wanted: &str) {
+    loop {
+        let line = rx.recv().unwrap_or_else(|_| panic!("gather ended before printing {wanted:?}"));
+        if line == wanted {
+            return;
+        }
+    }
+}
+
+fn wait_for_prefix(rx: &Receiver<String>, wanted: &str) {
+    loop {
+        let line = rx.recv().unwrap_or_else(|_| panic!("gather ended before printing {wanted:?}…"));
+        if line.starts_with(wanted) {
+            return;
+        }
+    }
+}
+
+fn signal(child: &Child, sig: &str) {
+    let status = Command::new("kill").args([sig, &child.id().to_string()]).status().unwrap();
+    assert!(status.success());
+}
+
+/// SIGTERMs actors one after another (so the last one out sweeps the run's files).
+fn stop_all(actors: Vec<Child>) {
+    for child in actors {
+        signal(&child, "-TERM");
+        let out = child.wait_with_output().unwrap();
+        assert!(out.status.success(), "actor failed: {}", String::from_utf8_lossy(&out.stderr));
+    }
+}
+
+fn stats(json: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(json).unwrap()).unwrap()
+}
+
+/// Every (actor instance, env) saw seq 0, 1, 2, … with nothing missing or repeated.
+fn assert_every_seq_once(stats: &serde_json::Value) {
+    assert_eq!(stats["frames_lost"], 0, "{stats:#}");
+    assert_eq!(stats["seq_gaps"], 0);
+    assert_eq!(stats["dropped_duplicate"], 0);
+    assert_eq!(stats["dropped_bad_frame"], 0);
+    let mut total = 0;
+    for record in stats["seqs"].as_array().unwrap() {
+        let accepted = record["accepted"].as_u64().unwrap();
+        total += accepted;
+        if accepted == 0 {
+            continue;
+        }
+        let first = record["first_seq"].as_u64().unwrap();
+        let last = record["last_seq"].as_u64().unwrap();
+        assert_eq!(first, 0, "{record}");
+        assert_eq!(last - first + 1, accepted, "{record}");
+    }
+    assert_eq!(total, stats["frames_accepted"].as_u64().unwrap());
+}
+
+fn assert_no_leak(prefix: &str) {
+    let left = shm_schema::list_run_resources(prefix);
+    assert!(left.is_empty(), "leaked: {left:?}");
+    let report = shm_schema::sweep_run_resources(prefix).unwrap();
+    assert_eq!(report.dead_nodes_cleaned, 0, "{report:?}");
+}
+
+#[test]
+fn four_actors_one_gather_every_seq_once() {
+    let prefix = unique("four");
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("stats.json");
+    // The gather answers questions through the real request-response service.
+    let (gather, rx) = spawn_gather(&prefix, 200, 4, &json, &["--serve-judge-stub"]);
+    wait_for_line(&rx, "ready");
+    let actors: Vec<Child> = (0..4).map(|id| spawn_actor(&prefix, id, &["--judge", "broker"])).collect();
+    let out = gather.wait_with_output().unwrap();
+    assert!(out.status.success());
+    stop_all(actors);
+    let stats = stats(&json);
+    assert_every_seq_once(&stats);
+    assert_eq!(stats["actors_joined"], 4);
+    assert!(stats["judge_stub_answers"].as_u64().unwrap() > 0, "no question went through the broker path");
+    assert!(stats["frames_accepted"].as_u64().unwrap() >= 200 * 8);
+    assert_no_leak(&prefix);
+}
+
+#[test]
+fn killed_actor_is_masked_out_and_rejoins() {
+    let prefix = unique("kill");
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("stats.json");
+    let (gather, rx) = spawn_gather(&prefix, u64::MAX, 2, &json, &["--policy", "random"]);
+    wait_for_line(&rx, "ready");
+    let survivor = spawn_actor(&prefix, 0, &["--judge", "oracle"]);
+    let victim = spawn_actor(&prefix, 1, &["--judge", "oracle"]);
+    wait_for_line(&rx, "actors 2");
+    wait_for_line(&rx, "step 20");
+    signal(&victim, "-KILL");
+    let _ = victim.wait_with_output().unwrap();
+    // The dead actor is masked out and the loop goes on with the survivor's envs.
+    wait_for_line(&rx, "actors 1");
+    wait_for_prefix(&rx, "step ");
+    wait_for_prefix(&rx, "step ");
+    let restarted = spawn_actor(&prefix, 1, &["--judge", "oracle"]);
+    wait_for_line(&rx, "actors 2");
+    wait_for_prefix(&rx, "step ");
+    wait_for_prefix(&rx, "step ");
+    signal(&gather, "-TERM");
+    let out = gather.wait_with_output().unwrap();
+    assert!(out.status.success());
+    stop_all(vec![survivor, restarted]);
+    let stats = stats(&json);
+    assert_every_seq_once(&stats);
+    assert_eq!(stats["actors_died"], 1, "{stats:#}");
+    assert_eq!(stats["actors_joined"], 3);
+    let instances: std::collections::HashSet<u64> = stats["seqs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["actor_id"] == 1 && r["accepted"].as_u64().unwrap() > 0)
+        .map(|r| r["actor_instance"].as_u64().unwrap())
+        .collect();
+    assert_eq!(instances.len(), 2, "the restarted actor did not rejoin: {stats:#}");
+    assert_no_leak(&prefix);
+}
+
+#[test]
+fn mismatched_layout_version_is_rejected() {
+    let prefix = unique("layout");
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("stats.json");
+    let (gather, rx) = spawn_gather(&prefix, 20, 1, &json, &[]);
+    wait_for_line(&rx, "ready");
+    let good = spawn_actor(&prefix, 0, &["--judge", "oracle"]);
+    let bad = spawn_actor(&prefix, 1, &["--judge", "oracle", "--fake-layout-version", "99"]);
+    let bad_out = bad.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&bad_out.stderr);
+    assert!(!bad_out.status.success());
+    assert!(stderr.contains("layout version 1, this process speaks 99"), "{stderr}");
+    assert!(gather.wait_with_output().unwrap().status.success());
+    stop_all(vec![good]);
+    let stats = stats(&json);
+    assert_eq!(stats["actors_joined"], 1);
+    assert_no_leak(&prefix);
+}
