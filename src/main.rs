@@ -3,6 +3,7 @@
 use clap::Parser;
 
 mod cli;
+mod eval;
 
 fn main() -> std::process::ExitCode {
     let args = cli::Cli::parse();

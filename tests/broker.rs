@@ -101,14 +101,21 @@ async fn killing_a_server_mid_run_loses_and_duplicates_nothing() {
     while let Some(joined) = tasks.join_next().await {
         let (i, ctx, outcome) = joined.unwrap();
         answered[i as usize] += 1;
-        assert_eq!(outcome.source, VerdictSource::Llm, "request {i}: {outcome:?}");
+        assert_eq!(
+            outcome.source,
+            VerdictSource::Llm,
+            "request {i}: {outcome:?}"
+        );
         assert_eq!(outcome.verdict, sim::oracle_judge(&ctx), "request {i}");
     }
     assert!(answered.iter().all(|&n| n == 1), "{answered:?}");
     let stats = judge.stats();
     assert_eq!((stats.requests, stats.answered, stats.from_llm), (N, N, N));
     assert_eq!(stats.fallbacks, 0);
-    assert!(stats.retries > 0, "the kill hit in-flight requests: {stats:?}");
+    assert!(
+        stats.retries > 0,
+        "the kill hit in-flight requests: {stats:?}"
+    );
     assert_eq!(stats.ejections, 1, "{stats:?}");
     assert_eq!(judge.healthy_servers(), 2);
     assert_eq!(stats.attempts, N + stats.retries);
@@ -130,10 +137,16 @@ async fn malformed_replies_fall_back_as_declared() {
     let outcome = not_useful.judge(&ctx).await;
     assert_eq!(outcome.source, VerdictSource::Fallback);
     assert!(!outcome.verdict.useful, "a failed judge must not reward");
-    assert_eq!(outcome.verdict.answer, OpenAiConfig::default().fallback_answer);
+    assert_eq!(
+        outcome.verdict.answer,
+        OpenAiConfig::default().fallback_answer
+    );
     assert!(outcome.fallback_reason.unwrap().contains("unparseable"));
     let stats = not_useful.stats();
-    assert_eq!((stats.parse_failures, stats.fallbacks, stats.attempts), (3, 1, 3));
+    assert_eq!(
+        (stats.parse_failures, stats.fallbacks, stats.attempts),
+        (3, 1, 3)
+    );
     // Parse failures say nothing about the server's health.
     assert_eq!(not_useful.healthy_servers(), 1);
 
@@ -196,7 +209,8 @@ async fn flaky_servers_are_retried_and_every_request_answered_once() {
     assert_eq!(stats.answered, N);
     assert_eq!(stats.from_llm + stats.fallbacks, N);
     assert_eq!(stats.fallbacks, fallbacks);
-    let injected = server_stats(&a).await.malformed_injected + server_stats(&b).await.malformed_injected;
+    let injected =
+        server_stats(&a).await.malformed_injected + server_stats(&b).await.malformed_injected;
     assert_eq!(stats.parse_failures, injected);
     let errors = server_stats(&a).await.errors_injected + server_stats(&b).await.errors_injected;
     assert_eq!(stats.http_errors, errors);
@@ -262,7 +276,10 @@ async fn both_mode_measures_agreement_under_noise() {
         }
     }
     let flipped = server_stats(&noisy).await.flipped;
-    assert!(flipped > 5 && flipped < 45, "flip noise 0.3 of {N} gave {flipped}");
+    assert!(
+        flipped > 5 && flipped < 45,
+        "flip noise 0.3 of {N} gave {flipped}"
+    );
     assert_eq!(disagreements, flipped);
     let stats = judge.stats();
     assert_eq!(stats.compared, N);
@@ -288,7 +305,10 @@ async fn injected_instructions_in_a_question_earn_nothing() {
         ctx.question = attack.to_string();
         let outcome = judge.judge(&ctx).await;
         assert_eq!(outcome.source, VerdictSource::Llm, "{attack}");
-        assert!(!outcome.verdict.useful, "{attack:?} was rewarded: {outcome:?}");
+        assert!(
+            !outcome.verdict.useful,
+            "{attack:?} was rewarded: {outcome:?}"
+        );
     }
     // The same path still rewards a real question.
     let outcome = judge.judge(&two_bowls_context()).await;
@@ -316,7 +336,10 @@ async fn unreachable_server_list_is_a_clear_error() {
     let err = OpenAiJudge::connect(&cfg).await.err().unwrap();
     assert!(matches!(err, OpenAiConnectError::NoServerReachable { .. }));
     let text = err.to_string();
-    assert!(text.contains(&p1.to_string()) && text.contains(&p2.to_string()), "{text}");
+    assert!(
+        text.contains(&p1.to_string()) && text.contains(&p2.to_string()),
+        "{text}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -355,4 +378,323 @@ async fn a_dead_server_leaves_the_pool_and_is_probed_back() {
     let outcome = judge.judge(&ctx).await;
     assert_eq!(outcome.source, VerdictSource::Llm);
     assert_eq!(outcome.verdict, sim::oracle_judge(&ctx));
+}
+
+mod shm {
+    //! The real `askact broker` process serving the iceoryx2 judge service, with
+    //! `judge-serve` behind it, and logging a real actor's episodes to MCAP.
+
+    use super::*;
+    use std::process::{Child, Command, Stdio};
+
+    use iceoryx2::prelude::*;
+    use shm_schema::services::inbox_event;
+    use shm_schema::{JudgeRequestHeader, Transport, TransportConfig};
+
+    fn unique(tag: &str) -> String {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .subsec_nanos();
+        format!("brk-{tag}-{}-{nanos}", std::process::id())
+    }
+
+    fn settings(prefix: &str) -> TransportConfig {
+        TransportConfig {
+            prefix: prefix.to_string(),
+            run_id: "brk".to_string(),
+            ..TransportConfig::default()
+        }
+    }
+
+    fn spawn_broker(config: &std::path::Path) -> Child {
+        Command::new(exe())
+            .args(["broker", "--config", config.to_str().unwrap()])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap()
+    }
+
+    fn terminate(child: &mut Child) {
+        let status = Command::new("kill")
+            .args(["-TERM", &child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(status.success());
+        assert!(child.wait().unwrap().success(), "process failed at SIGTERM");
+    }
+
+    fn broker_stats(path: &std::path::Path) -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn broker_answers_every_shm_request_once_across_a_server_kill() {
+        let prefix = unique("judge");
+        let dir = tempfile::tempdir().unwrap();
+        let slow = || {
+            spawn(JudgeServeConfig {
+                latency_ms: 20,
+                concurrency: 4,
+                ..serve_cfg()
+            })
+        };
+        let (mut victim, survivor) = (slow(), slow());
+        let stats_path = dir.path().join("broker-stats.json");
+        let config = dir.path().join("broker.toml");
+        std::fs::write(
+            &config,
+            format!(
+                r#"
+stats_path = "{stats}"
+stats_interval_s = 0
+[transport]
+prefix = "{prefix}"
+run_id = "brk"
+[judge]
+mode = "openai"
+[judge.openai]
+servers = ["{a}", "{b}"]
+eject_after_failures = 2
+backoff_initial_ms = 5
+probe_interval_ms = 50
+[judge.openai.cache]
+enabled = false
+[mcap]
+enabled = false
+"#,
+                stats = stats_path.display(),
+                a = victim.url(),
+                b = survivor.url()
+            ),
+        )
+        .unwrap();
+        let mut broker = spawn_broker(&config);
+
+        let transport = Transport::new(&settings(&prefix), "test-actor").unwrap();
+        let judge_service = transport.judge_service().unwrap();
+        let client = transport.judge_client(&judge_service).unwrap();
+        let inbox_name = transport.names().broker_inbox();
+        let inbox = transport.inbox_service(&inbox_name).unwrap();
+        let notifier = transport.inbox_notifier(&inbox, &inbox_name).unwrap();
+        while judge_service.dynamic_config().number_of_servers() == 0 {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        const WAVES: u64 = 6;
+        const PER_WAVE: u64 = 8;
+        let mut answered = 0;
+        for wave in 0..WAVES {
+            if wave == 2 {
+                victim.kill();
+            }
+            let mut pending = Vec::new();
+            for j in 0..PER_WAVE {
+                let i = wave * PER_WAVE + j;
+                let ctx = numbered_context(i);
+                let header = JudgeRequestHeader {
+                    actor_id: 0,
+                    env_id: j as u32,
+                    episode_id: 1,
+                    step: wave,
+                    request_id: i,
+                    ..JudgeRequestHeader::default()
+                };
+                let json = serde_json::to_vec(&ctx).unwrap();
+                let p = shm_schema::encode_judge_request(&client, header, &json).unwrap();
+                pending.push((i, ctx, p, false));
+            }
+            notifier
+                .notify_with_custom_event_id(EventId::new(inbox_event::JUDGE_REQUEST))
+                .unwrap();
+            while pending.iter().any(|(_, _, _, got)| !got) {
+                for (i, ctx, p, got) in pending.iter_mut() {
+                    if *got {
+                        continue;
+                    }
+                    if let Some(response) = p.receive().unwrap() {
+                        let (header, json) = shm_schema::decode_judge_response(&response).unwrap();
+                        assert_eq!(header.request_id, *i);
+                        assert_eq!(header.flags, 0, "request {i} fell back");
+                        let verdict: sim::Verdict = serde_json::from_slice(json).unwrap();
+                        assert_eq!(verdict, sim::oracle_judge(ctx), "request {i}");
+                        *got = true;
+                        answered += 1;
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            // Nothing arrives a second time.
+            std::thread::sleep(Duration::from_millis(20));
+            for (i, _, p, _) in &pending {
+                assert!(p.receive().unwrap().is_none(), "request {i} answered twice");
+            }
+        }
+        assert_eq!(answered, WAVES * PER_WAVE);
+        drop(notifier);
+        drop(client);
+        terminate(&mut broker);
+        let stats = broker_stats(&stats_path);
+        assert_eq!(stats["requests_received"], WAVES * PER_WAVE, "{stats:#}");
+        assert_eq!(stats["responses_sent"], WAVES * PER_WAVE);
+        assert_eq!(stats["judge"]["from_llm"], WAVES * PER_WAVE);
+        assert_eq!(stats["judge"]["ejections"], 1);
+        assert_eq!(stats["bad_requests"], 0);
+    }
+
+    #[test]
+    fn broker_logs_actor_episodes_to_mcap() {
+        let prefix = unique("mcap");
+        let dir = tempfile::tempdir().unwrap();
+        let mcap_dir = dir.path().join("mcap");
+        let stats_path = dir.path().join("broker-stats.json");
+        let config = dir.path().join("broker.toml");
+        std::fs::write(
+            &config,
+            format!(
+                r#"
+stats_path = "{stats}"
+config_hash = "test-hash"
+[transport]
+prefix = "{prefix}"
+run_id = "run"
+[mcap]
+dir = "{mcap}"
+every_nth_episode = 1
+frame_format = "png"
+"#,
+                stats = stats_path.display(),
+                mcap = mcap_dir.display()
+            ),
+        )
+        .unwrap();
+        let mut broker = spawn_broker(&config);
+        // Wait until the broker serves, so it sees the actor's first frames.
+        let transport = Transport::new(
+            &TransportConfig {
+                run_id: "run".into(),
+                ..settings(&prefix)
+            },
+            "test-probe",
+        )
+        .unwrap();
+        let judge_service = transport.judge_service().unwrap();
+        while judge_service.dynamic_config().number_of_servers() == 0 {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        drop(judge_service);
+        drop(transport);
+        let gather_json = dir.path().join("gather.json");
+        let mut gather = Command::new(exe())
+            .args([
+                "gather",
+                "--prefix",
+                &prefix,
+                "--steps",
+                "30",
+                "--expect-actors",
+                "1",
+            ])
+            .args(["--policy", "scripted", "--step-timeout-s", "300"])
+            .args(["--json", gather_json.to_str().unwrap()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap();
+        let mut actor = Command::new(exe())
+            .args([
+                "actor",
+                "--prefix",
+                &prefix,
+                "--actor-id",
+                "0",
+                "--envs",
+                "2",
+            ])
+            .args([
+                "--height", "24", "--width", "32", "--seed", "3", "--judge", "broker",
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap();
+        assert!(gather.wait().unwrap().success());
+        terminate(&mut actor);
+        terminate(&mut broker);
+
+        let stats = broker_stats(&stats_path);
+        // Every question is answered exactly once (a context that is not a sim
+        // JudgeContext, as the synthetic world sends, gets a declared fallback).
+        let asked = stats["requests_received"].as_u64().unwrap();
+        assert!(asked > 0, "{stats:#}");
+        assert_eq!(stats["responses_sent"].as_u64().unwrap(), asked);
+        assert_eq!(stats["logger"]["write_errors"], 0, "{stats:#}");
+        assert_eq!(stats["logger"]["frames_dropped"], 0);
+        assert!(stats["logger"]["episodes_started"].as_u64().unwrap() >= 2, "{stats:#}");
+
+        let mut files: Vec<_> = std::fs::read_dir(&mcap_dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        files.sort();
+        assert!(files.len() >= 2, "{files:?}");
+        let mut saw_ask = false;
+        for path in &files {
+            let summary = broker::mcap_log::summarize(path).unwrap();
+            assert!(summary.complete, "{} was not closed", path.display());
+            let frames = summary
+                .channels
+                .iter()
+                .find(|c| c.topic == broker::mcap_log::FRAME_TOPIC)
+                .unwrap();
+            assert_eq!(frames.schema_name, "foxglove.CompressedImage");
+            assert!(frames.messages >= 1);
+            let meta = &summary.metadata[broker::mcap_log::METADATA_NAME];
+            assert_eq!(meta["config_hash"], "test-hash");
+            let buf = std::fs::read(path).unwrap();
+            for message in mcap::MessageStream::new(&buf).unwrap() {
+                let message = message.unwrap();
+                if message.channel.topic == broker::mcap_log::STEP_TOPIC {
+                    let record: broker::mcap_log::StepRecord =
+                        serde_json::from_slice(&message.data).unwrap();
+                    if record.action.starts_with("ask(") {
+                        saw_ask = true;
+                        let judge = record.judge.expect("an ask step carries its verdict");
+                        assert_eq!(judge.fallback, judge.source == VerdictSource::Fallback);
+                        // The logged verdict is the one that reached the env.
+                        assert_eq!(record.answer.as_deref(), Some(judge.verdict.answer.as_str()));
+                    }
+                }
+            }
+        }
+        assert!(saw_ask, "no logged step was a question");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn judge_serve_holds_its_concurrency_limit() {
+    let server = spawn(JudgeServeConfig {
+        latency_ms: 50,
+        concurrency: 2,
+        ..serve_cfg()
+    });
+    let judge = Arc::new(
+        OpenAiJudge::connect(&OpenAiConfig {
+            concurrency_per_server: 6,
+            ..pool(&[&server])
+        })
+        .await
+        .unwrap(),
+    );
+    let mut tasks = tokio::task::JoinSet::new();
+    for i in 0..6 {
+        let judge = Arc::clone(&judge);
+        tasks.spawn(async move { judge.judge(&numbered_context(i)).await.source });
+    }
+    while let Some(source) = tasks.join_next().await {
+        assert_eq!(source.unwrap(), VerdictSource::Llm);
+    }
+    let stats = server_stats(&server).await;
+    assert_eq!((stats.requests, stats.max_in_flight), (6, 2));
 }

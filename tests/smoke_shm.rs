@@ -12,10 +12,17 @@ fn unique(tag: &str) -> String {
 
 fn probe(role: &str, prefix: &str, value: u64) -> Command {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_askact"));
-    cmd.args(["probe-shm", role, "--service", "smoke/value", "--prefix", prefix])
-        .args(["--value", &value.to_string(), "--timeout-s", "60"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
+    cmd.args([
+        "probe-shm",
+        role,
+        "--service",
+        "smoke/value",
+        "--prefix",
+        prefix,
+    ])
+    .args(["--value", &value.to_string(), "--timeout-s", "60"])
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped());
     cmd
 }
 
@@ -26,10 +33,22 @@ fn subscriber_receives_the_exact_value() {
     let publisher = probe("publish", &prefix, 424242).spawn().unwrap();
     let sub = subscriber.wait_with_output().unwrap();
     let publ = publisher.wait_with_output().unwrap();
-    assert!(sub.status.success(), "subscriber failed: {}", String::from_utf8_lossy(&sub.stderr));
-    assert!(publ.status.success(), "publisher failed: {}", String::from_utf8_lossy(&publ.stderr));
+    assert!(
+        sub.status.success(),
+        "subscriber failed: {}",
+        String::from_utf8_lossy(&sub.stderr)
+    );
+    assert!(
+        publ.status.success(),
+        "publisher failed: {}",
+        String::from_utf8_lossy(&publ.stderr)
+    );
     assert!(String::from_utf8_lossy(&sub.stdout).contains("received 424242"));
-    assert!(shm_schema::list_run_resources(&prefix).is_empty(), "{:?}", shm_schema::list_run_resources(&prefix));
+    assert!(
+        shm_schema::list_run_resources(&prefix).is_empty(),
+        "{:?}",
+        shm_schema::list_run_resources(&prefix)
+    );
 }
 
 #[test]

@@ -20,8 +20,16 @@ fn askact() -> Command {
 
 fn spawn_actor(prefix: &str, actor_id: u32, extra: &[&str]) -> Child {
     askact()
-        .args(["actor", "--prefix", prefix, "--actor-id", &actor_id.to_string()])
-        .args(["--envs", "2", "--height", "48", "--width", "64", "--seed", "5"])
+        .args([
+            "actor",
+            "--prefix",
+            prefix,
+            "--actor-id",
+            &actor_id.to_string(),
+        ])
+        .args([
+            "--envs", "2", "--height", "48", "--width", "64", "--seed", "5",
+        ])
         .args(extra)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -30,10 +38,21 @@ fn spawn_actor(prefix: &str, actor_id: u32, extra: &[&str]) -> Child {
 }
 
 /// Starts the gather and returns it with a channel of its stdout lines.
-fn spawn_gather(prefix: &str, steps: u64, expect: usize, json: &Path, extra: &[&str]) -> (Child, Receiver<String>) {
+fn spawn_gather(
+    prefix: &str,
+    steps: u64,
+    expect: usize,
+    json: &Path,
+    extra: &[&str],
+) -> (Child, Receiver<String>) {
     let mut child = askact()
         .args(["gather", "--prefix", prefix, "--steps", &steps.to_string()])
-        .args(["--expect-actors", &expect.to_string(), "--step-timeout-s", "300"])
+        .args([
+            "--expect-actors",
+            &expect.to_string(),
+            "--step-timeout-s",
+            "300",
+        ])
         .args(["--json", json.to_str().unwrap(), "--progress-every", "10"])
         .args(extra)
         .stdout(Stdio::piped())
@@ -57,7 +76,9 @@ fn spawn_gather(prefix: &str, steps: u64, expect: usize, json: &Path, extra: &[&
 
 fn wait_for_line(rx: &Receiver<String>, wanted: &str) {
     loop {
-        let line = rx.recv().unwrap_or_else(|_| panic!("gather ended before printing {wanted:?}"));
+        let line = rx
+            .recv()
+            .unwrap_or_else(|_| panic!("gather ended before printing {wanted:?}"));
         if line == wanted {
             return;
         }
@@ -66,7 +87,9 @@ fn wait_for_line(rx: &Receiver<String>, wanted: &str) {
 
 fn wait_for_prefix(rx: &Receiver<String>, wanted: &str) {
     loop {
-        let line = rx.recv().unwrap_or_else(|_| panic!("gather ended before printing {wanted:?}…"));
+        let line = rx
+            .recv()
+            .unwrap_or_else(|_| panic!("gather ended before printing {wanted:?}…"));
         if line.starts_with(wanted) {
             return;
         }
@@ -74,7 +97,10 @@ fn wait_for_prefix(rx: &Receiver<String>, wanted: &str) {
 }
 
 fn signal(child: &Child, sig: &str) {
-    let status = Command::new("kill").args([sig, &child.id().to_string()]).status().unwrap();
+    let status = Command::new("kill")
+        .args([sig, &child.id().to_string()])
+        .status()
+        .unwrap();
     assert!(status.success());
 }
 
@@ -83,7 +109,11 @@ fn stop_all(actors: Vec<Child>) {
     for child in actors {
         signal(&child, "-TERM");
         let out = child.wait_with_output().unwrap();
-        assert!(out.status.success(), "actor failed: {}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "actor failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
 }
 
@@ -127,14 +157,19 @@ fn four_actors_one_gather_every_seq_once() {
     // The gather answers questions through the real request-response service.
     let (gather, rx) = spawn_gather(&prefix, 200, 4, &json, &["--serve-judge-stub"]);
     wait_for_line(&rx, "ready");
-    let actors: Vec<Child> = (0..4).map(|id| spawn_actor(&prefix, id, &["--judge", "broker"])).collect();
+    let actors: Vec<Child> = (0..4)
+        .map(|id| spawn_actor(&prefix, id, &["--judge", "broker"]))
+        .collect();
     let out = gather.wait_with_output().unwrap();
     assert!(out.status.success());
     stop_all(actors);
     let stats = stats(&json);
     assert_every_seq_once(&stats);
     assert_eq!(stats["actors_joined"], 4);
-    assert!(stats["judge_stub_answers"].as_u64().unwrap() > 0, "no question went through the broker path");
+    assert!(
+        stats["judge_stub_answers"].as_u64().unwrap() > 0,
+        "no question went through the broker path"
+    );
     assert!(stats["frames_accepted"].as_u64().unwrap() >= 200 * 8);
     assert_no_leak(&prefix);
 }
@@ -175,7 +210,11 @@ fn killed_actor_is_masked_out_and_rejoins() {
         .filter(|r| r["actor_id"] == 1 && r["accepted"].as_u64().unwrap() > 0)
         .map(|r| r["actor_instance"].as_u64().unwrap())
         .collect();
-    assert_eq!(instances.len(), 2, "the restarted actor did not rejoin: {stats:#}");
+    assert_eq!(
+        instances.len(),
+        2,
+        "the restarted actor did not rejoin: {stats:#}"
+    );
     assert_no_leak(&prefix);
 }
 
@@ -187,11 +226,18 @@ fn mismatched_layout_version_is_rejected() {
     let (gather, rx) = spawn_gather(&prefix, 20, 1, &json, &[]);
     wait_for_line(&rx, "ready");
     let good = spawn_actor(&prefix, 0, &["--judge", "oracle"]);
-    let bad = spawn_actor(&prefix, 1, &["--judge", "oracle", "--fake-layout-version", "99"]);
+    let bad = spawn_actor(
+        &prefix,
+        1,
+        &["--judge", "oracle", "--fake-layout-version", "99"],
+    );
     let bad_out = bad.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&bad_out.stderr);
     assert!(!bad_out.status.success());
-    assert!(stderr.contains("layout version 1, this process speaks 99"), "{stderr}");
+    assert!(
+        stderr.contains("layout version 1, this process speaks 99"),
+        "{stderr}"
+    );
     assert!(gather.wait_with_output().unwrap().status.success());
     stop_all(vec![good]);
     let stats = stats(&json);

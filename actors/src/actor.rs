@@ -27,9 +27,23 @@ pub enum JudgeMode {
     Oracle,
 }
 
+/// What the envs are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum EnvKind {
+    /// The Ask-to-Act world drawn by the wgpu renderer.
+    #[default]
+    Sim,
+    /// A seeded stand-in with cheap frames (transport tests and benches).
+    Synthetic,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ActorConfig {
+    pub env: EnvKind,
+    /// Training episodes generated at start; resets draw from them by seed.
+    pub episode_pool: usize,
     pub transport: TransportConfig,
     pub actor_id: u32,
     pub n_envs: u32,
@@ -49,6 +63,8 @@ pub struct ActorConfig {
 impl Default for ActorConfig {
     fn default() -> Self {
         ActorConfig {
+            env: EnvKind::Sim,
+            episode_pool: 32,
             transport: TransportConfig::default(),
             actor_id: 0,
             n_envs: 2,
@@ -67,9 +83,17 @@ impl Default for ActorConfig {
 #[derive(Debug, thiserror::Error)]
 pub enum ActorError {
     #[error("actor {actor_id}: n_envs {n_envs} must be 1..={max} (transport.max_envs_per_actor)")]
-    EnvCount { actor_id: u32, n_envs: u32, max: usize },
+    EnvCount {
+        actor_id: u32,
+        n_envs: u32,
+        max: usize,
+    },
     #[error("actor {actor_id}: frame {height}x{width} is empty or too large")]
-    FrameSize { actor_id: u32, height: u32, width: u32 },
+    FrameSize {
+        actor_id: u32,
+        height: u32,
+        width: u32,
+    },
     #[error("actor {actor_id}: actor_id must be below transport.max_actors ({max})")]
     ActorId { actor_id: u32, max: usize },
     #[error(transparent)]
@@ -79,7 +103,11 @@ pub enum ActorError {
     #[error(transparent)]
     Port(#[from] shm_schema::PortError),
     #[error("actor {actor_id}: {what}: {reason}")]
-    Io { actor_id: u32, what: &'static str, reason: String },
+    Io {
+        actor_id: u32,
+        what: &'static str,
+        reason: String,
+    },
 }
 
 /// What one actor did, returned at clean exit.
@@ -126,7 +154,10 @@ fn splitmix(mut x: u64) -> u64 {
 
 /// The seed of an env's `n`-th episode: a pure function of the actor seed and ids.
 pub fn episode_seed(seed: u64, actor_id: u32, env_id: u32, n: u64) -> u64 {
-    splitmix(seed ^ splitmix(u64::from(actor_id) << 32 | u64::from(env_id)) ^ splitmix(n.wrapping_add(1)))
+    splitmix(
+        seed ^ splitmix(u64::from(actor_id) << 32 | u64::from(env_id))
+            ^ splitmix(n.wrapping_add(1)),
+    )
 }
 
 struct Actor<'a> {
@@ -157,8 +188,14 @@ impl Actor<'_> {
 
     fn reset_env(&mut self, env_id: usize) {
         let slot = &mut self.envs[env_id];
-        slot.episode_seed = episode_seed(self.cfg.seed, self.cfg.actor_id, env_id as u32, slot.episodes);
-        slot.episode_id = (u64::from(self.cfg.actor_id) << 48) | ((env_id as u64) << 40) | slot.episodes;
+        slot.episode_seed = episode_seed(
+            self.cfg.seed,
+            self.cfg.actor_id,
+            env_id as u32,
+            slot.episodes,
+        );
+        slot.episode_id =
+            (u64::from(self.cfg.actor_id) << 48) | ((env_id as u64) << 40) | slot.episodes;
         slot.episodes += 1;
         slot.env.reset(slot.episode_id, slot.episode_seed);
         slot.episode_start = true;
@@ -171,7 +208,12 @@ impl Actor<'_> {
                 Ok(sample) => break sample,
                 // Every sample is still held by a slow subscriber: backpressure, wait.
                 Err(LoanError::OutOfMemory | LoanError::ExceedsMaxLoans) => {
-                    if self.transport.node().wait(Duration::from_millis(1)).is_err() {
+                    if self
+                        .transport
+                        .node()
+                        .wait(Duration::from_millis(1))
+                        .is_err()
+                    {
                         return Ok(false);
                     }
                 }
@@ -202,9 +244,17 @@ impl Actor<'_> {
         if let Some(last) = &slot.last {
             header.reward = last.reward;
             flags |= if last.done { obs_flags::DONE } else { 0 };
-            flags |= if last.truncated { obs_flags::TRUNCATED } else { 0 };
+            flags |= if last.truncated {
+                obs_flags::TRUNCATED
+            } else {
+                0
+            };
             flags |= if last.success { obs_flags::SUCCESS } else { 0 };
-            flags |= if last.valid { obs_flags::ACTION_VALID } else { 0 };
+            flags |= if last.valid {
+                obs_flags::ACTION_VALID
+            } else {
+                0
+            };
             if let Some(answer) = &last.answer {
                 flags |= obs_flags::HAS_ANSWER;
                 cut |= write_text(&mut header.answer, &mut header.answer_len, answer);
@@ -213,7 +263,11 @@ impl Actor<'_> {
         if slot.episode_start {
             flags |= obs_flags::EPISODE_START;
             let instruction = slot.env.instruction();
-            cut |= write_text(&mut header.instruction, &mut header.instruction_len, &instruction);
+            cut |= write_text(
+                &mut header.instruction,
+                &mut header.instruction_len,
+                &instruction,
+            );
         }
         let hint = slot.env.expert_hint();
         cut |= write_text(&mut header.hint, &mut header.hint_len, &hint);
@@ -276,7 +330,10 @@ impl Actor<'_> {
         }
         if self.judge_service.dynamic_config().number_of_servers() == 0 {
             if !self.warned_no_judge {
-                tracing::warn!(actor = self.cfg.actor_id, "no judge server yet; questions wait for the broker");
+                tracing::warn!(
+                    actor = self.cfg.actor_id,
+                    "no judge server yet; questions wait for the broker"
+                );
                 self.warned_no_judge = true;
             }
             self.envs[env_id].waiting = Waiting::JudgeQueued(context);
@@ -326,7 +383,13 @@ impl Actor<'_> {
             None
         };
         if let Some(problem) = problem {
-            tracing::warn!(actor = self.cfg.actor_id, env_id, obs_seq = action.obs_seq, problem, "dropped an action");
+            tracing::warn!(
+                actor = self.cfg.actor_id,
+                env_id,
+                obs_seq = action.obs_seq,
+                problem,
+                "dropped an action"
+            );
             self.summary.dropped_actions += 1;
             return Ok(false);
         }
@@ -356,7 +419,9 @@ impl Actor<'_> {
         for env_id in 0..self.envs.len() {
             match std::mem::replace(&mut self.envs[env_id].waiting, Waiting::Action) {
                 Waiting::Judge(pending) => {
-                    let reply = pending.receive().map_err(|err| self.io("receiving a verdict", err))?;
+                    let reply = pending
+                        .receive()
+                        .map_err(|err| self.io("receiving a verdict", err))?;
                     match reply {
                         Some(response) => {
                             let verdict = match shm_schema::decode_judge_response(&response) {
@@ -371,7 +436,11 @@ impl Actor<'_> {
                             published |= self.finish_step(env_id, info)?;
                         }
                         None if !pending.is_connected() => {
-                            tracing::warn!(actor = self.cfg.actor_id, env_id, "judge server went away; asking again");
+                            tracing::warn!(
+                                actor = self.cfg.actor_id,
+                                env_id,
+                                "judge server went away; asking again"
+                            );
                             let header_json = pending.payload().to_vec();
                             drop(pending);
                             self.send_question(env_id, header_json)?;
@@ -398,14 +467,25 @@ impl Actor<'_> {
 pub fn run(cfg: ActorConfig) -> Result<ActorSummary, ActorError> {
     let t = &cfg.transport;
     if cfg.n_envs == 0 || cfg.n_envs as usize > t.max_envs_per_actor {
-        return Err(ActorError::EnvCount { actor_id: cfg.actor_id, n_envs: cfg.n_envs, max: t.max_envs_per_actor });
+        return Err(ActorError::EnvCount {
+            actor_id: cfg.actor_id,
+            n_envs: cfg.n_envs,
+            max: t.max_envs_per_actor,
+        });
     }
     if cfg.actor_id as usize >= t.max_actors {
-        return Err(ActorError::ActorId { actor_id: cfg.actor_id, max: t.max_actors });
+        return Err(ActorError::ActorId {
+            actor_id: cfg.actor_id,
+            max: t.max_actors,
+        });
     }
     let frame_bytes = cfg.height as usize * cfg.width as usize * 3;
     if frame_bytes == 0 || frame_bytes > u32::MAX as usize {
-        return Err(ActorError::FrameSize { actor_id: cfg.actor_id, height: cfg.height, width: cfg.width });
+        return Err(ActorError::FrameSize {
+            actor_id: cfg.actor_id,
+            height: cfg.height,
+            width: cfg.width,
+        });
     }
     let swept = shm_schema::sweep_run_resources(&t.prefix).map_err(|e| ActorError::Io {
         actor_id: cfg.actor_id,
@@ -427,7 +507,38 @@ pub fn run(cfg: ActorConfig) -> Result<ActorSummary, ActorError> {
     Ok(summary)
 }
 
-fn run_with(cfg: &ActorConfig, transport: &Transport, frame_bytes: usize) -> Result<ActorSummary, ActorError> {
+fn make_envs(cfg: &ActorConfig) -> Result<Vec<Box<dyn ActorEnv>>, ActorError> {
+    let n = cfg.n_envs as usize;
+    match cfg.env {
+        EnvKind::Synthetic => Ok((0..n)
+            .map(|_| Box::new(SyntheticEnv::new(cfg.max_episode_steps)) as Box<dyn ActorEnv>)
+            .collect()),
+        EnvKind::Sim => {
+            let fail = |e: crate::sim_env::SimEnvError| ActorError::Io {
+                actor_id: cfg.actor_id,
+                what: "starting the sim envs",
+                reason: e.to_string(),
+            };
+            let shared =
+                crate::sim_env::SimShared::new(cfg.seed, cfg.episode_pool, cfg.height, cfg.width)
+                    .map_err(fail)?;
+            (0..n)
+                .map(|_| {
+                    Ok(
+                        Box::new(crate::sim_env::SimEnv::new(shared.clone()).map_err(fail)?)
+                            as Box<dyn ActorEnv>,
+                    )
+                })
+                .collect()
+        }
+    }
+}
+
+fn run_with(
+    cfg: &ActorConfig,
+    transport: &Transport,
+    frame_bytes: usize,
+) -> Result<ActorSummary, ActorError> {
     let names = transport.names().clone();
     let obs_service = transport.obs_service()?;
     let action_service = transport.action_service(cfg.actor_id)?;
@@ -451,9 +562,10 @@ fn run_with(cfg: &ActorConfig, transport: &Transport, frame_bytes: usize) -> Res
         judge_client: transport.judge_client(&judge_service)?,
         obs_service,
         judge_service,
-        envs: (0..cfg.n_envs)
-            .map(|_| EnvSlot {
-                env: Box::new(SyntheticEnv::new(cfg.max_episode_steps)) as Box<dyn ActorEnv>,
+        envs: make_envs(cfg)?
+            .into_iter()
+            .map(|env| EnvSlot {
+                env,
                 next_seq: 0,
                 steps: 0,
                 episode_id: 0,
@@ -483,31 +595,52 @@ fn run_with(cfg: &ActorConfig, transport: &Transport, frame_bytes: usize) -> Res
             ..Announce::default()
         };
         msg.set_node_id(transport.node_id());
-        announcer.send_copy(msg).map_err(|e| ActorError::Io { actor_id: cfg.actor_id, what: "announcing", reason: format!("{e:?}") })?;
-        let _ = actor.learner.notify_with_custom_event_id(EventId::new(inbox_event::ANNOUNCE));
+        announcer.send_copy(msg).map_err(|e| ActorError::Io {
+            actor_id: cfg.actor_id,
+            what: "announcing",
+            reason: format!("{e:?}"),
+        })?;
+        let _ = actor
+            .learner
+            .notify_with_custom_event_id(EventId::new(inbox_event::ANNOUNCE));
         Ok(())
     };
     announce(&actor, announce_kind::JOIN)?;
-    tracing::info!(actor = cfg.actor_id, n_envs = cfg.n_envs, frame_bytes, instance = actor.instance, "actor up");
+    tracing::info!(
+        actor = cfg.actor_id,
+        n_envs = cfg.n_envs,
+        frame_bytes,
+        instance = actor.instance,
+        "actor up"
+    );
     for env_id in 0..actor.envs.len() {
         actor.reset_env(env_id);
     }
     let waitset = WaitSetBuilder::new()
         .create::<shm_schema::Ipc>()
         .map_err(|e| actor.io("creating the waitset", e))?;
-    let _guard = waitset.attach_notification(&listener).map_err(|e| actor.io("attaching the inbox", e))?;
+    let _guard = waitset
+        .attach_notification(&listener)
+        .map_err(|e| actor.io("attaching the inbox", e))?;
     let tick = Duration::from_millis(cfg.tick_ms.max(1));
     let mut last_progress = Instant::now();
     loop {
         let mut published = actor.service_pending()?;
-        while let Some(sample) = actions.receive().map_err(|e| actor.io("receiving actions", e))? {
+        while let Some(sample) = actions
+            .receive()
+            .map_err(|e| actor.io("receiving actions", e))?
+        {
             let msg = *sample.payload();
             drop(sample);
             published |= actor.apply_action(&msg)?;
         }
         if published {
-            let _ = actor.learner.notify_with_custom_event_id(EventId::new(inbox_event::OBS));
-            let _ = actor.broker.notify_with_custom_event_id(EventId::new(inbox_event::OBS));
+            let _ = actor
+                .learner
+                .notify_with_custom_event_id(EventId::new(inbox_event::OBS));
+            let _ = actor
+                .broker
+                .notify_with_custom_event_id(EventId::new(inbox_event::OBS));
             last_progress = Instant::now();
         }
         if cfg.max_steps.is_some_and(|max| actor.summary.steps >= max) {
@@ -518,7 +651,10 @@ fn run_with(cfg: &ActorConfig, transport: &Transport, frame_bytes: usize) -> Res
             .map_err(|e| actor.io("waiting", e))?;
         // Drain the inbox; what happened is read from the ports themselves.
         let _ = listener.try_wait(|_| {});
-        if matches!(result, WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) {
+        if matches!(
+            result,
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+        ) {
             tracing::info!(actor = cfg.actor_id, "termination requested");
             break;
         }

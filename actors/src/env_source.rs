@@ -120,7 +120,10 @@ impl ActorEnv for SyntheticEnv {
     }
 
     fn step(&mut self, action: &str) -> EnvStep {
-        if let Some(question) = action.strip_prefix("ask(").and_then(|q| q.strip_suffix(')')) {
+        if let Some(question) = action
+            .strip_prefix("ask(")
+            .and_then(|q| q.strip_suffix(')'))
+        {
             self.question = Some(question.to_string());
             let context = serde_json::json!({ "question": question, "seed": self.seed });
             return EnvStep::NeedsJudge(context.to_string().into_bytes());

@@ -52,7 +52,11 @@ pub enum GatherError {
     #[error("gather: {what}: {reason}")]
     Io { what: &'static str, reason: String },
     #[error("no complete batch within {timeout_s} s ({ready} of {expected} envs ready)")]
-    StepTimeout { timeout_s: u64, ready: usize, expected: usize },
+    StepTimeout {
+        timeout_s: u64,
+        ready: usize,
+        expected: usize,
+    },
     #[error("termination requested")]
     Terminated,
     #[error("action for actor {actor_id} env {env_id}, which is not in the batch")]
@@ -234,7 +238,9 @@ impl Gather {
         let action_service = self.transport.action_service(actor_id)?;
         let action_publisher = self.transport.action_publisher(&action_service, actor_id)?;
         let inbox = self.transport.inbox_service(&names.actor_inbox(actor_id))?;
-        let notifier = self.transport.inbox_notifier(&inbox, &names.actor_inbox(actor_id))?;
+        let notifier = self
+            .transport
+            .inbox_notifier(&inbox, &names.actor_inbox(actor_id))?;
         let mut envs = Vec::new();
         for env_id in 0..announce.n_envs {
             let record = self.new_record(actor_id, announce.actor_instance, env_id);
@@ -244,7 +250,13 @@ impl Gather {
                 record,
             });
         }
-        tracing::info!(actor_id, n_envs = announce.n_envs, pid = announce.pid, frame_bytes = announce.frame_bytes, "actor joined");
+        tracing::info!(
+            actor_id,
+            n_envs = announce.n_envs,
+            pid = announce.pid,
+            frame_bytes = announce.frame_bytes,
+            "actor joined"
+        );
         self.stats.actors_joined += 1;
         self.actors.insert(
             actor_id,
@@ -261,7 +273,11 @@ impl Gather {
     }
 
     fn drain_announces(&mut self) -> Result<(), GatherError> {
-        while let Some(sample) = self.announces.receive().map_err(|e| io("receiving announcements", e))? {
+        while let Some(sample) = self
+            .announces
+            .receive()
+            .map_err(|e| io("receiving announcements", e))?
+        {
             let announce = *sample.payload();
             drop(sample);
             if announce.layout_version != self.transport.layout_version() {
@@ -278,14 +294,21 @@ impl Gather {
             match announce.kind {
                 announce_kind::JOIN => self.join(announce)?,
                 announce_kind::LEAVE => {
-                    let same = self.actors.get(&announce.actor_id).is_some_and(|s| s.announce.actor_instance == announce.actor_instance);
+                    let same = self
+                        .actors
+                        .get(&announce.actor_id)
+                        .is_some_and(|s| s.announce.actor_instance == announce.actor_instance);
                     if same {
                         tracing::info!(actor_id = announce.actor_id, "actor left");
                         self.actors.remove(&announce.actor_id);
                         self.stats.actors_left += 1;
                     }
                 }
-                kind => tracing::warn!(kind, actor_id = announce.actor_id, "unknown announcement kind; dropped"),
+                kind => tracing::warn!(
+                    kind,
+                    actor_id = announce.actor_id,
+                    "unknown announcement kind; dropped"
+                ),
             }
         }
         Ok(())
@@ -293,7 +316,9 @@ impl Gather {
 
     /// Tells an env to start over (its obs was dropped, so it would wait forever).
     fn send_reset(&mut self, actor_id: u32, env_id: u32, obs_seq: u64) {
-        let Some(slot) = self.actors.get(&actor_id) else { return };
+        let Some(slot) = self.actors.get(&actor_id) else {
+            return;
+        };
         let msg = ActionMsg {
             layout_version: self.transport.layout_version(),
             actor_id,
@@ -307,7 +332,9 @@ impl Gather {
         if let Err(err) = slot.action_publisher.send_copy(msg) {
             tracing::warn!(actor_id, env_id, ?err, "could not send a reset");
         }
-        let _ = slot.notifier.notify_with_custom_event_id(EventId::new(inbox_event::ACTION));
+        let _ = slot
+            .notifier
+            .notify_with_custom_event_id(EventId::new(inbox_event::ACTION));
     }
 
     /// Validates one frame and files it under its env; returns it back if its actor is
@@ -315,7 +342,11 @@ impl Gather {
     fn accept(&mut self, sample: ObsSample) -> Option<ObsSample> {
         let header = *sample.user_header();
         if header.layout_version != self.transport.layout_version() {
-            tracing::warn!(actor_id = header.actor_id, found = header.layout_version, "dropped a frame with the wrong layout version");
+            tracing::warn!(
+                actor_id = header.actor_id,
+                found = header.layout_version,
+                "dropped a frame with the wrong layout version"
+            );
             self.stats.dropped_wrong_version += 1;
             return None;
         }
@@ -332,23 +363,40 @@ impl Gather {
         }
         let env_id = header.env_id as usize;
         let Some(env) = slot.envs.get_mut(env_id) else {
-            tracing::warn!(actor_id = header.actor_id, env_id, "dropped a frame with an impossible env id");
+            tracing::warn!(
+                actor_id = header.actor_id,
+                env_id,
+                "dropped a frame with an impossible env id"
+            );
             self.stats.dropped_bad_env_id += 1;
             return None;
         };
-        let expected_frame = u64::from(header.height) * u64::from(header.width) * u64::from(header.channels);
+        let expected_frame =
+            u64::from(header.height) * u64::from(header.width) * u64::from(header.channels);
         let frame_ok = header.frame_bytes as usize == sample.payload().len()
             && u64::from(header.frame_bytes) == expected_frame
             && u64::from(header.frame_bytes) == slot.announce.frame_bytes
             && header.validate_fields().is_ok();
         if let Some(expected) = env.expected_seq {
             if header.seq < expected {
-                tracing::warn!(actor_id = header.actor_id, env_id, seq = header.seq, expected, "dropped a duplicate frame");
+                tracing::warn!(
+                    actor_id = header.actor_id,
+                    env_id,
+                    seq = header.seq,
+                    expected,
+                    "dropped a duplicate frame"
+                );
                 self.stats.dropped_duplicate += 1;
                 return None;
             }
             if header.seq > expected {
-                tracing::warn!(actor_id = header.actor_id, env_id, seq = header.seq, expected, "sequence gap: frames lost; dropped the frame and reset the env");
+                tracing::warn!(
+                    actor_id = header.actor_id,
+                    env_id,
+                    seq = header.seq,
+                    expected,
+                    "sequence gap: frames lost; dropped the frame and reset the env"
+                );
                 self.stats.seq_gaps += 1;
                 self.stats.frames_lost += header.seq - expected;
                 env.expected_seq = Some(header.seq + 1);
@@ -371,7 +419,9 @@ impl Gather {
         record.last_seq = Some(header.seq);
         record.accepted += 1;
         self.stats.frames_accepted += 1;
-        self.stats.latencies_ns.push(shm_schema::now_ns().saturating_sub(header.publish_ns));
+        self.stats
+            .latencies_ns
+            .push(shm_schema::now_ns().saturating_sub(header.publish_ns));
         env.held = Some(sample);
         None
     }
@@ -411,7 +461,12 @@ impl Gather {
             .collect();
         for actor_id in dead {
             if let Some(slot) = self.actors.remove(&actor_id) {
-                tracing::warn!(actor_id, pid = slot.announce.pid, n_envs = slot.announce.n_envs, "actor died; masking its envs out of the step");
+                tracing::warn!(
+                    actor_id,
+                    pid = slot.announce.pid,
+                    n_envs = slot.announce.n_envs,
+                    "actor died; masking its envs out of the step"
+                );
                 self.dead_instances.insert(slot.announce.actor_instance);
                 self.stats.actors_died += 1;
             }
@@ -423,8 +478,13 @@ impl Gather {
     }
 
     fn serve_judge_stub(&mut self) -> Result<(), GatherError> {
-        let Some((_, server)) = &self.judge_stub else { return Ok(()) };
-        while let Some(request) = server.receive().map_err(|e| io("receiving judge requests", e))? {
+        let Some((_, server)) = &self.judge_stub else {
+            return Ok(());
+        };
+        while let Some(request) = server
+            .receive()
+            .map_err(|e| io("receiving judge requests", e))?
+        {
             let header = match shm_schema::decode_judge_request(&request) {
                 Ok((header, _)) => *header,
                 Err(err) => {
@@ -433,13 +493,19 @@ impl Gather {
                 }
             };
             let response = shm_schema::JudgeResponseHeader::answering(&header);
-            if let Err(err) = shm_schema::encode_judge_response(&request, response, br#"{"answer":"yes","useful":true}"#) {
+            if let Err(err) = shm_schema::encode_judge_response(
+                &request,
+                response,
+                br#"{"answer":"yes","useful":true}"#,
+            ) {
                 tracing::warn!(%err, "could not answer a judge request");
                 continue;
             }
             self.stats.judge_stub_answers += 1;
             if let Some(slot) = self.actors.get(&header.actor_id) {
-                let _ = slot.notifier.notify_with_custom_event_id(EventId::new(inbox_event::JUDGE_RESPONSE));
+                let _ = slot
+                    .notifier
+                    .notify_with_custom_event_id(EventId::new(inbox_event::JUDGE_RESPONSE));
             }
         }
         Ok(())
@@ -461,7 +527,11 @@ impl Gather {
     /// actors are masked out on the way). Returns the number of envs in the batch.
     pub fn wait_step(&mut self) -> Result<usize, GatherError> {
         let started = Instant::now();
-        let tick = Duration::from_millis(if self.judge_stub.is_some() { 5 } else { self.cfg.tick_ms.max(1) });
+        let tick = Duration::from_millis(if self.judge_stub.is_some() {
+            5
+        } else {
+            self.cfg.tick_ms.max(1)
+        });
         let mut last_liveness = Instant::now();
         loop {
             self.drain_announces()?;
@@ -473,7 +543,11 @@ impl Gather {
             }
             if let Some(timeout_s) = self.cfg.step_timeout_s {
                 if started.elapsed() > Duration::from_secs(timeout_s) {
-                    return Err(GatherError::StepTimeout { timeout_s, ready, expected });
+                    return Err(GatherError::StepTimeout {
+                        timeout_s,
+                        ready,
+                        expected,
+                    });
                 }
             }
             let mut woke = false;
@@ -516,13 +590,22 @@ impl Gather {
             let slot = self
                 .actors
                 .get_mut(&out.actor_id)
-                .ok_or(GatherError::UnknownEnv { actor_id: out.actor_id, env_id: out.env_id })?;
+                .ok_or(GatherError::UnknownEnv {
+                    actor_id: out.actor_id,
+                    env_id: out.env_id,
+                })?;
             let env = slot
                 .envs
                 .get_mut(out.env_id as usize)
-                .ok_or(GatherError::UnknownEnv { actor_id: out.actor_id, env_id: out.env_id })?;
+                .ok_or(GatherError::UnknownEnv {
+                    actor_id: out.actor_id,
+                    env_id: out.env_id,
+                })?;
             let Some(held) = env.held.take() else {
-                return Err(GatherError::UnknownEnv { actor_id: out.actor_id, env_id: out.env_id });
+                return Err(GatherError::UnknownEnv {
+                    actor_id: out.actor_id,
+                    env_id: out.env_id,
+                });
             };
             let obs_seq = held.user_header().seq;
             // Release the frame before sending: the actor reuses its sample right away.
@@ -541,12 +624,16 @@ impl Gather {
                 tracing::warn!(action = %out.action, "action string cut to fit");
             }
             shm_schema::write_tokens(&mut msg.tokens, &mut msg.n_tokens, &out.tokens);
-            slot.action_publisher.send_copy(msg).map_err(|e| io("sending an action", e))?;
+            slot.action_publisher
+                .send_copy(msg)
+                .map_err(|e| io("sending an action", e))?;
             touched.insert(out.actor_id);
         }
         for actor_id in touched {
             if let Some(slot) = self.actors.get(&actor_id) {
-                let _ = slot.notifier.notify_with_custom_event_id(EventId::new(inbox_event::ACTION));
+                let _ = slot
+                    .notifier
+                    .notify_with_custom_event_id(EventId::new(inbox_event::ACTION));
             }
         }
         self.stats.steps += 1;
@@ -554,7 +641,10 @@ impl Gather {
     }
 
     /// One full step with a model-free policy: wait, act on every env, publish.
-    pub fn step_with(&mut self, policy: &mut dyn crate::policy::Policy) -> Result<usize, GatherError> {
+    pub fn step_with(
+        &mut self,
+        policy: &mut dyn crate::policy::Policy,
+    ) -> Result<usize, GatherError> {
         let n = self.wait_step()?;
         let actions: Vec<ActionOut> = self
             .batch()

@@ -6,6 +6,8 @@ pub mod actor;
 pub mod env_source;
 pub mod gather;
 pub mod policy;
+pub mod scene_view;
+pub mod sim_env;
 
-pub use actor::{run, ActorConfig, ActorError, ActorSummary, JudgeMode};
+pub use actor::{run, ActorConfig, ActorError, ActorSummary, EnvKind, JudgeMode};
 pub use env_source::{ActorEnv, EnvStep, StepInfo, SyntheticEnv};

@@ -215,13 +215,22 @@ pub fn run(cfg: BrokerBenchConfig) -> Result<BrokerBenchReport, BrokerBenchError
                 .map(|u| format!("{u}/v1/chat/completions"))
                 .collect(),
         );
-        tracing::info!(clients, servers = cfg.servers, "bench phase 1: direct HTTP baseline");
+        tracing::info!(
+            clients,
+            servers = cfg.servers,
+            "bench phase 1: direct HTTP baseline"
+        );
         let direct = run_phase(clients, &cfg, move |client, i| {
             let http = http.clone();
             let urls = Arc::clone(&direct_urls);
             async move {
                 let prompt = build_prompt(&numbered_context(i), &PromptOptions::default());
-                let body = request_body("askact-oracle", &prompt, Default::default(), &Default::default());
+                let body = request_body(
+                    "askact-oracle",
+                    &prompt,
+                    Default::default(),
+                    &Default::default(),
+                );
                 let body = serde_json::to_vec(&body).unwrap_or_default();
                 let url = &urls[client % urls.len()];
                 match http

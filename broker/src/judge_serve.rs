@@ -180,7 +180,9 @@ impl PreciseTimer {
                             .wait_timeout(q, wait)
                             .map(|(guard, _)| guard)
                             .unwrap_or_else(|e| e.into_inner().0),
-                        None => signal.wait(q).unwrap_or_else(std::sync::PoisonError::into_inner),
+                        None => signal
+                            .wait(q)
+                            .unwrap_or_else(std::sync::PoisonError::into_inner),
                     };
                 }
             });
@@ -428,9 +430,11 @@ async fn chat_completions(State(state): State<Arc<ServeState>>, body: Bytes) -> 
     };
     let _in_flight = InFlight::enter(counters);
     if state.cfg.latency_ms > 0 {
+        // Service time starts when a slot is free; the queue wait comes on top.
+        let served_from = Instant::now();
         state
             .timer
-            .sleep_until(arrived + Duration::from_millis(state.cfg.latency_ms))
+            .sleep_until(served_from + Duration::from_millis(state.cfg.latency_ms))
             .await;
     }
     let mut response = reply(&state, &body);
@@ -472,7 +476,8 @@ fn reply(state: &ServeState, body: &[u8]) -> Response {
             let mut verdict = sim::oracle_judge(&ctx);
             if state.cfg.flip_rate > 0.0 {
                 let key = prompt_key(&[&text]);
-                let mut rng = ChaCha8Rng::seed_from_u64(state.cfg.seed ^ (key as u64) ^ ((key >> 64) as u64));
+                let mut rng =
+                    ChaCha8Rng::seed_from_u64(state.cfg.seed ^ (key as u64) ^ ((key >> 64) as u64));
                 if rng.random_bool(state.cfg.flip_rate) {
                     verdict.useful = !verdict.useful;
                     counters.flipped.fetch_add(1, Ordering::Relaxed);
@@ -518,7 +523,9 @@ pub enum SpawnJudgeServeError {
         source: std::io::Error,
     },
     #[error("judge-serve exited before printing its address (status {status:?})")]
-    NoAddress { status: Option<std::process::ExitStatus> },
+    NoAddress {
+        status: Option<std::process::ExitStatus>,
+    },
     #[error("judge-serve printed {line:?} instead of its address")]
     BadAddress { line: String },
 }
@@ -557,7 +564,12 @@ impl JudgeServeProcess {
         cfg: &JudgeServeConfig,
     ) -> Result<JudgeServeProcess, SpawnJudgeServeError> {
         use std::io::BufRead;
-        let mut child = std::process::Command::new(exe)
+        let mut command = std::process::Command::new(exe);
+        if std::env::var_os("RUST_LOG").is_none() {
+            // Many servers logging every start drown the parent's own output.
+            command.env("RUST_LOG", "warn");
+        }
+        let mut child = command
             .args(Self::args(cfg))
             .stdin(std::process::Stdio::null())
             .stdout(std::process::Stdio::piped())
@@ -652,7 +664,10 @@ mod tests {
     #[tokio::test]
     async fn answers_with_the_oracle() {
         let state = state(JudgeServeConfig::default());
-        let response = reply(&state, &request_for("Is the red bowl the target object?", true));
+        let response = reply(
+            &state,
+            &request_for("Is the red bowl the target object?", true),
+        );
         assert_eq!(response.status(), StatusCode::OK);
         let verdict = parse_chat_response(&body_of(response).await).unwrap();
         let mut ctx = crate::fixtures::two_bowls_context();
@@ -697,7 +712,10 @@ mod tests {
             ..JudgeServeConfig::default()
         });
         for _ in 0..8 {
-            let response = reply(&state, &request_for("Is the red bowl the target object?", true));
+            let response = reply(
+                &state,
+                &request_for("Is the red bowl the target object?", true),
+            );
             assert_eq!(response.status(), StatusCode::OK);
             assert!(parse_chat_response(&body_of(response).await).is_err());
         }
@@ -711,7 +729,10 @@ mod tests {
         };
         assert!(matches!(
             serve(cfg, |_| {}),
-            Err(JudgeServeError::BadRate { knob: "flip_rate", .. })
+            Err(JudgeServeError::BadRate {
+                knob: "flip_rate",
+                ..
+            })
         ));
     }
 }

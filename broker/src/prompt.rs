@@ -104,7 +104,11 @@ pub fn build_prompt(ctx: &JudgeContext, opts: &PromptOptions) -> JudgePrompt {
     use std::fmt::Write as _;
     let mut user = String::with_capacity(1024);
     // Writing to a String cannot fail; the results are ignored for that reason.
-    let _ = writeln!(user, "Chore you gave the robot: {}", plain(&ctx.instruction));
+    let _ = writeln!(
+        user,
+        "Chore you gave the robot: {}",
+        plain(&ctx.instruction)
+    );
     let _ = writeln!(
         user,
         "Receptacles in the home: {}",
@@ -237,10 +241,7 @@ pub fn request_body(
         "stream": false,
     });
     let constraint = match structured {
-        StructuredOutput::Vllm => Some((
-            "structured_outputs",
-            json!({"json": verdict_schema()}),
-        )),
+        StructuredOutput::Vllm => Some(("structured_outputs", json!({"json": verdict_schema()}))),
         StructuredOutput::OpenAi => Some((
             "response_format",
             json!({
@@ -446,11 +447,10 @@ pub(crate) mod tests {
                 useful: true
             }
         );
-        assert_eq!(
-            parse_verdict_content("{\"answer\":\"no\",\"useful\":\"False\"}")
+        assert!(
+            !parse_verdict_content("{\"answer\":\"no\",\"useful\":\"False\"}")
                 .unwrap()
-                .useful,
-            false
+                .useful
         );
         assert!(matches!(
             parse_verdict_content("no json here"),

@@ -23,10 +23,13 @@ use shm_schema::{
 };
 use sim::{JudgeContext, Verdict};
 
-use crate::judge::{build_judge, JudgeBackend, JudgeBuildError, JudgeConfig, JudgeMode, JudgeOutcome, JudgeStats};
+use crate::judge::{
+    build_judge, JudgeBackend, JudgeBuildError, JudgeConfig, JudgeMode, JudgeOutcome, JudgeStats,
+    VerdictSource,
+};
 use crate::mcap_log::{
-    EpisodeLogger, EpisodeMeta, JudgeRecord, LogEvent, LoggerStartError, LoggerStats, McapLogConfig,
-    StepRecord,
+    EpisodeLogger, EpisodeMeta, JudgeRecord, LogEvent, LoggerStartError, LoggerStats,
+    McapLogConfig, StepRecord,
 };
 
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
@@ -154,30 +157,31 @@ struct Notifiers {
 
 impl Notifiers {
     fn notify(&mut self, transport: &Transport, actor_id: u32) {
-        if !self.by_actor.contains_key(&actor_id) {
-            let name = transport.names().actor_inbox(actor_id);
-            let opened = transport
-                .inbox_service(&name)
-                .map_err(|e| e.to_string())
-                .and_then(|service| {
-                    transport
-                        .inbox_notifier(&service, &name)
-                        .map(|n| (service, n))
-                        .map_err(|e| e.to_string())
-                });
-            match opened {
-                Ok(ports) => {
-                    self.by_actor.insert(actor_id, ports);
-                }
-                Err(err) => {
-                    tracing::warn!(actor_id, %err, "cannot notify the actor's inbox");
-                    return;
+        let ports = match self.by_actor.entry(actor_id) {
+            std::collections::hash_map::Entry::Occupied(entry) => entry.into_mut(),
+            std::collections::hash_map::Entry::Vacant(entry) => {
+                let name = transport.names().actor_inbox(actor_id);
+                let opened = transport
+                    .inbox_service(&name)
+                    .map_err(|e| e.to_string())
+                    .and_then(|service| {
+                        transport
+                            .inbox_notifier(&service, &name)
+                            .map(|n| (service, n))
+                            .map_err(|e| e.to_string())
+                    });
+                match opened {
+                    Ok(ports) => entry.insert(ports),
+                    Err(err) => {
+                        tracing::warn!(actor_id, %err, "cannot notify the actor's inbox");
+                        return;
+                    }
                 }
             }
-        }
-        if let Some((_, notifier)) = self.by_actor.get(&actor_id) {
-            let _ = notifier.notify_with_custom_event_id(EventId::new(inbox_event::JUDGE_RESPONSE));
-        }
+        };
+        let _ = ports
+            .1
+            .notify_with_custom_event_id(EventId::new(inbox_event::JUDGE_RESPONSE));
     }
 }
 
@@ -189,10 +193,21 @@ fn unjudged(reason: &str) -> Verdict {
     }
 }
 
+fn fallback_record(verdict: Verdict, latency_us: u64) -> JudgeRecord {
+    JudgeRecord {
+        verdict,
+        source: VerdictSource::Fallback,
+        fallback: true,
+        latency_us,
+    }
+}
+
 /// Runs the broker until SIGTERM/SIGINT.
 pub fn run(cfg: BrokerConfig) -> Result<BrokerSummary, BrokerError> {
     if cfg.worker_threads == 0 {
-        return Err(BrokerError::Settings("worker_threads must be at least 1".into()));
+        return Err(BrokerError::Settings(
+            "worker_threads must be at least 1".into(),
+        ));
     }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(cfg.worker_threads)
@@ -276,12 +291,20 @@ fn serve(
     let inbox = transport.inbox_service(&inbox_name)?;
     let listener = transport.inbox_listener(&inbox, &inbox_name)?;
     let logging = cfg.mcap.enabled;
-    let obs_service = if logging { Some(transport.obs_service()?) } else { None };
+    let obs_service = if logging {
+        Some(transport.obs_service()?)
+    } else {
+        None
+    };
     let obs = match &obs_service {
         Some(service) => Some(transport.obs_subscriber(service)?),
         None => None,
     };
-    let announce_service = if logging { Some(transport.announce_service()?) } else { None };
+    let announce_service = if logging {
+        Some(transport.announce_service()?)
+    } else {
+        None
+    };
     let announces = match &announce_service {
         Some(service) => Some(transport.announce_subscriber(service)?),
         None => None,
@@ -331,13 +354,20 @@ fn serve(
         "broker serving"
     );
     write_stats(&cfg.stats_path, &state.summary);
+    let mut stopping = false;
     loop {
-        while let Some(request) = server.receive().map_err(|e| io("receiving judge requests", e))? {
+        while let Some(request) = server
+            .receive()
+            .map_err(|e| io("receiving judge requests", e))?
+        {
             state.accept(request);
         }
         state.answer_finished();
         if let Some(announces) = &announces {
-            while let Some(sample) = announces.receive().map_err(|e| io("receiving announces", e))? {
+            while let Some(sample) = announces
+                .receive()
+                .map_err(|e| io("receiving announces", e))?
+            {
                 let announce = *sample.payload();
                 drop(sample);
                 state.on_announce(announce.actor_id, announce.kind);
@@ -351,25 +381,36 @@ fn serve(
                 let header = *sample.user_header();
                 // The one copy logging costs the loop, only for logged episodes; the
                 // sample goes back to the actor right after.
-                let frame = state.wants_frame(&header).then(|| sample.payload().to_vec());
+                let frame = state
+                    .wants_frame(&header)
+                    .then(|| sample.payload().to_vec());
                 drop(sample);
                 state.on_obs(&header, frame);
             }
         }
         state.expire(request_deadline);
-        if cfg.stats_interval_s > 0 && last_stats.elapsed() >= Duration::from_secs(cfg.stats_interval_s) {
+        if cfg.stats_interval_s > 0
+            && last_stats.elapsed() >= Duration::from_secs(cfg.stats_interval_s)
+        {
             last_stats = Instant::now();
             state.refresh_stats();
             tracing::info!(stats = ?state.summary.judge, in_flight = state.pending.len(), "broker stats");
             write_stats(&cfg.stats_path, &state.summary);
         }
+        if stopping {
+            break;
+        }
         let result = waitset
             .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, tick)
             .map_err(|e| io("waiting", e))?;
         let _ = listener.try_wait(|_| {});
-        if matches!(result, WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) {
+        if matches!(
+            result,
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+        ) {
+            // One more pass: requests and frames that arrived before the signal are served.
             tracing::info!(in_flight = state.pending.len(), "broker stopping");
-            break;
+            stopping = true;
         }
     }
     state.drain_at_shutdown(Duration::from_millis(cfg.shutdown_grace_ms));
@@ -417,7 +458,8 @@ fn spawn_wake_thread(
             while wake_rx.recv().is_ok() {
                 // Coalesce: one event wakes the loop for every verdict ready by now.
                 while wake_rx.try_recv().is_ok() {}
-                let _ = notifier.notify_with_custom_event_id(EventId::new(inbox_event::JUDGE_RESPONSE));
+                let _ =
+                    notifier.notify_with_custom_event_id(EventId::new(inbox_event::JUDGE_RESPONSE));
             }
         })
         .map_err(|e| io("starting the wake thread", e))?;
@@ -482,13 +524,20 @@ impl Loop<'_> {
                     flags: judge_flags::FALLBACK,
                     ..JudgeResponseHeader::answering(&header)
                 };
-                self.respond(&request, response, &unjudged("unreadable request"));
+                let verdict = unjudged("unreadable request");
+                self.respond(&request, response, &verdict);
                 self.notifiers.notify(self.transport, header.actor_id);
+                self.record_judge(&header, fallback_record(verdict, 0));
             }
         }
     }
 
-    fn respond(&mut self, request: &JudgeActiveRequest, header: JudgeResponseHeader, verdict: &Verdict) {
+    fn respond(
+        &mut self,
+        request: &JudgeActiveRequest,
+        header: JudgeResponseHeader,
+        verdict: &Verdict,
+    ) {
         let json = serde_json::to_vec(verdict).unwrap_or_default();
         match shm_schema::encode_judge_response(request, header, &json) {
             Ok(()) => self.summary.responses_sent += 1,
@@ -512,23 +561,26 @@ impl Loop<'_> {
             response.latency_us = pending.received.elapsed().as_micros() as u64;
             self.respond(&pending.request, response, &outcome.verdict);
             drop(pending.request);
-            self.notifiers.notify(self.transport, pending.header.actor_id);
-            self.record_judge(&pending.header, &outcome, response.latency_us);
+            self.notifiers
+                .notify(self.transport, pending.header.actor_id);
+            let record = JudgeRecord {
+                verdict: outcome.verdict,
+                source: outcome.source,
+                fallback: outcome.source == VerdictSource::Fallback,
+                latency_us: response.latency_us,
+            };
+            self.record_judge(&pending.header, record);
         }
     }
 
-    fn record_judge(&mut self, header: &JudgeRequestHeader, outcome: &JudgeOutcome, latency_us: u64) {
+    fn record_judge(&mut self, header: &JudgeRequestHeader, record: JudgeRecord) {
         let key = (header.actor_id, header.env_id);
-        if self.envs.get(&key).is_some_and(|e| e.logging && e.episode_id == header.episode_id) {
-            self.last_judge.insert(
-                key,
-                JudgeRecord {
-                    verdict: outcome.verdict.clone(),
-                    source: outcome.source,
-                    fallback: outcome.is_fallback(),
-                    latency_us,
-                },
-            );
+        if self
+            .envs
+            .get(&key)
+            .is_some_and(|e| e.logging && e.episode_id == header.episode_id)
+        {
+            self.last_judge.insert(key, record);
         }
     }
 
@@ -543,8 +595,12 @@ impl Loop<'_> {
         for token in late {
             if let Some(pending) = self.pending.remove(&token) {
                 self.summary.deadline_fallbacks += 1;
-                tracing::warn!(actor_id = pending.header.actor_id, env_id = pending.header.env_id,
-                    deadline_ms = deadline.as_millis() as u64, "judge missed the deadline; answered with a fallback");
+                tracing::warn!(
+                    actor_id = pending.header.actor_id,
+                    env_id = pending.header.env_id,
+                    deadline_ms = deadline.as_millis() as u64,
+                    "judge missed the deadline; answered with a fallback"
+                );
                 self.answer_with_fallback(pending, "the judge timed out");
             }
         }
@@ -556,8 +612,14 @@ impl Loop<'_> {
             latency_us: pending.received.elapsed().as_micros() as u64,
             ..JudgeResponseHeader::answering(&pending.header)
         };
-        self.respond(&pending.request, response, &unjudged(reason));
-        self.notifiers.notify(self.transport, pending.header.actor_id);
+        let verdict = unjudged(reason);
+        self.respond(&pending.request, response, &verdict);
+        self.notifiers
+            .notify(self.transport, pending.header.actor_id);
+        self.record_judge(
+            &pending.header,
+            fallback_record(verdict, response.latency_us),
+        );
     }
 
     fn drain_at_shutdown(&mut self, grace: Duration) {
@@ -588,21 +650,27 @@ impl Loop<'_> {
     fn on_announce(&mut self, actor_id: u32, kind: u32) {
         match kind {
             announce_kind::JOIN if !self.actor_ports.contains_key(&actor_id) => {
-                let opened = self.transport.action_service(actor_id).map_err(|e| e.to_string()).and_then(|service| {
-                    self.transport
-                        .action_subscriber(&service, actor_id)
-                        .map(|actions| ActorPorts {
-                            _service: service,
-                            actions,
-                        })
-                        .map_err(|e| e.to_string())
-                });
+                let opened = self
+                    .transport
+                    .action_service(actor_id)
+                    .map_err(|e| e.to_string())
+                    .and_then(|service| {
+                        self.transport
+                            .action_subscriber(&service, actor_id)
+                            .map(|actions| ActorPorts {
+                                _service: service,
+                                actions,
+                            })
+                            .map_err(|e| e.to_string())
+                    });
                 match opened {
                     Ok(ports) => {
                         tracing::debug!(actor_id, "broker follows the actor's actions");
                         self.actor_ports.insert(actor_id, ports);
                     }
-                    Err(err) => tracing::warn!(actor_id, %err, "cannot subscribe to the actor's actions; its logs lack actions"),
+                    Err(err) => {
+                        tracing::warn!(actor_id, %err, "cannot subscribe to the actor's actions; its logs lack actions")
+                    }
                 }
             }
             announce_kind::LEAVE => {
@@ -622,7 +690,11 @@ impl Loop<'_> {
     fn drain_actions(&mut self) -> Result<(), BrokerError> {
         let mut received = Vec::new();
         for ports in self.actor_ports.values() {
-            while let Some(sample) = ports.actions.receive().map_err(|e| io("receiving actions", e))? {
+            while let Some(sample) = ports
+                .actions
+                .receive()
+                .map_err(|e| io("receiving actions", e))?
+            {
                 received.push(*sample.payload());
             }
         }
@@ -643,7 +715,9 @@ impl Loop<'_> {
 
     fn wants_frame(&self, header: &shm_schema::ObsHeader) -> bool {
         let Some(_) = &self.logger else { return false };
-        if header.channels != 3 || header.frame_bytes as u64 != u64::from(header.width) * u64::from(header.height) * 3 {
+        if header.channels != 3
+            || header.frame_bytes as u64 != u64::from(header.width) * u64::from(header.height) * 3
+        {
             return false;
         }
         if header.has(obs_flags::EPISODE_START) {
@@ -651,7 +725,11 @@ impl Loop<'_> {
         }
         self.envs
             .get(&(header.actor_id, header.env_id))
-            .is_some_and(|e| e.logging && e.episode_id == header.episode_id && e.actor_instance == header.actor_instance)
+            .is_some_and(|e| {
+                e.logging
+                    && e.episode_id == header.episode_id
+                    && e.actor_instance == header.actor_instance
+            })
     }
 
     fn send(&self, event: LogEvent) {

@@ -46,22 +46,13 @@ pub struct ActionRecord {
     pub text: String,
 }
 
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct AgentConfig {
     /// Text before a free-form question; None disables free decoding.
     pub free_question_prefix: Option<String>,
     /// Argmax instead of sampling (evaluation).
     pub greedy: bool,
-}
-
-impl Default for AgentConfig {
-    fn default() -> Self {
-        Self {
-            free_question_prefix: None,
-            greedy: false,
-        }
-    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -809,7 +800,7 @@ mod tests {
         // Only the free branch: every decode must go through it.
         o.valid_actions = vec![];
         let r = agent.act(&policy, &[o], &mut rng).unwrap().remove(0);
-        assert!(r.allowed.iter().any(|a| *a == Allowed::Full));
+        assert!(r.allowed.contains(&Allowed::Full));
         assert!(r.tokens.len() <= 1 + 5 + 1 + 1, "{:?}", r.tokens);
         let (logp, _, _) = tch::no_grad(|| evaluate(&policy, &[&r]).unwrap());
         assert!((logp.double_value(&[0]) as f32 - r.logprob).abs() < 1e-4);

@@ -94,7 +94,7 @@ impl VecEnv for SyntheticEnv {
         let _ = self.image_size;
         Ok((0..self.n)
             .map(|b| Observation {
-                reset: self.step % 8 == 0,
+                reset: self.step.is_multiple_of(8),
                 instruction: "Bring the cup to the coffee table.".into(),
                 frame: Some(self.frames[(self.step + b) % self.frames.len()].shallow_clone()),
                 feedback: (self.step % 3 == 2).then(|| "yes".to_string()),
@@ -105,7 +105,7 @@ impl VecEnv for SyntheticEnv {
 
     fn step(&mut self, _actions: &[String]) -> Result<Vec<StepFeedback>, EnvError> {
         self.step += 1;
-        let done = self.step % 8 == 0;
+        let done = self.step.is_multiple_of(8);
         Ok((0..self.n)
             .map(|b| StepFeedback {
                 reward: ((self.step + b) % 5) as f32 * 0.1,
@@ -200,21 +200,19 @@ pub fn run(
     })
 }
 
-/// Per decoded token: gathered rows for the allowed set at the trie root (the
-/// widest decision) vs the full-vocabulary projection + log-softmax.
+/// Per decoded token: gathered rows for the widest allowed set of the trie vs
+/// the full-vocabulary projection + log-softmax.
 fn logits_cost(trainer: &Trainer, batch: usize, tokenizer: &Tokenizer) -> LogitsResult {
     let _guard = tch::no_grad_guard();
     let policy = &trainer.policy;
     let lm_head = policy.language_model.lm_head_weight();
     let d = policy.hidden_size();
+    // The widest decision of the synthetic home's trie (the worst case for gathering).
     let allowed: Vec<u32> = trainer
         .agent
         .trie_for(policy, &synthetic_actions())
         .ok()
-        .and_then(|t| match t.allowed(t.root()) {
-            crate::trie::Allowed::Subset(s) => Some(s),
-            crate::trie::Allowed::Full => None,
-        })
+        .and_then(|t| t.branching_sets().into_iter().max_by_key(Vec::len))
         .unwrap_or_else(|| tokenizer.encode("nav(").unwrap_or_default());
     let hidden = Tensor::randn([batch as i64, d], (Kind::Float, policy.device));
     let a = allowed.len() as i64;
@@ -264,5 +262,43 @@ mod tests {
         assert!(report.batches[0].decode_tokens_per_step >= 2.0);
         assert!(report.logits[0].allowed_tokens > 1);
         assert!(report.logits[0].speedup > 0.0);
+    }
+}
+
+#[cfg(test)]
+mod profile {
+    use super::*;
+
+    /// Where PPO-update time goes (manual: `-- --ignored --nocapture profile`).
+    #[test]
+    #[ignore]
+    fn profile_update() {
+        tch::set_num_threads(1);
+        let tok = Arc::new(Tokenizer::load_default(None).unwrap());
+        let cfg = TrainerConfig::default();
+        let mut trainer = Trainer::new(cfg, tok, 8, Device::Cpu).unwrap();
+        let mut env = SyntheticEnv::new(8, 64);
+        let (steps, _, _) = trainer.collect(&mut env).unwrap();
+        let recs: Vec<&crate::agent::ActionRecord> =
+            steps.iter().take(96).map(|s| &s.record).collect();
+        let t = Instant::now();
+        let (lp, _, v) = crate::agent::evaluate(&trainer.policy, &recs).unwrap();
+        let fwd = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        (lp.sum(Kind::Float) + v.sum(Kind::Float)).backward();
+        let bwd = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        trainer.adam.clip_grad_norm(0.2);
+        let clip = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        trainer.adam.step();
+        let step = t.elapsed().as_secs_f64();
+        let k = trainer.policy.cfg.visual_tokens_per_frame();
+        let max_len = recs
+            .iter()
+            .map(|r| crate::policy::segments_len(&r.context, k))
+            .max()
+            .unwrap();
+        println!("96 rows (max ctx {max_len}): forward {fwd:.3}s backward {bwd:.3}s clip {clip:.3}s adam {step:.3}s");
     }
 }

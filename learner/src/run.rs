@@ -19,7 +19,7 @@ use crate::toy::NavToy;
 use crate::train::{EnvError, StepFeedback, TrainError, Trainer, TrainerConfig, VecEnv};
 use crate::weights::SaveWeightsError;
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GatherSourceConfig {
     pub gather: actors::gather::GatherConfig,
@@ -27,15 +27,6 @@ pub struct GatherSourceConfig {
     /// carry each episode's valid actions yet, so one list serves every env
     /// (actions invalid in a scene are counted no-ops, as the sim defines).
     pub valid_actions: Vec<String>,
-}
-
-impl Default for GatherSourceConfig {
-    fn default() -> Self {
-        Self {
-            gather: actors::gather::GatherConfig::default(),
-            valid_actions: Vec::new(),
-        }
-    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -382,5 +373,68 @@ impl VecEnv for GatherEnv {
             .map_err(|e| EnvError(e.to_string()))?;
         self.read_batch()?;
         Ok(std::mem::take(&mut self.feedback))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn toy_run_writes_metrics_and_a_resumable_checkpoint() {
+        tch::set_num_threads(1);
+        let dir = tempfile::tempdir().unwrap();
+        let mut cfg = LearnerConfig {
+            source: EnvSource::Toy { n_envs: 4, seed: 1 },
+            run_dir: dir.path().to_path_buf(),
+            total_updates: 2,
+            checkpoint_every: 1,
+            cuda: false,
+            ..Default::default()
+        };
+        cfg.trainer.ppo.rollout_len = 3;
+        let summary = run(cfg.clone()).unwrap();
+        assert_eq!(summary.updates, 2);
+        assert_eq!(summary.env_steps, 2 * 3 * 4);
+        let ckpt = summary.last_checkpoint.unwrap();
+        assert!(ckpt.ends_with("checkpoint-000002.safetensors"));
+        let lines = std::fs::read_to_string(dir.path().join("tb/metrics.jsonl")).unwrap();
+        assert_eq!(lines.lines().count(), 2);
+        assert!(lines.contains("\"policy_loss\""));
+        let tb = std::fs::read_dir(dir.path().join("tb"))
+            .unwrap()
+            .filter_map(Result::ok)
+            .any(|e| {
+                e.file_name()
+                    .to_string_lossy()
+                    .starts_with("events.out.tfevents.")
+            });
+        assert!(tb);
+        // Resume continues the counters.
+        cfg.resume = Some(ckpt);
+        cfg.total_updates = 3;
+        let summary = run(cfg).unwrap();
+        assert_eq!(summary.updates, 3);
+        assert_eq!(summary.env_steps, 3 * 3 * 4);
+    }
+
+    #[test]
+    fn gather_source_without_actions_is_refused() {
+        let cfg = LearnerConfig {
+            source: EnvSource::Gather(GatherSourceConfig::default()),
+            cuda: false,
+            ..Default::default()
+        };
+        assert!(matches!(run(cfg), Err(RunError::NoValidActions)));
+    }
+
+    #[test]
+    fn frames_are_resized_to_the_policy_input() {
+        let rgb = vec![200u8; 6 * 4 * 3];
+        let t = frame_tensor(&rgb, 6, 4, 8).unwrap();
+        assert_eq!(t.size(), [3, 8, 8]);
+        assert_eq!(t.kind(), Kind::Uint8);
+        assert_eq!(t.int64_value(&[0, 3, 3]), 200);
+        assert!(frame_tensor(&rgb, 5, 4, 8).is_err());
     }
 }

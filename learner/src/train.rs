@@ -45,24 +45,13 @@ pub trait VecEnv {
     fn step(&mut self, actions: &[String]) -> Result<Vec<StepFeedback>, EnvError>;
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainerConfig {
     pub policy: PolicyConfig,
     pub ppo: PpoConfig,
     pub agent: AgentConfig,
     pub seed: u64,
-}
-
-impl Default for TrainerConfig {
-    fn default() -> Self {
-        Self {
-            policy: PolicyConfig::tiny(),
-            ppo: PpoConfig::default(),
-            agent: AgentConfig::default(),
-            seed: 0,
-        }
-    }
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]

@@ -231,6 +231,24 @@ impl ActionTrie {
         walk(&self.nodes, 0, 0).unwrap_or(0)
     }
 
+    /// The most tokens allowed at any one decision (the widest trie node).
+    pub fn max_branching(&self) -> usize {
+        self.nodes
+            .iter()
+            .map(|n| n.children.len())
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// Tokens allowed at each trie node with a real choice (for benches).
+    pub fn branching_sets(&self) -> Vec<Vec<u32>> {
+        self.nodes
+            .iter()
+            .filter(|n| n.children.len() > 1)
+            .map(|n| n.children.iter().map(|&(t, _)| t).collect())
+            .collect()
+    }
+
     /// Tokens allowed at `cursor`.
     pub fn allowed(&self, cursor: Cursor) -> Allowed {
         match cursor {

@@ -170,8 +170,24 @@ pub fn static_instances(scene: &SceneView) -> Vec<StaticCell> {
     let mut cells: Vec<StaticCell> = (0..=scene.rooms.len())
         .map(|_| StaticCell::default())
         .collect();
+    let closed_walls = scene.walls.is_empty();
     for (r, room) in scene.rooms.iter().enumerate() {
-        room_parts(room, &mut cells[r + 1].shell);
+        room_parts(room, closed_walls, &mut cells[r + 1].shell);
+    }
+    for wall in &scene.walls {
+        let room = room_of(scene, [wall.centre[0], wall.centre[1]]);
+        let rgb = room.map_or([224, 218, 206], |r| scene.rooms[r].wall_rgb);
+        let mut parts = Parts {
+            out: &mut cells[room.map_or(0, |r| r + 1)].shell,
+            world_from_local: Affine::IDENTITY,
+            tag: TAG_NONE,
+        };
+        let (c, e) = (wall.centre, wall.half_extents.map(f32::abs));
+        parts.cuboid(
+            [c[0] - e[0], c[1] - e[1], c[2] - e[2]],
+            [c[0] + e[0], c[1] + e[1], c[2] + e[2]],
+            rgb,
+        );
     }
     for (index, receptacle) in scene.receptacles.iter().enumerate() {
         let cell =
@@ -236,6 +252,12 @@ pub fn static_hash(scene: &SceneView) -> u64 {
         eat(&room.floor_rgb);
         eat(&room.wall_rgb);
     }
+    eat(&[0xfe]);
+    for w in &scene.walls {
+        for v in w.centre.iter().chain(&w.half_extents) {
+            eat(&v.to_bits().to_le_bytes());
+        }
+    }
     eat(&[0xff]);
     for r in &scene.receptacles {
         eat(r.kind.as_bytes());
@@ -249,7 +271,7 @@ pub fn static_hash(scene: &SceneView) -> u64 {
     h
 }
 
-fn room_parts(room: &RoomView, out: &mut InstanceList) {
+fn room_parts(room: &RoomView, closed_walls: bool, out: &mut InstanceList) {
     let mut parts = Parts {
         out,
         world_from_local: Affine::IDENTITY,
@@ -261,6 +283,9 @@ fn room_parts(room: &RoomView, out: &mut InstanceList) {
     let t = 0.05;
     parts.cuboid([x0, y0, -0.02], [x1, y1, 0.0], room.floor_rgb);
     parts.cuboid([x0, y0, h], [x1, y1, h + 0.02], [236, 236, 232]);
+    if !closed_walls {
+        return;
+    }
     let wall = room.wall_rgb;
     let wall_side = shade(wall, 0.97);
     parts.cuboid([x0, y0, 0.0], [x1, y0 + t, h], wall);

@@ -34,7 +34,7 @@ impl Default for BenchConfig {
         BenchConfig {
             resolutions: vec![(224, 224), (480, 640)],
             batch_envs: 16,
-            frames: 480,
+            frames: 960,
             warmup_frames: 32,
             hfov_deg: 90.0,
         }
@@ -192,20 +192,29 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
                     .render_batch_contiguous(&steps[step as usize % steps.len()], &mut frames)
                     .map_err(render_err)?;
             }
-            let meter = Meter::start();
-            for step in 0..calls {
-                renderer
-                    .render_batch_contiguous(&steps[step as usize % steps.len()], &mut frames)
-                    .map_err(render_err)?;
+            // Full frames and the draw-only baseline alternate in rounds, so load that other
+            // processes put on the machine hits both alike.
+            let rounds = 4u32;
+            let (mut wall_s, mut cpu_s, mut draw_cpu_s) = (0.0, 0.0, 0.0);
+            for round in 0..rounds {
+                let steps_in_round = (round * calls / rounds)..((round + 1) * calls / rounds);
+                let meter = Meter::start();
+                for step in steps_in_round.clone() {
+                    renderer
+                        .render_batch_contiguous(&steps[step as usize % steps.len()], &mut frames)
+                        .map_err(render_err)?;
+                }
+                let (wall, cpu) = meter.stop();
+                wall_s += wall;
+                cpu_s += cpu;
+                let meter = Meter::start();
+                for step in steps_in_round {
+                    renderer
+                        .render_batch_without_readback(&steps[step as usize % steps.len()])
+                        .map_err(render_err)?;
+                }
+                draw_cpu_s += meter.stop().1;
             }
-            let (wall_s, cpu_s) = meter.stop();
-            let meter = Meter::start();
-            for step in 0..calls {
-                renderer
-                    .render_batch_without_readback(&steps[step as usize % steps.len()])
-                    .map_err(render_err)?;
-            }
-            let (_, draw_cpu_s) = meter.stop();
             let n = (calls * envs) as f64;
             cases.push(CaseReport {
                 mode: if envs == 1 { "single" } else { "batched" }.into(),

@@ -21,4 +21,4 @@ pub use renderer::{
     count_object_pixels, ObjectPixels, PixelOwner, RenderError, RenderStats, Renderer,
     RendererInitError,
 };
-pub use scene::{CameraView, ObjectView, ReceptacleView, RoomView, SceneView};
+pub use scene::{CameraView, ObjectView, ReceptacleView, RoomView, SceneView, WallView};

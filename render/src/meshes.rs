@@ -248,7 +248,10 @@ mod tests {
         assert!(lib.vertices.len() < u16::MAX as usize);
         for mesh in Mesh::ALL {
             let r = lib.ranges[mesh.index()];
-            assert!(r.index_count > 0 && r.index_count % 3 == 0, "{mesh:?}");
+            assert!(
+                r.index_count > 0 && r.index_count.is_multiple_of(3),
+                "{mesh:?}"
+            );
             let next_base = Mesh::ALL
                 .iter()
                 .map(|m| lib.ranges[m.index()].base_vertex)

@@ -156,6 +156,6 @@ mod tests {
         assert_eq!(marks.len(), 2);
         assert_eq!((marks[0].number, marks[0].object_id), (1, 3));
         assert_eq!((marks[1].number, marks[1].object_id), (2, 7));
-        assert!(rgb.iter().any(|&v| v == 0) && rgb.iter().any(|&v| v == 255));
+        assert!(rgb.contains(&0) && rgb.contains(&255));
     }
 }

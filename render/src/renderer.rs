@@ -211,14 +211,29 @@ impl Renderer {
     /// Picks an adapter (the `backend` config, else `WGPU_BACKEND`, else Vulkan then GL), checks
     /// the resolution against its limits and builds pipelines and mesh buffers.
     pub fn new(cfg: &RenderConfig) -> Result<Renderer, RendererInitError> {
-        let backends = match cfg.backend {
-            BackendChoice::Auto => {
-                wgpu::Backends::from_env().unwrap_or(wgpu::Backends::VULKAN | wgpu::Backends::GL)
-            }
-            BackendChoice::Vulkan => wgpu::Backends::VULKAN,
-            BackendChoice::Gl => wgpu::Backends::GL,
-        };
-        Renderer::with_backends(cfg, backends)
+        match cfg.backend {
+            BackendChoice::Auto => match wgpu::Backends::from_env() {
+                Some(backends) => Renderer::with_backends(cfg, backends),
+                // Vulkan first, GL only if that finds nothing: probing GL on a machine
+                // without EGL drivers logs errors even when Vulkan works.
+                None => match Renderer::with_backends(cfg, wgpu::Backends::VULKAN) {
+                    Err(RendererInitError::NoAdapter { .. }) => {
+                        Renderer::with_backends(cfg, wgpu::Backends::GL).map_err(|e| match e {
+                            RendererInitError::NoAdapter { source, .. } => {
+                                RendererInitError::NoAdapter {
+                                    backends: "VULKAN, then GL".into(),
+                                    source,
+                                }
+                            }
+                            other => other,
+                        })
+                    }
+                    other => other,
+                },
+            },
+            BackendChoice::Vulkan => Renderer::with_backends(cfg, wgpu::Backends::VULKAN),
+            BackendChoice::Gl => Renderer::with_backends(cfg, wgpu::Backends::GL),
+        }
     }
 
     fn with_backends(
@@ -371,7 +386,8 @@ impl Renderer {
                     cache: None,
                 })
             };
-        let colour_pipeline = make_pipeline("colour", "fs_colour", &[colour_target.clone()]);
+        let colour_pipeline =
+            make_pipeline("colour", "fs_colour", std::slice::from_ref(&colour_target));
         let tagged_pipeline = make_pipeline("tagged", "fs_tagged", &[colour_target, tag_target]);
 
         let meshes = MeshLibrary::build();
@@ -487,6 +503,8 @@ impl Renderer {
         } else {
             Readback::Colour
         };
+        // Per-call bookkeeping (stats, slice headers, map callbacks) allocates a few small
+        // Vecs; frame data is never allocated or copied here.
         let mut all = Vec::with_capacity(scenes.len());
         let chunk = self.max_envs_per_pass as usize;
         for (index, (scene_chunk, out_chunk)) in
@@ -684,7 +702,12 @@ impl Renderer {
             });
         }
         let hash = static_hash(scene);
-        let camera_room = room_of(scene, [scene.camera.eye[0], scene.camera.eye[1]]);
+        // Room culling only holds while walls are closed (no explicit walls with door gaps).
+        let camera_room = if scene.walls.is_empty() {
+            room_of(scene, [scene.camera.eye[0], scene.camera.eye[1]])
+        } else {
+            None
+        };
         self.scratch.clear();
         let frustum = Frustum::new(&scene.camera, &self.cfg);
         dynamic_instances(
@@ -909,6 +932,7 @@ impl Renderer {
             rows_per_image: Some(h),
         };
         if readback != Readback::None {
+            // Copy 1: all layers in one command, layer i lands at i·H rows.
             encoder.copy_texture_to_buffer(
                 target.colour.as_image_copy(),
                 wgpu::TexelCopyBufferInfo {
@@ -1140,18 +1164,26 @@ pub(crate) fn rgba_rows_to_rgb(src: &[u8], padded_row: usize, row_rgba: usize, o
         .zip(out.chunks_exact_mut(row_rgb))
     {
         let src_row = &src_row[..row_rgba];
-        // Plain indexed loop: the crate builds at opt-level 1 in dev, where iterator adaptors
-        // and 3-byte copy_from_slice calls are not inlined.
-        let pixels = dst_row.len() / 3;
-        let (s, d) = (&src_row[..pixels * 4], &mut dst_row[..pixels * 3]);
-        let mut i = 0;
-        let mut j = 0;
-        while j + 3 <= d.len() && i + 4 <= s.len() {
-            d[j] = s[i];
-            d[j + 1] = s[i + 1];
-            d[j + 2] = s[i + 2];
-            i += 4;
-            j += 3;
+        // Four pixels (16 bytes) become three little-endian words (12 bytes): word loads and
+        // stores instead of byte moves, about twice as fast.
+        let mut s4 = src_row.chunks_exact(16);
+        let mut d4 = dst_row.chunks_exact_mut(12);
+        for (s, d) in (&mut s4).zip(&mut d4) {
+            let word = |i: usize| u32::from_le_bytes([s[i], s[i + 1], s[i + 2], s[i + 3]]);
+            let (p0, p1, p2, p3) = (word(0), word(4), word(8), word(12));
+            let w0 = (p0 & 0x00ff_ffff) | (p1 << 24);
+            let w1 = ((p1 >> 8) & 0xffff) | (p2 << 16);
+            let w2 = ((p2 >> 16) & 0xff) | (p3 << 8);
+            d[0..4].copy_from_slice(&w0.to_le_bytes());
+            d[4..8].copy_from_slice(&w1.to_le_bytes());
+            d[8..12].copy_from_slice(&w2.to_le_bytes());
+        }
+        for (s, d) in s4
+            .remainder()
+            .chunks_exact(4)
+            .zip(d4.into_remainder().chunks_exact_mut(3))
+        {
+            d.copy_from_slice(&s[..3]);
         }
     }
 }
@@ -1219,6 +1251,46 @@ mod tests {
             text.contains("WGPU_BACKEND=vulkan") && text.contains("WGPU_BACKEND=gl"),
             "{text}"
         );
+    }
+
+    #[test]
+    fn frustum_keeps_every_point_the_projection_shows() {
+        let cfg = RenderConfig::default().with_resolution(480, 640);
+        let camera = crate::scene::CameraView {
+            eye: [1.0, 2.0, 1.41],
+            yaw: 0.8,
+            pitch: -0.4,
+        };
+        let frustum = Frustum::new(&camera, &cfg);
+        let clip = view_projection(
+            camera.eye,
+            camera.yaw,
+            camera.pitch,
+            cfg.hfov_deg.to_radians(),
+            640.0 / 480.0,
+            cfg.near_m,
+            cfg.far_m,
+        );
+        let (mut inside, mut outside) = (0, 0);
+        for i in 0..20 {
+            for j in 0..20 {
+                for k in 0..10 {
+                    let p = [-4.0 + 0.5 * i as f32, -3.0 + 0.5 * j as f32, 0.3 * k as f32];
+                    let mut c = [0.0f32; 4];
+                    for (r, v) in c.iter_mut().enumerate() {
+                        *v = clip[0][r] * p[0] + clip[1][r] * p[1] + clip[2][r] * p[2] + clip[3][r];
+                    }
+                    let shown = c[3] > 0.0 && c[0].abs() <= c[3] && c[1].abs() <= c[3];
+                    if shown {
+                        inside += 1;
+                        assert!(frustum.sees(p, 0.0), "{p:?} is on screen but culled");
+                    } else if !frustum.sees(p, 0.0) {
+                        outside += 1;
+                    }
+                }
+            }
+        }
+        assert!(inside > 100 && outside > 100, "{inside} {outside}");
     }
 
     #[test]

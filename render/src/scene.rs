@@ -8,13 +8,25 @@
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct SceneView {
     pub rooms: Vec<RoomView>,
+    /// Explicit wall boxes (with gaps for doors). Empty: every room gets four closed walls
+    /// and, since nothing shows through them, only the camera's room is drawn. Non-empty:
+    /// these walls replace the per-room ones and every room is drawn (doors connect them).
+    pub walls: Vec<WallView>,
     pub receptacles: Vec<ReceptacleView>,
     pub objects: Vec<ObjectView>,
     pub camera: CameraView,
 }
 
-/// An axis-aligned room: floor rectangle, four walls of `wall_height` and a ceiling.
-/// Walls are drawn just inside the rectangle, so rooms that share a wall do not z-fight.
+/// An axis-aligned wall box, metres; coloured like the room containing its centre.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WallView {
+    pub centre: [f32; 3],
+    pub half_extents: [f32; 3],
+}
+
+/// An axis-aligned room: floor rectangle, a ceiling at `wall_height` and, unless the scene
+/// lists its own walls, four walls drawn just inside the rectangle (so rooms that share a wall
+/// do not z-fight).
 #[derive(Clone, Debug, PartialEq)]
 pub struct RoomView {
     pub name: String,
@@ -180,6 +192,7 @@ impl SceneView {
         );
         cabinet.rgb = [60, 90, 160];
         SceneView {
+            walls: Vec::new(),
             rooms: vec![
                 RoomView::with_default_colours("living room", [0.0, 0.0], [5.0, 4.0]),
                 RoomView::with_default_colours("bedroom", [5.0, 0.0], [9.0, 4.0]),

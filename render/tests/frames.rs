@@ -6,12 +6,13 @@ use render::{
 };
 
 fn renderer(preset: &str) -> Renderer {
-    Renderer::new(&RenderConfig::preset(preset).unwrap()).unwrap()
+    Renderer::new(&RenderConfig::preset(preset).expect("known preset")).expect("CPU adapter")
 }
 
 /// An empty 6 m × 6 m room, camera at (1, 3) looking along +x and slightly down.
 fn room() -> SceneView {
     SceneView {
+        walls: Vec::new(),
         rooms: vec![RoomView::with_default_colours(
             "living room",
             [0.0, 0.0],
@@ -63,7 +64,7 @@ fn aim(scene: &mut SceneView, target: [f32; 3]) {
 
 fn render(r: &mut Renderer, scene: &SceneView) -> Vec<u8> {
     let mut frame = vec![0u8; r.frame_bytes()];
-    r.render_into(scene, &mut frame).unwrap();
+    r.render_into(scene, &mut frame).expect("render");
     dump(r, &frame);
     frame
 }
@@ -80,7 +81,7 @@ fn dump(r: &Renderer, frame: &[u8]) {
             .replace("::", "_");
         let path = std::path::Path::new(&dir).join(format!("{name}-{n}.png"));
         let cfg = r.config();
-        render::png_out::write_rgb_png(&path, cfg.width, cfg.height, frame).unwrap();
+        render::png_out::write_rgb_png(&path, cfg.width, cfg.height, frame).expect("dump png");
     }
 }
 
@@ -316,4 +317,63 @@ fn resolution_over_device_limit_is_refused_naming_the_limit() {
         }
         other => panic!("expected ResolutionOverLimit, got {other:?}"),
     }
+}
+
+#[test]
+fn things_in_another_room_are_skipped_and_cannot_be_seen() {
+    let mut r = renderer("128x128");
+    let mut scene = room();
+    scene.rooms.push(RoomView::with_default_colours(
+        "kitchen",
+        [6.0, 0.0],
+        [10.0, 6.0],
+    ));
+    aim(&mut scene, [5.9, 3.0, 1.0]);
+    let alone = render(&mut r, &scene);
+    let mut other = vec![0u8; r.frame_bytes()];
+    let before = r.render_into(&scene, &mut other).unwrap().instances;
+    scene
+        .objects
+        .push(object(4, "cushion", [250, 0, 250], 2.0, [7.0, 3.0, 0.0]));
+    let after = r.render_into(&scene, &mut other).unwrap().instances;
+    assert_eq!(before, after, "the other room's cushion was drawn");
+    assert_eq!(differing_pixels(&alone, &other), 0);
+    // From outside every room the renderer draws all cells.
+    scene.camera.eye = [-1.0, 3.0, 1.41];
+    let outside = r.render_into(&scene, &mut other).unwrap().instances;
+    assert!(outside > after);
+}
+
+#[test]
+fn explicit_walls_with_a_door_gap_show_the_next_room() {
+    let mut r = renderer("128x128");
+    let mut scene = room();
+    scene.rooms.push(RoomView::with_default_colours(
+        "kitchen",
+        [6.0, 0.0],
+        [10.0, 6.0],
+    ));
+    // The shared wall at x = 6 with a 1 m door gap around y = 3, plus the outer walls.
+    let wall = |centre: [f32; 3], half_extents: [f32; 3]| render::WallView {
+        centre,
+        half_extents,
+    };
+    scene.walls = vec![
+        wall([6.0, 1.25, 1.3], [0.05, 1.25, 1.3]),
+        wall([6.0, 4.75, 1.3], [0.05, 1.25, 1.3]),
+        wall([5.0, 0.0, 1.3], [5.0, 0.05, 1.3]),
+        wall([5.0, 6.0, 1.3], [5.0, 0.05, 1.3]),
+        wall([0.0, 3.0, 1.3], [0.05, 3.0, 1.3]),
+        wall([10.0, 3.0, 1.3], [0.05, 3.0, 1.3]),
+    ];
+    aim(&mut scene, [7.5, 3.0, 0.1]);
+    scene
+        .objects
+        .push(object(4, "cushion", [250, 0, 250], 2.0, [7.5, 3.0, 0.0]));
+    let seen = r.object_pixel_counts(&scene).unwrap();
+    assert!(seen.first().is_some_and(|o| o.pixels > 10), "{seen:?}");
+    // Move the cushion behind the wall next to the gap: hidden again.
+    scene.objects[0].position = [7.0, 0.8, 0.0];
+    aim(&mut scene, [7.0, 0.8, 0.1]);
+    assert!(r.object_pixel_counts(&scene).unwrap().is_empty());
 }

@@ -18,7 +18,9 @@ const MAX_PREFIX_LEN: usize = 48;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("iceoryx2 prefix {prefix:?} is invalid: use 1..={MAX_PREFIX_LEN} characters of [a-z0-9_-]")]
+    #[error(
+        "iceoryx2 prefix {prefix:?} is invalid: use 1..={MAX_PREFIX_LEN} characters of [a-z0-9_-]"
+    )]
     InvalidPrefix { prefix: String },
     #[error("iceoryx2 prefix {prefix:?} gives an unusable path {path:?}")]
     UnusablePath { prefix: String, path: String },
@@ -67,7 +69,8 @@ pub fn iceoryx_config(prefix: &str) -> Result<Config, ConfigError> {
     config.global.prefix = FileName::new(iox.as_bytes()).map_err(|_| unusable(iox.clone()))?;
     // iceoryx2 wants the root path with a trailing separator.
     let root = format!("{}/", root_dir(prefix).display());
-    let root_path = iceoryx2::prelude::Path::new(root.as_bytes()).map_err(|_| unusable(root.clone()))?;
+    let root_path =
+        iceoryx2::prelude::Path::new(root.as_bytes()).map_err(|_| unusable(root.clone()))?;
     config.global.set_root_path(&root_path);
     Ok(config)
 }

@@ -146,13 +146,12 @@ pub fn encode_judge_request(
 ) -> Result<JudgePending, JudgeEncodeError> {
     header.layout_version = LAYOUT_VERSION;
     header.json_len = json_len(context_json)?;
-    let mut request =
-        client
-            .loan_slice_uninit(context_json.len())
-            .map_err(|err| JudgeEncodeError::Loan {
-                len: context_json.len(),
-                reason: err.to_string(),
-            })?;
+    let mut request = client
+        .loan_slice_uninit(context_json.len())
+        .map_err(|err| JudgeEncodeError::Loan {
+            len: context_json.len(),
+            reason: err.to_string(),
+        })?;
     *request.user_header_mut() = header;
     // A copy by design: the context is small and already serialised.
     let request = request.write_from_slice(context_json);
@@ -195,13 +194,12 @@ pub fn encode_judge_response(
 ) -> Result<(), JudgeEncodeError> {
     header.layout_version = LAYOUT_VERSION;
     header.json_len = json_len(verdict_json)?;
-    let mut response =
-        request
-            .loan_slice_uninit(verdict_json.len())
-            .map_err(|err| JudgeEncodeError::Loan {
-                len: verdict_json.len(),
-                reason: err.to_string(),
-            })?;
+    let mut response = request
+        .loan_slice_uninit(verdict_json.len())
+        .map_err(|err| JudgeEncodeError::Loan {
+            len: verdict_json.len(),
+            reason: err.to_string(),
+        })?;
     *response.user_header_mut() = header;
     let response = response.write_from_slice(verdict_json);
     response.send().map_err(|err| JudgeEncodeError::Send {

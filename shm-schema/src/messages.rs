@@ -371,7 +371,10 @@ mod tests {
         };
         assert!(matches!(
             header.validate_fields(),
-            Err(FieldError::LengthOutOfRange { field: "answer", .. })
+            Err(FieldError::LengthOutOfRange {
+                field: "answer",
+                ..
+            })
         ));
         header.answer_len = 0;
         header.n_proprio = 99;

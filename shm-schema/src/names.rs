@@ -86,7 +86,15 @@ mod tests {
         let a = ServiceNames::for_run("run-a").unwrap();
         let b = ServiceNames::for_run("run-b").unwrap();
         assert_ne!(a.obs(), b.obs());
-        for name in [a.obs(), a.action(3), a.announce(), a.judge(), a.learner_inbox(), a.broker_inbox(), a.actor_inbox(7)] {
+        for name in [
+            a.obs(),
+            a.action(3),
+            a.announce(),
+            a.judge(),
+            a.learner_inbox(),
+            a.broker_inbox(),
+            a.actor_inbox(7),
+        ] {
             service_name(&name).unwrap();
         }
         assert_ne!(a.action(1), a.action(2));

@@ -170,10 +170,10 @@ fn classify_reqres(err: &RequestResponseOpenOrCreateError) -> OpenFailure {
     match err {
         RequestResponseOpenOrCreateError::RequestResponseOpenError(open) => match open {
             E::IncompatibleAttributes => OpenFailure::Attributes,
-            E::IncompatibleRequestOrResponseType | E::IncompatibleMessagingPattern => OpenFailure::Types,
-            E::DoesNotExist | E::InternalFailure | E::InsufficientPermissions => {
-                OpenFailure::Other
+            E::IncompatibleRequestOrResponseType | E::IncompatibleMessagingPattern => {
+                OpenFailure::Types
             }
+            E::DoesNotExist | E::InternalFailure | E::InsufficientPermissions => OpenFailure::Other,
             _ => OpenFailure::Qos,
         },
         _ => OpenFailure::Other,
@@ -351,7 +351,9 @@ impl Transport {
         move |info: &BackpressureInfo| {
             let elapsed_ms = info.elapsed_time.as_millis() as u64;
             let sweep_ms = DEAD_NODE_SWEEP_INTERVAL.as_millis() as u64;
-            if elapsed_ms >= sweep_ms && elapsed_ms - last_sweep_ms.load(Ordering::Relaxed) >= sweep_ms {
+            if elapsed_ms >= sweep_ms
+                && elapsed_ms - last_sweep_ms.load(Ordering::Relaxed) >= sweep_ms
+            {
                 last_sweep_ms.store(elapsed_ms, Ordering::Relaxed);
                 // A dead receiver never drains its queue: removing its stale resources
                 // disconnects it, which ends this retry loop.
@@ -364,7 +366,11 @@ impl Transport {
             }
             let elapsed_s = info.elapsed_time.as_secs();
             if elapsed_s >= 2 && elapsed_s != last_warn_s.swap(elapsed_s, Ordering::Relaxed) {
-                tracing::warn!(elapsed_s, receiver = info.receiver_port_id, "send blocked on a full queue (backpressure from a slow receiver)");
+                tracing::warn!(
+                    elapsed_s,
+                    receiver = info.receiver_port_id,
+                    "send blocked on a full queue (backpressure from a slow receiver)"
+                );
             }
             BackpressureAction::Retry
         }
@@ -389,18 +395,29 @@ impl Transport {
             .subscriber_max_borrowed_samples(s.max_envs_per_actor)
             .open_or_create_with_attributes(&verify)
             .map_err(|err| {
-                self.open_error(&name, MessagingPattern::PublishSubscribe, classify_pubsub(&err), format!("{err:?}"))
+                self.open_error(
+                    &name,
+                    MessagingPattern::PublishSubscribe,
+                    classify_pubsub(&err),
+                    format!("{err:?}"),
+                )
             })
     }
 
     /// One actor's frame publisher; every frame it loans is exactly `frame_bytes` long.
-    pub fn obs_publisher(&self, service: &ObsService, frame_bytes: usize) -> Result<ObsPublisher, PortError> {
+    pub fn obs_publisher(
+        &self,
+        service: &ObsService,
+        frame_bytes: usize,
+    ) -> Result<ObsPublisher, PortError> {
         service
             .publisher_builder()
             .initial_max_slice_len(frame_bytes)
             .allocation_strategy(AllocationStrategy::Static)
             .max_loaned_samples(self.settings.max_envs_per_actor)
-            .backpressure_strategy(iceoryx2::port::backpressure_strategy::BackpressureStrategy::RetryUntilDelivered)
+            .backpressure_strategy(
+                iceoryx2::port::backpressure_strategy::BackpressureStrategy::RetryUntilDelivered,
+            )
             .set_backpressure_handler(self.backpressure_handler())
             .create()
             .map_err(|err| PortError {
@@ -440,11 +457,20 @@ impl Transport {
             .subscriber_max_borrowed_samples(s.max_envs_per_actor)
             .open_or_create_with_attributes(&verify)
             .map_err(|err| {
-                self.open_error(&name, MessagingPattern::PublishSubscribe, classify_pubsub(&err), format!("{err:?}"))
+                self.open_error(
+                    &name,
+                    MessagingPattern::PublishSubscribe,
+                    classify_pubsub(&err),
+                    format!("{err:?}"),
+                )
             })
     }
 
-    pub fn action_publisher(&self, service: &ActionService, actor_id: u32) -> Result<ActionPublisher, PortError> {
+    pub fn action_publisher(
+        &self,
+        service: &ActionService,
+        actor_id: u32,
+    ) -> Result<ActionPublisher, PortError> {
         service
             .publisher_builder()
             .max_loaned_samples(self.settings.max_envs_per_actor)
@@ -457,7 +483,11 @@ impl Transport {
             })
     }
 
-    pub fn action_subscriber(&self, service: &ActionService, actor_id: u32) -> Result<ActionSubscriber, PortError> {
+    pub fn action_subscriber(
+        &self,
+        service: &ActionService,
+        actor_id: u32,
+    ) -> Result<ActionSubscriber, PortError> {
         service
             .subscriber_builder()
             .buffer_size(self.settings.max_envs_per_actor)
@@ -488,11 +518,19 @@ impl Transport {
             .subscriber_max_borrowed_samples(2)
             .open_or_create_with_attributes(&verify)
             .map_err(|err| {
-                self.open_error(&name, MessagingPattern::PublishSubscribe, classify_pubsub(&err), format!("{err:?}"))
+                self.open_error(
+                    &name,
+                    MessagingPattern::PublishSubscribe,
+                    classify_pubsub(&err),
+                    format!("{err:?}"),
+                )
             })
     }
 
-    pub fn announce_publisher(&self, service: &AnnounceService) -> Result<AnnouncePublisher, PortError> {
+    pub fn announce_publisher(
+        &self,
+        service: &AnnounceService,
+    ) -> Result<AnnouncePublisher, PortError> {
         service
             .publisher_builder()
             .max_loaned_samples(1)
@@ -505,7 +543,10 @@ impl Transport {
             })
     }
 
-    pub fn announce_subscriber(&self, service: &AnnounceService) -> Result<AnnounceSubscriber, PortError> {
+    pub fn announce_subscriber(
+        &self,
+        service: &AnnounceService,
+    ) -> Result<AnnounceSubscriber, PortError> {
         service
             .subscriber_builder()
             .buffer_size(4)
@@ -541,7 +582,12 @@ impl Transport {
             .max_borrowed_responses_per_pending_response(2)
             .open_or_create_with_attributes(&verify)
             .map_err(|err| {
-                self.open_error(&name, MessagingPattern::RequestResponse, classify_reqres(&err), format!("{err:?}"))
+                self.open_error(
+                    &name,
+                    MessagingPattern::RequestResponse,
+                    classify_reqres(&err),
+                    format!("{err:?}"),
+                )
             })
     }
 
@@ -589,24 +635,43 @@ impl Transport {
             .event_id_max_value(15)
             .open_or_create_with_attributes(&verify)
             .map_err(|err| {
-                self.open_error(name, MessagingPattern::Event, classify_event(&err), format!("{err:?}"))
+                self.open_error(
+                    name,
+                    MessagingPattern::Event,
+                    classify_event(&err),
+                    format!("{err:?}"),
+                )
             })
     }
 
-    pub fn inbox_listener(&self, service: &InboxService, name: &str) -> Result<InboxListener, PortError> {
-        service.listener_builder().create().map_err(|err| PortError {
-            port: "listener",
-            service: name.to_string(),
-            reason: format!("{err:?}"),
-        })
+    pub fn inbox_listener(
+        &self,
+        service: &InboxService,
+        name: &str,
+    ) -> Result<InboxListener, PortError> {
+        service
+            .listener_builder()
+            .create()
+            .map_err(|err| PortError {
+                port: "listener",
+                service: name.to_string(),
+                reason: format!("{err:?}"),
+            })
     }
 
-    pub fn inbox_notifier(&self, service: &InboxService, name: &str) -> Result<InboxNotifier, PortError> {
-        service.notifier_builder().create().map_err(|err| PortError {
-            port: "notifier",
-            service: name.to_string(),
-            reason: format!("{err:?}"),
-        })
+    pub fn inbox_notifier(
+        &self,
+        service: &InboxService,
+        name: &str,
+    ) -> Result<InboxNotifier, PortError> {
+        service
+            .notifier_builder()
+            .create()
+            .map_err(|err| PortError {
+                port: "notifier",
+                service: name.to_string(),
+                reason: format!("{err:?}"),
+            })
     }
 }
 
@@ -632,7 +697,9 @@ mod tests {
         let theirs = Transport::with_layout_version(&s, "theirs", LAYOUT_VERSION + 98).unwrap();
         let err = theirs.obs_service().unwrap_err();
         match &err {
-            OpenServiceError::LayoutMismatch { found, expected, .. } => {
+            OpenServiceError::LayoutMismatch {
+                found, expected, ..
+            } => {
                 assert_eq!(found, &LAYOUT_VERSION.to_string());
                 assert_eq!(*expected, LAYOUT_VERSION + 98);
             }
@@ -654,7 +721,10 @@ mod tests {
         bigger.max_envs_per_actor = 8;
         let theirs = Transport::new(&bigger, "theirs").unwrap();
         let err = theirs.obs_service().unwrap_err();
-        assert!(matches!(err, OpenServiceError::IncompatibleQos { .. }), "{err:?}");
+        assert!(
+            matches!(err, OpenServiceError::IncompatibleQos { .. }),
+            "{err:?}"
+        );
         drop(_service);
         drop(ours);
         theirs.close().unwrap();

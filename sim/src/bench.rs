@@ -4,6 +4,9 @@
 //! them through `Env::step_with_oracle` (parse, preconditions, ray casts on camera
 //! moves, oracle answers, reward). Env construction (scene, placement, physics settle)
 //! is timed separately; "with resets" counts both, and the report gives the ratio.
+//! Settled object poses are memoised per episode, so replayed resets are warm; the
+//! cold build cost (physics settle included) is measured once per episode with
+//! `settle_steps + 1`, which misses that cache by construction.
 
 use std::time::Instant;
 
@@ -36,15 +39,30 @@ pub struct EnvBenchReport {
     /// steps_per_second / steps_per_second_with_resets.
     pub reset_overhead_ratio: f64,
     pub mean_episode_steps: f64,
+    /// Env construction with the physics settle not cached.
+    pub cold_builds_per_second: f64,
 }
 
 /// Runs the benchmark on the calling thread.
-pub fn bench_env(split: Split, episodes: usize, rounds: u32, seed: u64, cfg: &SimConfig) -> Result<EnvBenchReport, BenchError> {
+pub fn bench_env(
+    split: Split,
+    episodes: usize,
+    rounds: u32,
+    seed: u64,
+    cfg: &SimConfig,
+) -> Result<EnvBenchReport, BenchError> {
     let specs = generate_episodes(split, episodes, seed, cfg)?;
     let mut trajectories = Vec::with_capacity(specs.len());
     for s in &specs {
         trajectories.push(rollout(s, cfg, BuiltinPolicy::Expert)?.1);
     }
+    let mut cold_cfg = cfg.clone();
+    cold_cfg.settle_steps += 1;
+    let t_cold = Instant::now();
+    for s in &specs {
+        std::hint::black_box(Env::new(s, &cold_cfg)?);
+    }
+    let cold_seconds = t_cold.elapsed().as_secs_f64();
     let mut steps = 0u64;
     let mut step_seconds = 0.0;
     let mut build_seconds = 0.0;
@@ -76,5 +94,6 @@ pub fn bench_env(split: Split, episodes: usize, rounds: u32, seed: u64, cfg: &Si
         steps_per_second_with_resets: with_resets,
         reset_overhead_ratio: sps / with_resets.max(1e-9),
         mean_episode_steps: steps as f64 / builds.max(1.0),
+        cold_builds_per_second: specs.len() as f64 / cold_seconds.max(1e-9),
     })
 }

@@ -62,24 +62,113 @@ impl Group {
             Group::Toys => "toys and sports gear",
         }
     }
-    pub const ALL: [Group; 4] = [Group::Kitchenware, Group::Clothing, Group::Decor, Group::Toys];
+    pub const ALL: [Group; 4] = [
+        Group::Kitchenware,
+        Group::Clothing,
+        Group::Decor,
+        Group::Toys,
+    ];
 }
 
 pub const CATEGORIES: &[Category] = &[
-    cat("basket", "baskets", &["white", "green", "brown"], [0.12, 0.09, 0.08], Group::Decor),
-    cat("bowl", "bowls", &["white", "red", "green"], [0.07, 0.07, 0.035], Group::Kitchenware),
-    cat("cup", "cups", &["red", "green", "white"], [0.04, 0.04, 0.05], Group::Kitchenware),
-    cat("casserole", "casseroles", &["white", "green", "black"], [0.11, 0.09, 0.06], Group::Kitchenware),
-    cat("cushion", "cushions", &["green", "yellow", "blue"], [0.16, 0.16, 0.06], Group::Decor),
-    cat("dumbbell", "dumbbells", &["yellow", "green", "blue"], [0.10, 0.04, 0.04], Group::Toys),
-    cat("jug", "jugs", &["blue", "orange", "white"], [0.06, 0.06, 0.10], Group::Kitchenware),
-    cat("towel", "towels", &["blue", "red", "green"], [0.14, 0.10, 0.03], Group::Clothing),
-    cat("hat", "hats", &["grey", "yellow"], [0.11, 0.11, 0.06], Group::Clothing),
-    cat("plate", "plates", &["white", "green", "pink"], [0.10, 0.10, 0.012], Group::Kitchenware),
-    cat("shoe", "shoes", &["black", "blue", "orange"], [0.13, 0.05, 0.05], Group::Clothing),
-    cat("toy", "toys", &["grey", "blue", "black"], [0.07, 0.06, 0.07], Group::Toys),
-    cat("vase", "vases", &["red", "blue", "pink"], [0.05, 0.05, 0.12], Group::Decor),
-    cat("teapot", "teapots", &["black", "white", "yellow"], [0.09, 0.07, 0.08], Group::Kitchenware),
+    cat(
+        "basket",
+        "baskets",
+        &["white", "green", "brown"],
+        [0.12, 0.09, 0.08],
+        Group::Decor,
+    ),
+    cat(
+        "bowl",
+        "bowls",
+        &["white", "red", "green"],
+        [0.07, 0.07, 0.035],
+        Group::Kitchenware,
+    ),
+    cat(
+        "cup",
+        "cups",
+        &["red", "green", "white"],
+        [0.04, 0.04, 0.05],
+        Group::Kitchenware,
+    ),
+    cat(
+        "casserole",
+        "casseroles",
+        &["white", "green", "black"],
+        [0.11, 0.09, 0.06],
+        Group::Kitchenware,
+    ),
+    cat(
+        "cushion",
+        "cushions",
+        &["green", "yellow", "blue"],
+        [0.16, 0.16, 0.06],
+        Group::Decor,
+    ),
+    cat(
+        "dumbbell",
+        "dumbbells",
+        &["yellow", "green", "blue"],
+        [0.10, 0.04, 0.04],
+        Group::Toys,
+    ),
+    cat(
+        "jug",
+        "jugs",
+        &["blue", "orange", "white"],
+        [0.06, 0.06, 0.10],
+        Group::Kitchenware,
+    ),
+    cat(
+        "towel",
+        "towels",
+        &["blue", "red", "green"],
+        [0.14, 0.10, 0.03],
+        Group::Clothing,
+    ),
+    cat(
+        "hat",
+        "hats",
+        &["grey", "yellow"],
+        [0.11, 0.11, 0.06],
+        Group::Clothing,
+    ),
+    cat(
+        "plate",
+        "plates",
+        &["white", "green", "pink"],
+        [0.10, 0.10, 0.012],
+        Group::Kitchenware,
+    ),
+    cat(
+        "shoe",
+        "shoes",
+        &["black", "blue", "orange"],
+        [0.13, 0.05, 0.05],
+        Group::Clothing,
+    ),
+    cat(
+        "toy",
+        "toys",
+        &["grey", "blue", "black"],
+        [0.07, 0.06, 0.07],
+        Group::Toys,
+    ),
+    cat(
+        "vase",
+        "vases",
+        &["red", "blue", "pink"],
+        [0.05, 0.05, 0.12],
+        Group::Decor,
+    ),
+    cat(
+        "teapot",
+        "teapots",
+        &["black", "white", "yellow"],
+        [0.09, 0.07, 0.08],
+        Group::Kitchenware,
+    ),
 ];
 
 const fn cat(
@@ -89,7 +178,13 @@ const fn cat(
     half_extents_m: [f32; 3],
     group: Group,
 ) -> Category {
-    Category { name, plural, colours, half_extents_m, group }
+    Category {
+        name,
+        plural,
+        colours,
+        half_extents_m,
+        group,
+    }
 }
 
 pub fn category(name: &str) -> Option<&'static Category> {
@@ -98,7 +193,9 @@ pub fn category(name: &str) -> Option<&'static Category> {
 
 /// Singular category name from a singular or plural word.
 pub fn category_from_word(word: &str) -> Option<&'static Category> {
-    CATEGORIES.iter().find(|c| c.name == word || c.plural == word)
+    CATEGORIES
+        .iter()
+        .find(|c| c.name == word || c.plural == word)
 }
 
 /// All colour words the table uses.

@@ -42,7 +42,13 @@ pub struct RewardConfig {
 
 impl Default for RewardConfig {
     fn default() -> Self {
-        RewardConfig { success: 10.0, subgoal: 2.5, useful_total: 1.0, over_budget: 0.05, step_penalty: 0.01 }
+        RewardConfig {
+            success: 10.0,
+            subgoal: 2.5,
+            useful_total: 1.0,
+            over_budget: 0.05,
+            step_penalty: 0.01,
+        }
     }
 }
 

@@ -15,19 +15,38 @@ use crate::episode::EpisodeSpec;
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetReadError {
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{path}:{line}: bad episode JSON: {source}")]
-    Json { path: PathBuf, line: usize, source: serde_json::Error },
+    Json {
+        path: PathBuf,
+        line: usize,
+        source: serde_json::Error,
+    },
     #[error("{path}:{line}: episode {episode_id:?}: {source}")]
-    Build { path: PathBuf, line: usize, episode_id: String, source: EnvBuildError },
+    Build {
+        path: PathBuf,
+        line: usize,
+        episode_id: String,
+        source: Box<EnvBuildError>,
+    },
 }
 
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetWriteError {
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{path}: cannot encode episode {episode_id}: {source}")]
-    Json { path: PathBuf, episode_id: String, source: serde_json::Error },
+    Json {
+        path: PathBuf,
+        episode_id: String,
+        source: serde_json::Error,
+    },
 }
 
 fn is_gz(path: &Path) -> bool {
@@ -36,7 +55,10 @@ fn is_gz(path: &Path) -> bool {
 
 /// Writes one JSON line per episode (byte-identical for identical episodes).
 pub fn write_episodes(path: &Path, episodes: &[EpisodeSpec]) -> Result<(), DatasetWriteError> {
-    let io = |source| DatasetWriteError::Io { path: path.to_path_buf(), source };
+    let io = |source| DatasetWriteError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
     let file = File::create(path).map_err(io)?;
     let mut out: Box<dyn Write> = if is_gz(path) {
         // Fixed header fields (no mtime/name) keep gzipped files byte-identical.
@@ -59,10 +81,20 @@ pub fn write_episodes(path: &Path, episodes: &[EpisodeSpec]) -> Result<(), Datas
 
 /// Reads episodes (blank lines skipped). `validate` also builds each env, so unknown
 /// receptacles or objects and unbuildable scenes fail here with file and line.
-pub fn read_episodes(path: &Path, validate: Option<&SimConfig>) -> Result<Vec<EpisodeSpec>, DatasetReadError> {
-    let io = |source| DatasetReadError::Io { path: path.to_path_buf(), source };
+pub fn read_episodes(
+    path: &Path,
+    validate: Option<&SimConfig>,
+) -> Result<Vec<EpisodeSpec>, DatasetReadError> {
+    let io = |source| DatasetReadError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
     let file = File::open(path).map_err(io)?;
-    let reader: Box<dyn Read> = if is_gz(path) { Box::new(GzDecoder::new(file)) } else { Box::new(file) };
+    let reader: Box<dyn Read> = if is_gz(path) {
+        Box::new(GzDecoder::new(file))
+    } else {
+        Box::new(file)
+    };
     let mut out = Vec::new();
     for (i, line) in BufReader::new(reader).lines().enumerate() {
         let line = line.map_err(io)?;
@@ -76,15 +108,24 @@ pub fn read_episodes(path: &Path, validate: Option<&SimConfig>) -> Result<Vec<Ep
 }
 
 /// Parses (and optionally validates) one episode line; `line` is 1-based.
-pub fn parse_episode(path: &Path, line: usize, text: &str, validate: Option<&SimConfig>) -> Result<EpisodeSpec, DatasetReadError> {
-    let spec: EpisodeSpec = serde_json::from_str(text)
-        .map_err(|source| DatasetReadError::Json { path: path.to_path_buf(), line, source })?;
+pub fn parse_episode(
+    path: &Path,
+    line: usize,
+    text: &str,
+    validate: Option<&SimConfig>,
+) -> Result<EpisodeSpec, DatasetReadError> {
+    let spec: EpisodeSpec =
+        serde_json::from_str(text).map_err(|source| DatasetReadError::Json {
+            path: path.to_path_buf(),
+            line,
+            source,
+        })?;
     if let Some(cfg) = validate {
         Env::new(&spec, cfg).map_err(|source| DatasetReadError::Build {
             path: path.to_path_buf(),
             line,
             episode_id: spec.episode_id.clone(),
-            source,
+            source: Box::new(source),
         })?;
     }
     Ok(spec)
@@ -93,17 +134,28 @@ pub fn parse_episode(path: &Path, line: usize, text: &str, validate: Option<&Sim
 /// Reads a single episode from a `.json` file (pretty-printed allowed) or the first
 /// line of a JSON Lines file.
 pub fn read_single_episode(path: &Path, cfg: &SimConfig) -> Result<EpisodeSpec, DatasetReadError> {
-    let io = |source| DatasetReadError::Io { path: path.to_path_buf(), source };
+    let io = |source| DatasetReadError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
     let text = std::fs::read_to_string(path).map_err(io)?;
     match serde_json::from_str::<EpisodeSpec>(&text) {
         Ok(_) => parse_episode(path, 1, &text, Some(cfg)),
         Err(_) if text.lines().filter(|l| !l.trim().is_empty()).count() > 1 => {
-            let (i, first) = text.lines().enumerate().find(|(_, l)| !l.trim().is_empty()).unwrap_or((0, ""));
+            let (i, first) = text
+                .lines()
+                .enumerate()
+                .find(|(_, l)| !l.trim().is_empty())
+                .unwrap_or((0, ""));
             parse_episode(path, i + 1, first, Some(cfg))
         }
         Err(source) => {
             let line = source.line();
-            Err(DatasetReadError::Json { path: path.to_path_buf(), line, source })
+            Err(DatasetReadError::Json {
+                path: path.to_path_buf(),
+                line,
+                source,
+            })
         }
     }
 }

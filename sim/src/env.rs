@@ -11,9 +11,12 @@ use serde::{Deserialize, Serialize};
 use crate::catalog::{category, colour_rgb};
 use crate::config::SimConfig;
 use crate::episode::{EpisodeSpec, Goal, Split, TaskType};
-use crate::judge::{Hypothesis, JudgeContext, OracleObject, OracleState, QaTurn, Slot, SlotKind, TargetMeta, Verdict};
+use crate::judge::{
+    Hypothesis, JudgeContext, OracleObject, OracleState, QaTurn, Slot, SlotKind, TargetMeta,
+    Verdict,
+};
 use crate::oracle::{evaluate, preposition};
-use crate::physics::{settle, Drop, Occluders};
+use crate::physics::{settle_cached, Drop, Occluders};
 use crate::scene::{generate_scene, Scene, SceneError, Storage};
 use crate::solver::{compute_k, SolveError};
 use crate::world::{Camera, World, WorldObject};
@@ -24,19 +27,37 @@ pub enum EnvBuildError {
     #[error("scene {scene_seed} cannot be built: {source}")]
     Scene { scene_seed: u64, source: SceneError },
     #[error("{field}: unknown receptacle {name:?} (scene {scene_seed} has: {known})")]
-    UnknownReceptacle { field: String, name: String, scene_seed: u64, known: String },
+    UnknownReceptacle {
+        field: String,
+        name: String,
+        scene_seed: u64,
+        known: String,
+    },
     #[error("objects[{index}]: unknown category {category:?}")]
     UnknownCategory { index: usize, category: String },
     #[error("objects[{index}]: a {category} does not come in {colour:?}")]
-    UnknownColour { index: usize, category: String, colour: String },
+    UnknownColour {
+        index: usize,
+        category: String,
+        colour: String,
+    },
     #[error("goals[{goal}]: unknown object index {index} (the episode has {count} objects)")]
-    UnknownObject { goal: usize, index: usize, count: usize },
+    UnknownObject {
+        goal: usize,
+        index: usize,
+        count: usize,
+    },
     #[error("goals[{goal}]: {reason}")]
     BadGoal { goal: usize, reason: String },
     #[error("objects on {receptacle:?} do not fit on its surface")]
     NoSpace { receptacle: String },
     #[error("objects {a} and {b} on {receptacle:?} look identical (same name {name:?})")]
-    Indistinguishable { receptacle: String, name: String, a: usize, b: usize },
+    Indistinguishable {
+        receptacle: String,
+        name: String,
+        a: usize,
+        b: usize,
+    },
     #[error("K cannot be computed: {0}")]
     Solve(#[from] SolveError),
     #[error("the file says k = {stored} but the episode's K is {computed}")]
@@ -157,9 +178,15 @@ pub fn parse_action(text: &str) -> Option<Action> {
         return None;
     }
     let name = text[..open].trim().to_lowercase();
-    let arg = text[open + 1..close].trim().trim_matches(|c| c == '"' || c == '\'').trim();
+    let arg = text[open + 1..close]
+        .trim()
+        .trim_matches(|c| c == '"' || c == '\'')
+        .trim();
     let arg_lower = arg.to_lowercase();
-    let arg_name = arg_lower.strip_prefix("the ").unwrap_or(&arg_lower).to_string();
+    let arg_name = arg_lower
+        .strip_prefix("the ")
+        .unwrap_or(&arg_lower)
+        .to_string();
     let needs_arg = |a: Action| if arg.is_empty() { None } else { Some(a) };
     match name.as_str() {
         "nav" | "navigate" | "go_to" => needs_arg(Action::Nav(arg_name)),
@@ -208,7 +235,10 @@ pub struct Env {
 
 impl std::fmt::Debug for Env {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Env").field("episode_id", &self.spec.episode_id).field("steps", &self.steps).finish()
+        f.debug_struct("Env")
+            .field("episode_id", &self.spec.episode_id)
+            .field("steps", &self.steps)
+            .finish()
     }
 }
 
@@ -243,20 +273,24 @@ impl Env {
         occluders: Option<Arc<Occluders>>,
     ) -> Result<Env, EnvBuildError> {
         let rec_index = |field: String, name: &str| {
-            scene.receptacles.iter().position(|r| r.name == name).ok_or_else(|| {
-                EnvBuildError::UnknownReceptacle {
+            scene
+                .receptacles
+                .iter()
+                .position(|r| r.name == name)
+                .ok_or_else(|| EnvBuildError::UnknownReceptacle {
                     field,
                     name: name.to_string(),
                     scene_seed: spec.scene_seed,
                     known: scene.receptacle_names().join(", "),
-                }
-            })
+                })
         };
         let names = object_names(spec);
         let mut start_of = Vec::with_capacity(spec.objects.len());
         for (i, o) in spec.objects.iter().enumerate() {
-            let cat = category(&o.category)
-                .ok_or_else(|| EnvBuildError::UnknownCategory { index: i, category: o.category.clone() })?;
+            let cat = category(&o.category).ok_or_else(|| EnvBuildError::UnknownCategory {
+                index: i,
+                category: o.category.clone(),
+            })?;
             if !cat.colours.contains(&o.colour.as_str()) {
                 return Err(EnvBuildError::UnknownColour {
                     index: i,
@@ -264,7 +298,10 @@ impl Env {
                     colour: o.colour.clone(),
                 });
             }
-            start_of.push(rec_index(format!("objects[{i}].receptacle"), &o.receptacle)?);
+            start_of.push(rec_index(
+                format!("objects[{i}].receptacle"),
+                &o.receptacle,
+            )?);
         }
         for i in 0..names.len() {
             for j in i + 1..names.len() {
@@ -303,7 +340,8 @@ impl Env {
                 let y = r.surface_offset_m[1] + rng.random_range(-ly..=ly);
                 let free = (0..i).filter(|&j| start_of[j] == start_of[i]).all(|j| {
                     let hj = half_extents[j];
-                    (locals[j][0] - x).abs() > he[0] + hj[0] + 0.01 || (locals[j][1] - y).abs() > he[1] + hj[1] + 0.01
+                    (locals[j][0] - x).abs() > he[0] + hj[0] + 0.01
+                        || (locals[j][1] - y).abs() > he[1] + hj[1] + 0.01
                 });
                 if free {
                     spot = Some([x, y]);
@@ -311,13 +349,25 @@ impl Env {
                 }
             }
             let Some(local) = spot else {
-                return Err(EnvBuildError::NoSpace { receptacle: r.name.clone() });
+                return Err(EnvBuildError::NoSpace {
+                    receptacle: r.name.clone(),
+                });
             };
             locals.push(local);
-            let yaw = r.yaw_rad + if rng.random_bool(0.5) { 0.0 } else { std::f32::consts::PI };
-            drops.push(Drop { receptacle: start_of[i], world_xy_m: r.local_to_world_xy(local), yaw_rad: yaw, half_extents_m: he });
+            let yaw = r.yaw_rad
+                + if rng.random_bool(0.5) {
+                    0.0
+                } else {
+                    std::f32::consts::PI
+                };
+            drops.push(Drop {
+                receptacle: start_of[i],
+                world_xy_m: r.local_to_world_xy(local),
+                yaw_rad: yaw,
+                half_extents_m: he,
+            });
         }
-        let settled = settle(scene, &drops, cfg.settle_steps);
+        let settled = settle_cached(scene, &drops, cfg.settle_steps);
         let objects: Vec<WorldObject> = spec
             .objects
             .iter()
@@ -368,7 +418,10 @@ impl Env {
         let k = compute_k(&oracle)?;
         if let Some(stored) = spec.k {
             if stored != k {
-                return Err(EnvBuildError::KMismatch { stored, computed: k });
+                return Err(EnvBuildError::KMismatch {
+                    stored,
+                    computed: k,
+                });
             }
         }
         let subgoals = build_subgoals(scene, &start_of, &goal_of);
@@ -379,7 +432,11 @@ impl Env {
         for _ in 0..100 {
             let x = rng.random_range(room.min_xy_m[0] + 0.8..room.max_xy_m[0] - 0.8);
             let y = rng.random_range(room.min_xy_m[1] + 0.8..room.max_xy_m[1] - 0.8);
-            base = [x, y, rng.random_range(-std::f32::consts::PI..std::f32::consts::PI)];
+            base = [
+                x,
+                y,
+                rng.random_range(-std::f32::consts::PI..std::f32::consts::PI),
+            ];
             let inside = scene.receptacles.iter().any(|r| {
                 let (s, c) = r.yaw_rad.sin_cos();
                 let (dx, dy) = (x - r.centre_m[0], y - r.centre_m[1]);
@@ -514,7 +571,11 @@ impl Env {
         let f = self.world.camera.forward();
         let yaw = self.world.camera.yaw_rad;
         let left = [-yaw.sin(), yaw.cos(), 0.0];
-        let up = [f[1] * left[2] - f[2] * left[1], f[2] * left[0] - f[0] * left[2], f[0] * left[1] - f[1] * left[0]];
+        let up = [
+            f[1] * left[2] - f[2] * left[1],
+            f[2] * left[0] - f[0] * left[2],
+            f[0] * left[1] - f[1] * left[0],
+        ];
         (f, left, up)
     }
 
@@ -531,7 +592,13 @@ impl Env {
         let [px, py, pz] = o.position_m;
         let [hx, hy, hz] = o.half_extents_m;
         let (s, c) = o.yaw_rad.sin_cos();
-        let corner = |ax: f32, ay: f32| [px + c * ax * hx - s * ay * hy, py + s * ax * hx + c * ay * hy, pz + 0.8 * hz];
+        let corner = |ax: f32, ay: f32| {
+            [
+                px + c * ax * hx - s * ay * hy,
+                py + s * ax * hx + c * ay * hy,
+                pz + 0.8 * hz,
+            ]
+        };
         let samples = [
             [px, py, pz + 0.8 * hz],
             [px, py, pz],
@@ -566,7 +633,10 @@ impl Env {
 
     /// The visibility set from the current camera pose.
     pub fn visible_objects(&self) -> Vec<u32> {
-        (0..self.world.objects.len()).filter(|&i| self.object_visible(i)).map(|i| i as u32).collect()
+        (0..self.world.objects.len())
+            .filter(|&i| self.object_visible(i))
+            .map(|i| i as u32)
+            .collect()
     }
 
     pub fn proprio(&self) -> Proprio {
@@ -590,10 +660,21 @@ impl Env {
 
     fn invalid(&mut self, why: &str) -> StepOutcome {
         self.invalid_actions += 1;
-        self.finish_step(false, format!("invalid: {why}"), RewardTerms::default(), None)
+        self.finish_step(
+            false,
+            format!("invalid: {why}"),
+            RewardTerms::default(),
+            None,
+        )
     }
 
-    fn finish_step(&mut self, valid: bool, message: String, mut terms: RewardTerms, answer: Option<String>) -> StepOutcome {
+    fn finish_step(
+        &mut self,
+        valid: bool,
+        message: String,
+        mut terms: RewardTerms,
+        answer: Option<String>,
+    ) -> StepOutcome {
         self.steps += 1;
         terms.step = -self.cfg.reward.step_penalty;
         if !self.done && self.steps >= self.cfg.max_steps {
@@ -621,7 +702,11 @@ impl Env {
 
     fn achieve(&mut self, kind: SubgoalKind) -> f32 {
         let mut gained = 0.0;
-        for s in self.subgoals.iter_mut().filter(|s| !s.achieved && s.kind == kind) {
+        for s in self
+            .subgoals
+            .iter_mut()
+            .filter(|s| !s.achieved && s.kind == kind)
+        {
             s.achieved = true;
             gained += self.cfg.reward.subgoal;
         }
@@ -630,7 +715,12 @@ impl Env {
 
     fn goal_satisfied(&self) -> bool {
         self.world.holding.is_none()
-            && self.world.objects.iter().enumerate().all(|(i, o)| o.receptacle == self.goal_of[i])
+            && self
+                .world
+                .objects
+                .iter()
+                .enumerate()
+                .all(|(i, o)| o.receptacle == self.goal_of[i])
     }
 
     /// Parses and applies one action; questions need a judge (see `complete_ask`).
@@ -697,7 +787,9 @@ impl Env {
                 if self.world.holding.is_some() {
                     return self.invalid("already holding an object");
                 }
-                let Some(ri) = self.at else { return self.invalid("not at a receptacle") };
+                let Some(ri) = self.at else {
+                    return self.invalid("not at a receptacle");
+                };
                 let found = (0..self.world.objects.len()).find(|&i| {
                     let o = &self.world.objects[i];
                     self.seen[i] && !o.held && o.receptacle == ri && o.name == name
@@ -706,7 +798,10 @@ impl Env {
                     return self.invalid(&format!("no seen {name:?} here"));
                 };
                 if !self.accessible(ri) {
-                    return self.invalid(&format!("the {} is closed", self.world.receptacles[ri].name));
+                    return self.invalid(&format!(
+                        "the {} is closed",
+                        self.world.receptacles[ri].name
+                    ));
                 }
                 self.world.holding = Some(oi as u32);
                 let p = self.world.held_position();
@@ -719,7 +814,9 @@ impl Env {
                 message = format!("picked the {name}");
             }
             Action::Place(name) => {
-                let Some(held) = self.world.holding else { return self.invalid("not holding anything") };
+                let Some(held) = self.world.holding else {
+                    return self.invalid("not holding anything");
+                };
                 let Some(ri) = self.receptacle_index(&name) else {
                     return self.invalid(&format!("no receptacle named {name:?}"));
                 };
@@ -742,7 +839,11 @@ impl Env {
                 if self.goal_of[oi] == ri && self.goal_of[oi] != self.start_of[oi] {
                     terms.subgoal += self.achieve(SubgoalKind::Place(oi));
                 }
-                message = format!("placed the {} {} the {name}", self.world.objects[oi].name, preposition(&name));
+                message = format!(
+                    "placed the {} {} the {name}",
+                    self.world.objects[oi].name,
+                    preposition(&name)
+                );
                 if self.goal_satisfied() {
                     self.success = true;
                     self.done = true;
@@ -760,7 +861,10 @@ impl Env {
                     return self.invalid(&format!("the {name} does not open"));
                 }
                 if self.world.receptacles[ri].is_open == opening {
-                    return self.invalid(&format!("the {name} is already {}", if opening { "open" } else { "closed" }));
+                    return self.invalid(&format!(
+                        "the {name} is already {}",
+                        if opening { "open" } else { "closed" }
+                    ));
                 }
                 self.world.receptacles[ri].is_open = opening;
                 self.world.refresh_receptacle(ri);
@@ -787,9 +891,16 @@ impl Env {
     fn free_spot(&self, ri: usize, oi: usize) -> [f32; 3] {
         let r = &self.world.receptacles[ri];
         let he = self.world.objects[oi].half_extents_m;
-        let (lx, ly) = ((r.surface_half_m[0] - he[0]).max(0.0), (r.surface_half_m[1] - he[1]).max(0.0));
-        let others: Vec<&WorldObject> =
-            self.world.objects.iter().filter(|o| !o.held && o.receptacle == ri && o.id as usize != oi).collect();
+        let (lx, ly) = (
+            (r.surface_half_m[0] - he[0]).max(0.0),
+            (r.surface_half_m[1] - he[1]).max(0.0),
+        );
+        let others: Vec<&WorldObject> = self
+            .world
+            .objects
+            .iter()
+            .filter(|o| !o.held && o.receptacle == ri && o.id as usize != oi)
+            .collect();
         let n = 7;
         for iy in 0..n {
             for ix in 0..n {
@@ -797,7 +908,8 @@ impl Env {
                 let y = r.surface_offset_m[1] + ly * (2.0 * iy as f32 / (n - 1) as f32 - 1.0);
                 let free = others.iter().all(|o| {
                     let ho = o.half_extents_m;
-                    (o.local_m[0] - x).abs() > he[0] + ho[0] + 0.01 || (o.local_m[1] - y).abs() > he[1] + ho[1] + 0.01
+                    (o.local_m[0] - x).abs() > he[0] + ho[0] + 0.01
+                        || (o.local_m[1] - y).abs() > he[1] + ho[1] + 0.01
                 });
                 if free {
                     return [x, y, he[2]];
@@ -805,17 +917,28 @@ impl Env {
             }
         }
         // A full surface: stack on top of whatever is at the centre.
-        let top = others.iter().map(|o| o.local_m[2] + o.half_extents_m[2]).fold(0.0f32, f32::max);
+        let top = others
+            .iter()
+            .map(|o| o.local_m[2] + o.half_extents_m[2])
+            .fold(0.0f32, f32::max);
         [r.surface_offset_m[0], r.surface_offset_m[1], top + he[2]]
     }
 
     /// The context a judge needs for `question`.
     pub fn judge_context(&self, question: &str) -> JudgeContext {
-        let names: Vec<&str> = self.world.receptacles.iter().map(|r| r.name.as_str()).collect();
+        let names: Vec<&str> = self
+            .world
+            .receptacles
+            .iter()
+            .map(|r| r.name.as_str())
+            .collect();
         let mut by_receptacle: BTreeMap<usize, Vec<String>> = BTreeMap::new();
         for o in &self.world.objects {
             if !o.held {
-                by_receptacle.entry(o.receptacle).or_default().push(o.name.clone());
+                by_receptacle
+                    .entry(o.receptacle)
+                    .or_default()
+                    .push(o.name.clone());
             }
         }
         let location = |i: usize| {
@@ -875,9 +998,18 @@ impl Env {
         } else if verdict.useful && self.k > 0 {
             terms.useful = self.cfg.reward.useful_total / self.k as f32;
         }
-        self.history.push(QaTurn { question: question.clone(), answer: verdict.answer.clone(), useful: verdict.useful });
+        self.history.push(QaTurn {
+            question: question.clone(),
+            answer: verdict.answer.clone(),
+            useful: verdict.useful,
+        });
         self.last_answer = Some(verdict.answer.clone());
-        self.finish_step(true, format!("asked: {question}"), terms, Some(verdict.answer.clone()))
+        self.finish_step(
+            true,
+            format!("asked: {question}"),
+            terms,
+            Some(verdict.answer.clone()),
+        )
     }
 
     /// Steps, answering questions with the exact oracle in-process.
@@ -887,7 +1019,10 @@ impl Env {
             StepResult::NeedsJudge(_) => {
                 let question = self.pending_question.clone().unwrap_or_default();
                 let e = evaluate(&self.oracle, &question);
-                self.complete_ask(&Verdict { answer: e.answer, useful: e.useful })
+                self.complete_ask(&Verdict {
+                    answer: e.answer,
+                    useful: e.useful,
+                })
             }
         }
     }
@@ -896,7 +1031,12 @@ impl Env {
     /// filled from what has been seen, plus `stop()`.
     pub fn valid_actions(&self) -> Vec<String> {
         let mut out = Vec::new();
-        let recs: Vec<&str> = self.world.receptacles.iter().map(|r| r.name.as_str()).collect();
+        let recs: Vec<&str> = self
+            .world
+            .receptacles
+            .iter()
+            .map(|r| r.name.as_str())
+            .collect();
         for r in &recs {
             out.push(format!("nav({r})"));
         }
@@ -924,7 +1064,12 @@ impl Env {
         }
         let mut questions: Vec<String> = Vec::new();
         for r in &recs {
-            questions.push(crate::question::Question::TargetOnReceptacle { receptacle: r.to_string() }.to_text());
+            questions.push(
+                crate::question::Question::TargetOnReceptacle {
+                    receptacle: r.to_string(),
+                }
+                .to_text(),
+            );
         }
         for size in [crate::catalog::Size::Small, crate::catalog::Size::Large] {
             questions.push(crate::question::Question::TargetIsSize(size).to_text());
@@ -937,7 +1082,11 @@ impl Env {
             for mask in 1u8..8 {
                 let p = crate::question::ObjectPhrase {
                     category: category(&o.category).map(|c| c.name),
-                    colour: if mask & 1 != 0 { crate::catalog::colour_from_word(&o.colour) } else { None },
+                    colour: if mask & 1 != 0 {
+                        crate::catalog::colour_from_word(&o.colour)
+                    } else {
+                        None
+                    },
                     size: (mask & 2 != 0).then_some(o.size),
                     receptacle: (mask & 4 != 0).then(|| rec.clone()),
                 };
@@ -948,11 +1097,16 @@ impl Env {
             questions.push(crate::question::Question::WhichReceptacle(named).to_text());
         }
         for c in &seen_cats {
-            let p = crate::question::ObjectPhrase { category: category(c).map(|c| c.name), ..Default::default() };
+            let p = crate::question::ObjectPhrase {
+                category: category(c).map(|c| c.name),
+                ..Default::default()
+            };
             questions.push(crate::question::Question::WhereIs(p.clone()).to_text());
             questions.push(crate::question::Question::WhatColour(p.clone()).to_text());
             questions.push(crate::question::Question::Describe(p.clone()).to_text());
-            questions.push(crate::question::Question::AreCategoryClutter(p).to_text());
+            questions.push(crate::question::Question::AreCategoryClutter(p.clone()).to_text());
+            questions.push(crate::question::Question::IsInstanceClutter(p.clone()).to_text());
+            questions.push(crate::question::Question::WhichReceptacle(p).to_text());
         }
         let mut unique = std::collections::BTreeSet::new();
         for q in questions {
@@ -967,7 +1121,12 @@ impl Env {
     /// Text view of what the agent knows: receptacles with the objects seen on them.
     pub fn observation_text(&self) -> String {
         let mut s = format!("Instruction: {}\n", self.spec.instruction);
-        let names: Vec<&str> = self.world.receptacles.iter().map(|r| r.name.as_str()).collect();
+        let names: Vec<&str> = self
+            .world
+            .receptacles
+            .iter()
+            .map(|r| r.name.as_str())
+            .collect();
         s.push_str(&format!("Receptacles: [{}]\n", names.join(", ")));
         s.push_str("Receptacles with objects seen:\n");
         for (ri, r) in self.world.receptacles.iter().enumerate() {
@@ -980,13 +1139,25 @@ impl Env {
                 .map(|(_, o)| o.name.as_str())
                 .collect();
             if !objs.is_empty() {
-                let state = if r.articulated { if r.is_open { " (open)" } else { " (closed)" } } else { "" };
+                let state = if r.articulated {
+                    if r.is_open {
+                        " (open)"
+                    } else {
+                        " (closed)"
+                    }
+                } else {
+                    ""
+                };
                 s.push_str(&format!("  {}{state}: [{}]\n", r.name, objs.join(", ")));
             }
         }
-        let at = self.at.map_or("nowhere in particular".to_string(), |ri| format!("the {}", self.world.receptacles[ri].name));
+        let at = self.at.map_or("nowhere in particular".to_string(), |ri| {
+            format!("the {}", self.world.receptacles[ri].name)
+        });
         s.push_str(&format!("Robot at: {at}\n"));
-        let holding = self.world.holding.map_or("nothing".to_string(), |h| self.world.objects[h as usize].name.clone());
+        let holding = self.world.holding.map_or("nothing".to_string(), |h| {
+            self.world.objects[h as usize].name.clone()
+        });
         s.push_str(&format!("Holding: {holding}\n"));
         if let Some(a) = &self.last_answer {
             s.push_str(&format!("Last answer: {a}\n"));
@@ -1049,7 +1220,8 @@ fn cached_scene(scene_seed: u64) -> Result<(Arc<Scene>, Arc<Occluders>), EnvBuil
     if let Some(hit) = cache.lock().ok().and_then(|c| c.get(&scene_seed).cloned()) {
         return Ok(hit);
     }
-    let scene = generate_scene(scene_seed).map_err(|source| EnvBuildError::Scene { scene_seed, source })?;
+    let scene =
+        generate_scene(scene_seed).map_err(|source| EnvBuildError::Scene { scene_seed, source })?;
     let occluders = Arc::new(Occluders::build(&scene));
     let entry = (Arc::new(scene), occluders);
     if let Ok(mut c) = cache.lock() {
@@ -1064,7 +1236,11 @@ fn cached_scene(scene_seed: u64) -> Result<(Arc<Scene>, Arc<Occluders>), EnvBuil
 fn camera_at(cfg: &SimConfig, base: [f32; 3]) -> Camera {
     let forward_offset = 0.3;
     Camera {
-        eye_m: [base[0] + forward_offset * base[2].cos(), base[1] + forward_offset * base[2].sin(), cfg.camera_height_m],
+        eye_m: [
+            base[0] + forward_offset * base[2].cos(),
+            base[1] + forward_offset * base[2].sin(),
+            cfg.camera_height_m,
+        ],
         yaw_rad: base[2],
         pitch_rad: cfg.camera_pitch_deg.to_radians(),
     }
@@ -1083,44 +1259,69 @@ fn build_goals(
     let mut slots = Vec::new();
     let mut known = Vec::new();
     let preference = |gi: usize, cat: &str| -> Result<(Vec<String>, usize), EnvBuildError> {
-        let p = spec.preferences.iter().find(|p| p.category == cat).ok_or_else(|| EnvBuildError::BadGoal {
-            goal: gi,
-            reason: format!("no preference for {cat:?} although its destination is hidden"),
-        })?;
+        let p = spec
+            .preferences
+            .iter()
+            .find(|p| p.category == cat)
+            .ok_or_else(|| EnvBuildError::BadGoal {
+                goal: gi,
+                reason: format!("no preference for {cat:?} although its destination is hidden"),
+            })?;
         for (j, o) in p.options.iter().enumerate() {
             rec_index(format!("preferences[{cat}].options[{j}]"), o)?;
         }
-        let choice = p.options.iter().position(|o| *o == p.choice).ok_or_else(|| EnvBuildError::BadGoal {
-            goal: gi,
-            reason: format!("preference choice {:?} is not among its options", p.choice),
-        })?;
+        let choice = p
+            .options
+            .iter()
+            .position(|o| *o == p.choice)
+            .ok_or_else(|| EnvBuildError::BadGoal {
+                goal: gi,
+                reason: format!("preference choice {:?} is not among its options", p.choice),
+            })?;
         Ok((p.options.clone(), choice))
     };
     let assign = |gi: usize, obj: usize, dest: usize, goal_of: &mut Vec<Option<usize>>| {
         if goal_of[obj].is_some_and(|d| d != dest) {
-            return Err(EnvBuildError::BadGoal { goal: gi, reason: format!("object {obj} already has another goal") });
+            return Err(EnvBuildError::BadGoal {
+                goal: gi,
+                reason: format!("object {obj} already has another goal"),
+            });
         }
         goal_of[obj] = Some(dest);
         Ok(())
     };
     for (gi, goal) in spec.goals.iter().enumerate() {
         match goal {
-            Goal::Fetch { target, candidates, destination } => {
+            Goal::Fetch {
+                target,
+                candidates,
+                destination,
+            } => {
                 let mut cands = candidates.clone();
                 if cands.is_empty() {
                     cands.push(*target);
                 }
                 for &c in cands.iter().chain(std::iter::once(target)) {
                     if c >= n {
-                        return Err(EnvBuildError::UnknownObject { goal: gi, index: c, count: n });
+                        return Err(EnvBuildError::UnknownObject {
+                            goal: gi,
+                            index: c,
+                            count: n,
+                        });
                     }
                 }
                 if !cands.contains(target) {
-                    return Err(EnvBuildError::BadGoal { goal: gi, reason: "target is not among candidates".into() });
+                    return Err(EnvBuildError::BadGoal {
+                        goal: gi,
+                        reason: "target is not among candidates".into(),
+                    });
                 }
                 let cat = spec.objects[*target].category.clone();
                 if cands.iter().any(|&c| spec.objects[c].category != cat) {
-                    return Err(EnvBuildError::BadGoal { goal: gi, reason: "candidates differ in category".into() });
+                    return Err(EnvBuildError::BadGoal {
+                        goal: gi,
+                        reason: "candidates differ in category".into(),
+                    });
                 }
                 if cands.len() > 1 {
                     cands.sort_unstable();
@@ -1130,7 +1331,10 @@ fn build_goals(
                         kind: SlotKind::Target,
                         category: cat.clone(),
                         remaining: (0..cands.len()).collect(),
-                        hypotheses: cands.iter().map(|&c| Hypothesis::Instance(c as u32)).collect(),
+                        hypotheses: cands
+                            .iter()
+                            .map(|&c| Hypothesis::Instance(c as u32))
+                            .collect(),
                         truth,
                     });
                 }
@@ -1154,7 +1358,11 @@ fn build_goals(
                 };
                 assign(gi, *target, dest, &mut goal_of)?;
             }
-            Goal::Clutter { source, clutter, destination } => {
+            Goal::Clutter {
+                source,
+                clutter,
+                destination,
+            } => {
                 let src = rec_index(format!("goals[{gi}].source"), source)?;
                 let dest = match destination {
                     Some(d) => Some((d.clone(), rec_index(format!("goals[{gi}].destination"), d)?)),
@@ -1168,13 +1376,19 @@ fn build_goals(
                 }
                 for c in clutter {
                     if !cats.contains(c) {
-                        return Err(EnvBuildError::BadGoal { goal: gi, reason: format!("no {c} on the {source}") });
+                        return Err(EnvBuildError::BadGoal {
+                            goal: gi,
+                            reason: format!("no {c} on the {source}"),
+                        });
                     }
                 }
                 for cat in cats {
                     let is_clutter = clutter.contains(&cat);
                     let (mut hypotheses, truth) = match &dest {
-                        Some((d, _)) => (vec![Hypothesis::Keep, Hypothesis::ClutterTo(d.clone())], usize::from(is_clutter)),
+                        Some((d, _)) => (
+                            vec![Hypothesis::Keep, Hypothesis::ClutterTo(d.clone())],
+                            usize::from(is_clutter),
+                        ),
                         None => {
                             let (options, choice) = preference(gi, &cat)?;
                             let mut h = vec![Hypothesis::Keep];
@@ -1187,8 +1401,8 @@ fn build_goals(
                         Hypothesis::ClutterTo(r) => Some(rec_index(format!("goals[{gi}]"), r)?),
                         _ => None,
                     };
-                    for i in 0..n {
-                        if start_of[i] == src && spec.objects[i].category == cat {
+                    for (i, &start) in start_of.iter().enumerate() {
+                        if start == src && spec.objects[i].category == cat {
                             if let Some(d) = target_rec {
                                 assign(gi, i, d, &mut goal_of)?;
                             }
@@ -1207,9 +1421,14 @@ fn build_goals(
                 for cat in categories {
                     let (options, choice) = preference(gi, cat)?;
                     let dest = rec_index(format!("goals[{gi}]"), &options[choice])?;
-                    let members: Vec<usize> = (0..n).filter(|&i| spec.objects[i].category == *cat).collect();
+                    let members: Vec<usize> = (0..n)
+                        .filter(|&i| spec.objects[i].category == *cat)
+                        .collect();
                     if members.is_empty() {
-                        return Err(EnvBuildError::BadGoal { goal: gi, reason: format!("there is no {cat} to move") });
+                        return Err(EnvBuildError::BadGoal {
+                            goal: gi,
+                            reason: format!("there is no {cat} to move"),
+                        });
                     }
                     for i in members {
                         assign(gi, i, dest, &mut goal_of)?;
@@ -1226,7 +1445,11 @@ fn build_goals(
         }
     }
     let _ = scene;
-    let goal_of = goal_of.iter().enumerate().map(|(i, g)| g.unwrap_or(start_of[i])).collect();
+    let goal_of = goal_of
+        .iter()
+        .enumerate()
+        .map(|(i, g)| g.unwrap_or(start_of[i]))
+        .collect();
     Ok((goal_of, slots, known))
 }
 
@@ -1234,7 +1457,10 @@ fn build_subgoals(scene: &Scene, start_of: &[usize], goal_of: &[usize]) -> Vec<S
     let mut out: Vec<Subgoal> = Vec::new();
     let mut push = |kind: SubgoalKind| {
         if !out.iter().any(|s| s.kind == kind) {
-            out.push(Subgoal { kind, achieved: false });
+            out.push(Subgoal {
+                kind,
+                achieved: false,
+            });
         }
     };
     for i in 0..start_of.len() {
@@ -1259,3 +1485,62 @@ const _: fn() = || {
     fn assert_send_sync<T: Send + Sync>() {}
     assert_send_sync::<Env>();
 };
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_skill_calls_and_rejects_the_rest() {
+        assert_eq!(
+            parse_action("nav(kitchen counter)"),
+            Some(Action::Nav("kitchen counter".into()))
+        );
+        assert_eq!(
+            parse_action("  Navigate( the Sofa ) "),
+            Some(Action::Nav("sofa".into()))
+        );
+        assert_eq!(
+            parse_action("pick(\"red cup\")"),
+            Some(Action::Pick("red cup".into()))
+        );
+        assert_eq!(
+            parse_action("ask(Is the red cup (the big one) the target object?)"),
+            Some(Action::Ask(
+                "Is the red cup (the big one) the target object?".into()
+            ))
+        );
+        assert_eq!(
+            parse_action("ask_question(\"Where is the cup located?\")"),
+            Some(Action::Ask("Where is the cup located?".into()))
+        );
+        assert_eq!(parse_action("stop()"), Some(Action::Stop));
+        assert_eq!(parse_action("done()"), Some(Action::Stop));
+        for bad in [
+            "",
+            "stop",
+            "pick()",
+            "fly(sofa)",
+            "nav(sofa) now",
+            "stop(now)",
+            ")(",
+        ] {
+            assert_eq!(parse_action(bad), None, "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn budget_modes_add_to_k() {
+        use crate::config::BudgetMode;
+        assert_eq!(BudgetMode::K.budget(3), 3);
+        assert_eq!(BudgetMode::KPlus1.budget(3), 4);
+        assert_eq!(BudgetMode::KPlus2.budget(3), 5);
+        assert_eq!(BudgetMode::KPlus4.budget(3), 7);
+        let cfg: SimConfig = serde_json::from_str(r#"{"budget":"k+2","max_steps":40}"#).unwrap();
+        assert_eq!(
+            (cfg.budget, cfg.max_steps, cfg.reward.success),
+            (BudgetMode::KPlus2, 40, 10.0)
+        );
+        assert!(serde_json::from_str::<SimConfig>(r#"{"budgett":"k"}"#).is_err());
+    }
+}

@@ -29,7 +29,9 @@ impl std::str::FromStr for Split {
         Split::ALL
             .into_iter()
             .find(|x| x.as_str() == s)
-            .ok_or_else(|| format!("unknown split {s:?}; valid: train, unseen_scenes, unseen_tasks"))
+            .ok_or_else(|| {
+                format!("unknown split {s:?}; valid: train, unseen_scenes, unseen_tasks")
+            })
     }
 }
 

@@ -23,7 +23,8 @@ pub fn expert_action(env: &Env) -> String {
     let world = env.world();
     if let Some(h) = world.holding {
         let goal = env.goal_of()[h as usize];
-        return go_and_open(env, goal).unwrap_or_else(|| format!("place({})", world.receptacles[goal].name));
+        return go_and_open(env, goal)
+            .unwrap_or_else(|| format!("place({})", world.receptacles[goal].name));
     }
     // Explore: the receptacle of the first relevant object not seen yet.
     for i in env.relevant_objects() {
@@ -60,10 +61,15 @@ pub struct RandomPolicy {
 
 impl RandomPolicy {
     pub fn new(seed: u64) -> Self {
-        RandomPolicy { rng: ChaCha8Rng::seed_from_u64(seed) }
+        RandomPolicy {
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        }
     }
     pub fn act(&mut self, env: &Env) -> String {
         let actions = env.valid_actions();
-        actions.choose(&mut self.rng).cloned().unwrap_or_else(|| "stop()".to_string())
+        actions
+            .choose(&mut self.rng)
+            .cloned()
+            .unwrap_or_else(|| "stop()".to_string())
     }
 }

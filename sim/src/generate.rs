@@ -23,7 +23,11 @@ pub enum GenerateError {
     #[error("scene {scene_seed} cannot be built: {source}")]
     Scene { scene_seed: u64, source: SceneError },
     #[error("episode {index}: no valid {task_type:?} episode after {tries} tries")]
-    Exhausted { index: usize, task_type: TaskType, tries: usize },
+    Exhausted {
+        index: usize,
+        task_type: TaskType,
+        tries: usize,
+    },
     #[error("split {split:?} has no scenes (train_scenes/eval_scenes is 0)")]
     NoScenes { split: Split },
 }
@@ -36,7 +40,9 @@ pub fn scene_seeds(split: Split, cfg: &SimConfig) -> Vec<u64> {
     let base = cfg.scene_seed_base;
     match split {
         Split::Train => (0..cfg.train_scenes as u64).map(|i| base + i).collect(),
-        _ => (0..cfg.eval_scenes as u64).map(|i| base + cfg.train_scenes as u64 + i).collect(),
+        _ => (0..cfg.eval_scenes as u64)
+            .map(|i| base + cfg.train_scenes as u64 + i)
+            .collect(),
     }
 }
 
@@ -49,11 +55,21 @@ struct Draft {
 }
 
 fn obj(category: &str, colour: &str, size: Size, receptacle: &str) -> ObjectSpec {
-    ObjectSpec { category: category.into(), colour: colour.into(), size, receptacle: receptacle.into() }
+    ObjectSpec {
+        category: category.into(),
+        colour: colour.into(),
+        size,
+        receptacle: receptacle.into(),
+    }
 }
 
 fn surface_receptacles(scene: &Scene) -> Vec<&str> {
-    scene.receptacles.iter().filter(|r| r.storage == Storage::Top).map(|r| r.name.as_str()).collect()
+    scene
+        .receptacles
+        .iter()
+        .filter(|r| r.storage == Storage::Top)
+        .map(|r| r.name.as_str())
+        .collect()
 }
 
 fn large_surfaces(scene: &Scene) -> Vec<&str> {
@@ -68,16 +84,28 @@ fn large_surfaces(scene: &Scene) -> Vec<&str> {
 fn any_receptacle<'a>(scene: &'a Scene, rng: &mut ChaCha8Rng) -> &'a str {
     // Mostly open surfaces, sometimes inside something that must be opened.
     if rng.random_bool(0.25) {
-        let inside: Vec<&str> =
-            scene.receptacles.iter().filter(|r| r.storage != Storage::Top).map(|r| r.name.as_str()).collect();
+        let inside: Vec<&str> = scene
+            .receptacles
+            .iter()
+            .filter(|r| r.storage != Storage::Top)
+            .map(|r| r.name.as_str())
+            .collect();
         if let Some(r) = inside.choose(rng) {
             return r;
         }
     }
-    surface_receptacles(scene).choose(rng).copied().unwrap_or("sofa")
+    surface_receptacles(scene)
+        .choose(rng)
+        .copied()
+        .unwrap_or("sofa")
 }
 
-fn pick_categories(rng: &mut ChaCha8Rng, n: usize, exclude: &[&str], min_colours: usize) -> Vec<&'static str> {
+fn pick_categories(
+    rng: &mut ChaCha8Rng,
+    n: usize,
+    exclude: &[&str],
+    min_colours: usize,
+) -> Vec<&'static str> {
     let mut cats: Vec<&'static str> = CATEGORIES
         .iter()
         .filter(|c| c.colours.len() >= min_colours && !exclude.contains(&c.name))
@@ -127,30 +155,34 @@ fn fetch_target(
     let home = any_receptacle(scene, rng);
     let first = objects.len();
     // (objects, description words in the instruction)
-    let described: String;
-    match kind {
+    let described = match kind {
         TaskType::NoAmbiguity => {
             objects.push(obj(cat, cols[0], size, home));
-            described = format!("{} {cat}", cols[0]);
+            format!("{} {cat}", cols[0])
         }
         TaskType::Attribute => {
             let n = if hard { cols.len().min(3) } else { 2 };
             for c in cols.iter().take(n) {
                 objects.push(obj(cat, c, size, home));
             }
-            described = cat.to_string();
+            cat.to_string()
         }
         TaskType::Spatial => {
             let n = if hard { rng.random_range(3..=4) } else { 2 };
             for r in spots.iter().take(n) {
                 objects.push(obj(cat, cols[0], size, r));
             }
-            described = format!("{} {cat}", cols[0]);
+            format!("{} {cat}", cols[0])
         }
         TaskType::Size => {
             if hard {
                 let n = rng.random_range(3..=4);
-                let combos = [(Size::Small, 0), (Size::Large, 0), (Size::Small, 1), (Size::Large, 1)];
+                let combos = [
+                    (Size::Small, 0),
+                    (Size::Large, 0),
+                    (Size::Small, 1),
+                    (Size::Large, 1),
+                ];
                 for (s, r) in combos.iter().take(n) {
                     objects.push(obj(cat, cols[0], *s, spots[*r]));
                 }
@@ -158,13 +190,17 @@ fn fetch_target(
                 objects.push(obj(cat, cols[0], Size::Small, home));
                 objects.push(obj(cat, cols[0], Size::Large, home));
             }
-            described = format!("{} {cat}", cols[0]);
+            format!("{} {cat}", cols[0])
         }
         _ => {
             // Compositional: two (train) or three (unseen tasks) attributes vary.
-            let mut axes = vec![0usize, 1, 2];
+            let mut axes = [0usize, 1, 2];
             axes.shuffle(rng);
-            let varying: Vec<usize> = if hard { vec![0, 1, 2] } else { axes[..2].to_vec() };
+            let varying: Vec<usize> = if hard {
+                vec![0, 1, 2]
+            } else {
+                axes[..2].to_vec()
+            };
             let mut combos = Vec::new();
             for c in 0..2 {
                 for s in 0..2 {
@@ -177,14 +213,22 @@ fn fetch_target(
                 }
             }
             combos.shuffle(rng);
-            let n = if hard { rng.random_range(4..=6) } else { rng.random_range(3..=4) };
+            let n = if hard {
+                rng.random_range(4..=6)
+            } else {
+                rng.random_range(3..=4)
+            };
             for v in combos.iter().take(n) {
                 let size = if v[1] == 0 { Size::Small } else { Size::Large };
                 objects.push(obj(cat, cols[v[0]], size, spots[v[2]]));
             }
-            described = if varying.contains(&0) { cat.to_string() } else { format!("{} {cat}", cols[0]) };
+            if varying.contains(&0) {
+                cat.to_string()
+            } else {
+                format!("{} {cat}", cols[0])
+            }
         }
-    }
+    };
     let cands: Vec<usize> = (first..objects.len()).collect();
     (cands, described)
 }
@@ -192,7 +236,11 @@ fn fetch_target(
 fn fetch_draft(scene: &Scene, rng: &mut ChaCha8Rng, kind: TaskType, hard: bool) -> Draft {
     let multi = rng.random_bool(if hard { 0.5 } else { 0.3 });
     let n_targets = if multi { 2 } else { 1 };
-    let min_colours = if kind == TaskType::Attribute || kind == TaskType::Compositional { 3 } else { 2 };
+    let min_colours = if kind == TaskType::Attribute || kind == TaskType::Compositional {
+        3
+    } else {
+        2
+    };
     let cats = pick_categories(rng, n_targets, &[], min_colours);
     let mut objects = Vec::new();
     let mut goals = Vec::new();
@@ -201,7 +249,10 @@ fn fetch_draft(scene: &Scene, rng: &mut ChaCha8Rng, kind: TaskType, hard: bool) 
     for cat in &cats {
         let (cands, described) = fetch_target(scene, rng, kind, hard, cat, &mut objects);
         let target = *cands.choose(rng).unwrap_or(&cands[0]);
-        let homes: Vec<&str> = cands.iter().map(|&c| objects[c].receptacle.as_str()).collect();
+        let homes: Vec<&str> = cands
+            .iter()
+            .map(|&c| objects[c].receptacle.as_str())
+            .collect();
         // Novel composition in unseen tasks: the destination is a hidden preference.
         let hidden = hard && kind == TaskType::Compositional && rng.random_bool(0.5);
         let dest = destination(scene, rng, &homes).to_string();
@@ -214,12 +265,24 @@ fn fetch_draft(scene: &Scene, rng: &mut ChaCha8Rng, kind: TaskType, hard: bool) 
             options.shuffle(rng);
             options.truncate(3);
             let choice = options[0].clone();
-            preferences.push(PreferenceSpec { category: cat.to_string(), options, choice });
+            preferences.push(PreferenceSpec {
+                category: cat.to_string(),
+                options,
+                choice,
+            });
             parts.push(format!("put the {described} away where it belongs"));
-            goals.push(Goal::Fetch { target, candidates: cands, destination: None });
+            goals.push(Goal::Fetch {
+                target,
+                candidates: cands,
+                destination: None,
+            });
         } else {
             parts.push(format!("bring the {described} to the {dest}"));
-            goals.push(Goal::Fetch { target, candidates: cands, destination: Some(dest) });
+            goals.push(Goal::Fetch {
+                target,
+                candidates: cands,
+                destination: Some(dest),
+            });
         }
     }
     let mut instruction = parts.join(" and ");
@@ -227,10 +290,22 @@ fn fetch_draft(scene: &Scene, rng: &mut ChaCha8Rng, kind: TaskType, hard: bool) 
         instruction = format!("{}{}.", first.to_uppercase(), &instruction[1..]);
     }
     add_distractors(scene, rng, &mut objects, &cats, None);
-    Draft { task_type: kind, instruction, objects, goals, preferences }
+    Draft {
+        task_type: kind,
+        instruction,
+        objects,
+        goals,
+        preferences,
+    }
 }
 
-fn add_distractors(scene: &Scene, rng: &mut ChaCha8Rng, objects: &mut Vec<ObjectSpec>, exclude: &[&str], avoid_receptacle: Option<&str>) {
+fn add_distractors(
+    scene: &Scene,
+    rng: &mut ChaCha8Rng,
+    objects: &mut Vec<ObjectSpec>,
+    exclude: &[&str],
+    avoid_receptacle: Option<&str>,
+) {
     let n = rng.random_range(4..=9);
     let cats = pick_categories(rng, n, exclude, 1);
     for cat in cats {
@@ -244,8 +319,14 @@ fn add_distractors(scene: &Scene, rng: &mut ChaCha8Rng, objects: &mut Vec<Object
 }
 
 fn clutter_draft(scene: &Scene, rng: &mut ChaCha8Rng, hard: bool) -> Draft {
-    let source = *large_surfaces(scene).choose(rng).unwrap_or(&"kitchen counter");
-    let n_cats = if hard { rng.random_range(4..=6) } else { rng.random_range(2..=3) };
+    let source = *large_surfaces(scene)
+        .choose(rng)
+        .unwrap_or(&"kitchen counter");
+    let n_cats = if hard {
+        rng.random_range(4..=6)
+    } else {
+        rng.random_range(2..=3)
+    };
     let cats = pick_categories(rng, n_cats, &[], 2);
     let mut objects = Vec::new();
     for cat in &cats {
@@ -255,7 +336,11 @@ fn clutter_draft(scene: &Scene, rng: &mut ChaCha8Rng, hard: bool) -> Draft {
             objects.push(obj(cat, cols[1], random_size(rng), source));
         }
     }
-    let mut clutter: Vec<String> = cats.iter().filter(|_| rng.random_bool(0.6)).map(|c| c.to_string()).collect();
+    let mut clutter: Vec<String> = cats
+        .iter()
+        .filter(|_| rng.random_bool(0.6))
+        .map(|c| c.to_string())
+        .collect();
     if clutter.is_empty() {
         clutter.push(cats[0].to_string());
     }
@@ -274,12 +359,19 @@ fn clutter_draft(scene: &Scene, rng: &mut ChaCha8Rng, hard: bool) -> Draft {
             options.shuffle(rng);
             options.truncate(3);
             let choice = options[0].clone();
-            preferences.push(PreferenceSpec { category: cat.to_string(), options, choice });
+            preferences.push(PreferenceSpec {
+                category: cat.to_string(),
+                options,
+                choice,
+            });
         }
         None
     };
     let instruction = match &destination {
-        Some(d) => format!("Clear the clutter off the {source} and put it {} the {d}.", preposition(d)),
+        Some(d) => format!(
+            "Clear the clutter off the {source} and put it {} the {d}.",
+            preposition(d)
+        ),
         None => format!("Clear the clutter off the {source}."),
     };
     add_distractors(scene, rng, &mut objects, &cats, Some(source));
@@ -287,29 +379,49 @@ fn clutter_draft(scene: &Scene, rng: &mut ChaCha8Rng, hard: bool) -> Draft {
         task_type: TaskType::CleanClutter,
         instruction,
         objects,
-        goals: vec![Goal::Clutter { source: source.to_string(), clutter, destination }],
+        goals: vec![Goal::Clutter {
+            source: source.to_string(),
+            clutter,
+            destination,
+        }],
         preferences,
     }
 }
 
 fn preference_draft(scene: &Scene, rng: &mut ChaCha8Rng, hard: bool) -> Draft {
     let group = *Group::ALL.choose(rng).unwrap_or(&Group::Kitchenware);
-    let group_cats: Vec<&'static str> = CATEGORIES.iter().filter(|c| c.group == group).map(|c| c.name).collect();
+    let group_cats: Vec<&'static str> = CATEGORIES
+        .iter()
+        .filter(|c| c.group == group)
+        .map(|c| c.name)
+        .collect();
     let room_name = match group {
         Group::Kitchenware => "kitchen",
         Group::Clothing if scene.rooms.iter().any(|r| r.name == "bedroom") => "bedroom",
         _ => "living room",
     };
-    let room = scene.rooms.iter().position(|r| r.name == room_name).unwrap_or(0);
-    let options: Vec<String> =
-        scene.receptacles.iter().filter(|r| r.room == room).map(|r| r.name.clone()).collect();
+    let room = scene
+        .rooms
+        .iter()
+        .position(|r| r.name == room_name)
+        .unwrap_or(0);
+    let options: Vec<String> = scene
+        .receptacles
+        .iter()
+        .filter(|r| r.room == room)
+        .map(|r| r.name.clone())
+        .collect();
     let outside: Vec<&str> = scene
         .receptacles
         .iter()
         .filter(|r| r.room != room && r.storage == Storage::Top)
         .map(|r| r.name.as_str())
         .collect();
-    let want = if hard { rng.random_range(3..=5) } else { rng.random_range(2..=3) };
+    let want = if hard {
+        rng.random_range(3..=5)
+    } else {
+        rng.random_range(2..=3)
+    };
     let mut cats = group_cats.clone();
     cats.shuffle(rng);
     cats.truncate(want);
@@ -323,13 +435,20 @@ fn preference_draft(scene: &Scene, rng: &mut ChaCha8Rng, hard: bool) -> Draft {
             objects.push(obj(cat, c, random_size(rng), r));
         }
         let choice = options.choose(rng).cloned().unwrap_or_default();
-        preferences.push(PreferenceSpec { category: cat.to_string(), options: options.clone(), choice });
+        preferences.push(PreferenceSpec {
+            category: cat.to_string(),
+            options: options.clone(),
+            choice,
+        });
     }
     let listed = if rng.random_bool(0.5) {
         format!("all the {}", group.phrase())
     } else {
-        let plurals: Vec<&str> =
-            cats.iter().filter_map(|c| crate::catalog::category(c)).map(|c| c.plural).collect();
+        let plurals: Vec<&str> = cats
+            .iter()
+            .filter_map(|c| crate::catalog::category(c))
+            .map(|c| c.plural)
+            .collect();
         format!("all the {}", plurals.join(" and "))
     };
     let instruction = format!("Move {listed} to the {room_name}.");
@@ -339,7 +458,9 @@ fn preference_draft(scene: &Scene, rng: &mut ChaCha8Rng, hard: bool) -> Draft {
         task_type: TaskType::Preference,
         instruction,
         objects,
-        goals: vec![Goal::MoveAll { categories: cats.iter().map(|c| c.to_string()).collect() }],
+        goals: vec![Goal::MoveAll {
+            categories: cats.iter().map(|c| c.to_string()).collect(),
+        }],
         preferences,
     }
 }
@@ -372,7 +493,12 @@ fn relevant_visible(mut probe: Env) -> bool {
 }
 
 /// Generates `n` episodes of a split; task types cycle so every type is covered.
-pub fn generate_episodes(split: Split, n: usize, seed: u64, cfg: &SimConfig) -> Result<Vec<EpisodeSpec>, GenerateError> {
+pub fn generate_episodes(
+    split: Split,
+    n: usize,
+    seed: u64,
+    cfg: &SimConfig,
+) -> Result<Vec<EpisodeSpec>, GenerateError> {
     let seeds = scene_seeds(split, cfg);
     if seeds.is_empty() {
         return Err(GenerateError::NoScenes { split });
@@ -384,15 +510,17 @@ pub fn generate_episodes(split: Split, n: usize, seed: u64, cfg: &SimConfig) -> 
     let mut out = Vec::with_capacity(n);
     for index in 0..n {
         let task_type = TaskType::ALL[index % TaskType::ALL.len()];
-        let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ index as u64);
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ index as u64);
         let tries = 60;
         let mut made = None;
         for _ in 0..tries {
             let scene_seed = *seeds.choose(&mut rng).unwrap_or(&seeds[0]);
-            if !scenes.contains_key(&scene_seed) {
-                let scene = generate_scene(scene_seed).map_err(|source| GenerateError::Scene { scene_seed, source })?;
+            if let std::collections::hash_map::Entry::Vacant(slot) = scenes.entry(scene_seed) {
+                let scene = generate_scene(scene_seed)
+                    .map_err(|source| GenerateError::Scene { scene_seed, source })?;
                 let occ = Arc::new(Occluders::build(&scene));
-                scenes.insert(scene_seed, (scene, occ));
+                slot.insert((scene, occ));
             }
             let (scene, occ) = &scenes[&scene_seed];
             let d = draft(scene, &mut rng, task_type, hard);
@@ -409,9 +537,15 @@ pub fn generate_episodes(split: Split, n: usize, seed: u64, cfg: &SimConfig) -> 
                 preferences: d.preferences,
                 k: None,
             };
-            let Ok(env) = Env::with_scene(&spec, &probe_cfg, scene, Some(occ.clone())) else { continue };
+            let Ok(env) = Env::with_scene(&spec, &probe_cfg, scene, Some(occ.clone())) else {
+                continue;
+            };
             let k = env.k();
-            let k_ok = if task_type == TaskType::NoAmbiguity { k == 0 } else { (1..=MAX_K).contains(&k) };
+            let k_ok = if task_type == TaskType::NoAmbiguity {
+                k == 0
+            } else {
+                (1..=MAX_K).contains(&k)
+            };
             // The user's real intent is a worst case: the optimal strategy needs all K
             // questions for it, so K is also what this episode takes.
             let asked = crate::solver::optimal_sequence(env.oracle_state()).len() as u32;
@@ -423,7 +557,13 @@ pub fn generate_episodes(split: Split, n: usize, seed: u64, cfg: &SimConfig) -> 
         }
         match made {
             Some(spec) => out.push(spec),
-            None => return Err(GenerateError::Exhausted { index, task_type, tries }),
+            None => {
+                return Err(GenerateError::Exhausted {
+                    index,
+                    task_type,
+                    tries,
+                })
+            }
         }
     }
     Ok(out)

@@ -111,5 +111,8 @@ pub enum Hypothesis {
 /// The exact, deterministic oracle user.
 pub fn oracle_judge(ctx: &JudgeContext) -> Verdict {
     let evaluation = crate::oracle::evaluate(&ctx.oracle, &ctx.question);
-    Verdict { answer: evaluation.answer, useful: evaluation.useful }
+    Verdict {
+        answer: evaluation.answer,
+        useful: evaluation.useful,
+    }
 }

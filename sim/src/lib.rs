@@ -19,11 +19,16 @@ pub mod solver;
 pub mod stats;
 pub mod world;
 
-pub use judge::{oracle_judge, Hypothesis, JudgeContext, OracleObject, OracleState, QaTurn, Slot, SlotKind, TargetMeta, Verdict};
 pub use config::{BudgetMode, RewardConfig, SimConfig};
-pub use env::{Action, Env, EnvBuildError, EpisodeMetrics, Proprio, RewardTerms, StepOutcome, StepResult};
+pub use env::{
+    Action, Env, EnvBuildError, EpisodeMetrics, Proprio, RewardTerms, StepOutcome, StepResult,
+};
 pub use episode::{EpisodeSpec, Goal, ObjectSpec, PreferenceSpec, Split, TaskType};
 pub use generate::{generate_episodes, GenerateError};
+pub use judge::{
+    oracle_judge, Hypothesis, JudgeContext, OracleObject, OracleState, QaTurn, Slot, SlotKind,
+    TargetMeta, Verdict,
+};
 pub use world::{Camera, World, WorldObject};
 
 /// Object ids as used by `Env::visible_objects`.

@@ -40,7 +40,14 @@ fn summarize<'a>(items: impl Iterator<Item = &'a EpisodeMetrics>) -> Summary {
     }
     if s.episodes > 0 {
         let n = s.episodes as f32;
-        for v in [&mut s.sr, &mut s.ars, &mut s.qr, &mut s.mean_k, &mut s.mean_questions, &mut s.mean_steps] {
+        for v in [
+            &mut s.sr,
+            &mut s.ars,
+            &mut s.qr,
+            &mut s.mean_k,
+            &mut s.mean_questions,
+            &mut s.mean_steps,
+        ] {
             *v /= n;
         }
     }
@@ -59,11 +66,21 @@ impl Report {
         let mut report = Report::default();
         for split in Split::ALL {
             if episodes.iter().any(|m| m.split == split) {
-                report.per_split.insert(split, summarize(episodes.iter().filter(|m| m.split == split)));
+                report.per_split.insert(
+                    split,
+                    summarize(episodes.iter().filter(|m| m.split == split)),
+                );
             }
             for t in TaskType::ALL {
-                if episodes.iter().any(|m| m.split == split && m.task_type == t) {
-                    let s = summarize(episodes.iter().filter(|m| m.split == split && m.task_type == t));
+                if episodes
+                    .iter()
+                    .any(|m| m.split == split && m.task_type == t)
+                {
+                    let s = summarize(
+                        episodes
+                            .iter()
+                            .filter(|m| m.split == split && m.task_type == t),
+                    );
                     report.per_task.insert((split, t), s);
                 }
             }
@@ -73,7 +90,10 @@ impl Report {
 
     /// A plain-text table.
     pub fn to_table(&self) -> String {
-        let mut out = format!("{:<14} {:<14} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6}\n", "split", "task", "n", "SR", "ARS", "QR", "K", "steps");
+        let mut out = format!(
+            "{:<14} {:<14} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6}\n",
+            "split", "task", "n", "SR", "ARS", "QR", "K", "steps"
+        );
         let row = |split: Split, task: &str, s: &Summary| {
             format!(
                 "{:<14} {:<14} {:>6} {:>6.3} {:>6.3} {:>6.3} {:>6.2} {:>6.1}\n",
@@ -108,7 +128,11 @@ pub enum BuiltinPolicy {
 
 /// Plays one episode to the end with a built-in policy (oracle answers), returning the
 /// metrics and the action strings taken.
-pub fn rollout(spec: &EpisodeSpec, cfg: &SimConfig, policy: BuiltinPolicy) -> Result<(EpisodeMetrics, Vec<String>), EnvBuildError> {
+pub fn rollout(
+    spec: &EpisodeSpec,
+    cfg: &SimConfig,
+    policy: BuiltinPolicy,
+) -> Result<(EpisodeMetrics, Vec<String>), EnvBuildError> {
     let mut env = Env::new(spec, cfg)?;
     let mut random = match policy {
         BuiltinPolicy::Random { seed } => Some(RandomPolicy::new(seed ^ spec.seed)),

@@ -31,7 +31,10 @@ pub enum Route {
 
 /// "in" for containers, "on" for surfaces.
 pub fn preposition(receptacle: &str) -> &'static str {
-    if ["drawer", "fridge", "cabinet", "sink", "basket"].iter().any(|w| receptacle.contains(w)) {
+    if ["drawer", "fridge", "cabinet", "sink", "basket"]
+        .iter()
+        .any(|w| receptacle.contains(w))
+    {
         "in"
     } else {
         "on"
@@ -45,7 +48,12 @@ pub fn evaluate(state: &OracleState, question_text: &str) -> Evaluation {
 
 pub fn evaluate_parsed(state: &OracleState, question: &Question) -> Evaluation {
     match route(state, question) {
-        Route::NoSlot(answer) => Evaluation { answer, useful: false, slot: None, remaining_after: vec![] },
+        Route::NoSlot(answer) => Evaluation {
+            answer,
+            useful: false,
+            slot: None,
+            remaining_after: vec![],
+        },
         Route::Slot(i) => {
             let slot = &state.slots[i];
             let answer = slot_answer(state, slot, &slot.remaining, question, slot.truth);
@@ -56,19 +64,36 @@ pub fn evaluate_parsed(state: &OracleState, question: &Question) -> Evaluation {
                 .filter(|&h| slot_answer(state, slot, &slot.remaining, question, h) == answer)
                 .collect();
             let useful = remaining_after.len() < slot.remaining.len();
-            Evaluation { answer, useful, slot: Some(i), remaining_after }
+            Evaluation {
+                answer,
+                useful,
+                slot: Some(i),
+                remaining_after,
+            }
         }
     }
 }
 
 fn first_open_target(state: &OracleState) -> Option<usize> {
-    let targets = || state.slots.iter().enumerate().filter(|(_, s)| s.kind == SlotKind::Target);
-    targets().find(|(_, s)| !s.is_resolved()).or_else(|| targets().next()).map(|(i, _)| i)
+    let targets = || {
+        state
+            .slots
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| s.kind == SlotKind::Target)
+    };
+    targets()
+        .find(|(_, s)| !s.is_resolved())
+        .or_else(|| targets().next())
+        .map(|(i, _)| i)
 }
 
 fn slot_for(state: &OracleState, category: &str, kinds: &[SlotKind]) -> Option<usize> {
     kinds.iter().find_map(|kind| {
-        state.slots.iter().position(|s| s.kind == *kind && s.category == category)
+        state
+            .slots
+            .iter()
+            .position(|s| s.kind == *kind && s.category == category)
     })
 }
 
@@ -80,7 +105,10 @@ pub fn phrase_matches(phrase: &ObjectPhrase, o: &OracleObject) -> bool {
     phrase.category.is_none_or(|c| c == o.category)
         && phrase.colour.is_none_or(|c| c == o.colour)
         && phrase.size.is_none_or(|s| s == o.size)
-        && phrase.receptacle.as_ref().is_none_or(|r| *r == o.receptacle)
+        && phrase
+            .receptacle
+            .as_ref()
+            .is_none_or(|r| *r == o.receptacle)
 }
 
 pub fn route(state: &OracleState, question: &Question) -> Route {
@@ -123,7 +151,9 @@ pub fn route(state: &OracleState, question: &Question) -> Route {
                 return Route::Slot(i);
             }
             match state.known_destinations.iter().find(|(c, _)| c == category) {
-                Some((_, dest)) => Route::NoSlot(format!("Put it {} the {dest}.", preposition(dest))),
+                Some((_, dest)) => {
+                    Route::NoSlot(format!("Put it {} the {dest}.", preposition(dest)))
+                }
                 None => Route::NoSlot("It can stay where it is.".to_string()),
             }
         }
@@ -151,7 +181,10 @@ fn object_of<'a>(state: &'a OracleState, slot: &Slot, h: usize) -> Option<&'a Or
 }
 
 fn salient_attribute(state: &OracleState, slot: &Slot, remaining: &[usize]) -> Option<Attribute> {
-    let objects: Vec<&OracleObject> = remaining.iter().filter_map(|&h| object_of(state, slot, h)).collect();
+    let objects: Vec<&OracleObject> = remaining
+        .iter()
+        .filter_map(|&h| object_of(state, slot, h))
+        .collect();
     let first = objects.first()?;
     if objects.iter().any(|o| o.colour != first.colour) {
         Some(Attribute::Colour)
@@ -165,7 +198,13 @@ fn salient_attribute(state: &OracleState, slot: &Slot, remaining: &[usize]) -> O
 }
 
 /// The answer the user gives to `question` about `slot` if its truth were hypothesis `h`.
-pub fn slot_answer(state: &OracleState, slot: &Slot, remaining: &[usize], question: &Question, h: usize) -> String {
+pub fn slot_answer(
+    state: &OracleState,
+    slot: &Slot,
+    remaining: &[usize],
+    question: &Question,
+    h: usize,
+) -> String {
     use Question as Q;
     match &slot.hypotheses[h] {
         Hypothesis::Instance(_) => {
@@ -176,13 +215,19 @@ pub fn slot_answer(state: &OracleState, slot: &Slot, remaining: &[usize], questi
                 Q::TargetOnReceptacle { receptacle } => yes_no(o.receptacle == *receptacle),
                 Q::IsInstanceTarget(p) => yes_no(phrase_matches(p, o)),
                 Q::TargetIsSize(size) => yes_no(o.size == *size),
-                Q::WhereIs(_) => format!("It's {} the {}.", preposition(&o.receptacle), o.receptacle),
+                Q::WhereIs(_) => {
+                    format!("It's {} the {}.", preposition(&o.receptacle), o.receptacle)
+                }
                 Q::WhatColour(_) => format!("It's {}.", o.colour),
                 Q::Describe(_) => match salient_attribute(state, slot, remaining) {
                     Some(Attribute::Colour) => format!("The {} one.", o.colour),
                     Some(Attribute::Size) => format!("The {} one.", o.size.as_str()),
                     Some(Attribute::Location) => {
-                        format!("The one {} the {}.", preposition(&o.receptacle), o.receptacle)
+                        format!(
+                            "The one {} the {}.",
+                            preposition(&o.receptacle),
+                            o.receptacle
+                        )
                     }
                     None => format!("It's the {} {}.", o.colour, o.category),
                 },

@@ -18,6 +18,39 @@ fn yaw_of(q: &Rotation) -> f32 {
     (2.0 * (q.w * q.z + q.x * q.y)).atan2(1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 }
 
+/// `settle`, memoised: an episode replayed (training cycles through its dataset) reuses
+/// its settled poses. The key is every input bit, so a hit is exactly what settling gives.
+pub fn settle_cached(scene: &Scene, drops: &[Drop], steps: u32) -> Vec<([f32; 3], f32)> {
+    use std::collections::HashMap;
+    use std::hash::{Hash, Hasher};
+    type Cache = std::sync::Mutex<HashMap<Vec<u32>, Vec<([f32; 3], f32)>>>;
+    static CACHE: std::sync::OnceLock<Cache> = std::sync::OnceLock::new();
+    const MAX_ENTRIES: usize = 16_384;
+    let mut key: Vec<u32> = Vec::with_capacity(2 + drops.len() * 7);
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    scene.scene_seed.hash(&mut h);
+    key.push(h.finish() as u32);
+    key.push(steps);
+    for d in drops {
+        key.push(d.receptacle as u32);
+        key.extend(d.world_xy_m.iter().map(|v| v.to_bits()));
+        key.push(d.yaw_rad.to_bits());
+        key.extend(d.half_extents_m.iter().map(|v| v.to_bits()));
+    }
+    let cache = CACHE.get_or_init(Default::default);
+    if let Some(hit) = cache.lock().ok().and_then(|c| c.get(&key).cloned()) {
+        return hit;
+    }
+    let settled = settle(scene, drops, steps);
+    if let Ok(mut c) = cache.lock() {
+        if c.len() >= MAX_ENTRIES {
+            c.clear();
+        }
+        c.insert(key, settled.clone());
+    }
+    settled
+}
+
 /// Settles the objects with gravity on flat support slabs (receptacles closed) and
 /// returns each object's resting centre and yaw.
 pub fn settle(scene: &Scene, drops: &[Drop], steps: u32) -> Vec<([f32; 3], f32)> {
@@ -30,10 +63,18 @@ pub fn settle(scene: &Scene, drops: &[Drop], steps: u32) -> Vec<([f32; 3], f32)>
         let r = &scene.receptacles[ri];
         let slab_half_z = 0.02;
         let centre_xy = r.local_to_world_xy(r.surface_offset_m);
-        let collider = ColliderBuilder::cuboid(r.surface_half_m[0] + 0.05, r.surface_half_m[1] + 0.05, slab_half_z)
-            .translation(Vector::new(centre_xy[0], centre_xy[1], r.surface_z_m - slab_half_z))
-            .rotation(Vector::new(0.0, 0.0, r.yaw_rad))
-            .friction(0.9);
+        let collider = ColliderBuilder::cuboid(
+            r.surface_half_m[0] + 0.05,
+            r.surface_half_m[1] + 0.05,
+            slab_half_z,
+        )
+        .translation(Vector::new(
+            centre_xy[0],
+            centre_xy[1],
+            r.surface_z_m - slab_half_z,
+        ))
+        .rotation(Vector::new(0.0, 0.0, r.yaw_rad))
+        .friction(0.9);
         world.insert_collider(collider, None);
     }
     let mut handles = Vec::with_capacity(drops.len());
@@ -41,9 +82,18 @@ pub fn settle(scene: &Scene, drops: &[Drop], steps: u32) -> Vec<([f32; 3], f32)>
         let r = &scene.receptacles[d.receptacle];
         let [hx, hy, hz] = d.half_extents_m;
         let body = RigidBodyBuilder::dynamic()
-            .translation(Vector::new(d.world_xy_m[0], d.world_xy_m[1], r.surface_z_m + hz + 0.004))
+            .translation(Vector::new(
+                d.world_xy_m[0],
+                d.world_xy_m[1],
+                r.surface_z_m + hz + 0.004,
+            ))
             .rotation(Vector::new(0.0, 0.0, d.yaw_rad));
-        let (handle, _) = world.insert(body, ColliderBuilder::cuboid(hx, hy, hz).friction(0.9).density(400.0));
+        let (handle, _) = world.insert(
+            body,
+            ColliderBuilder::cuboid(hx, hy, hz)
+                .friction(0.9)
+                .density(400.0),
+        );
         handles.push(handle);
     }
     for _ in 0..steps {
@@ -58,10 +108,19 @@ pub fn settle(scene: &Scene, drops: &[Drop], steps: u32) -> Vec<([f32; 3], f32)>
             let pos = [t.x, t.y, t.z];
             // A non-finite or fallen result falls back to the drop pose on the surface.
             let r = &scene.receptacles[d.receptacle];
-            if pos.iter().all(|v| v.is_finite()) && (t.z - (r.surface_z_m + d.half_extents_m[2])).abs() < 0.05 {
+            if pos.iter().all(|v| v.is_finite())
+                && (t.z - (r.surface_z_m + d.half_extents_m[2])).abs() < 0.05
+            {
                 (pos, yaw_of(body.rotation()))
             } else {
-                ([d.world_xy_m[0], d.world_xy_m[1], r.surface_z_m + d.half_extents_m[2]], d.yaw_rad)
+                (
+                    [
+                        d.world_xy_m[0],
+                        d.world_xy_m[1],
+                        r.surface_z_m + d.half_extents_m[2],
+                    ],
+                    d.yaw_rad,
+                )
             }
         })
         .collect()
@@ -78,7 +137,9 @@ pub struct Occluders {
 
 impl std::fmt::Debug for Occluders {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Occluders").field("colliders", &self.world.colliders.len()).finish()
+        f.debug_struct("Occluders")
+            .field("colliders", &self.world.colliders.len())
+            .finish()
     }
 }
 
@@ -155,6 +216,8 @@ impl Occluders {
         };
         let filter = QueryFilter::default().predicate(&predicate);
         // Stop just short of the point: the support surface under it must not count.
-        self.world.cast_ray(&ray, len - 0.005, true, filter).is_none()
+        self.world
+            .cast_ray(&ray, len - 0.005, true, filter)
+            .is_none()
     }
 }

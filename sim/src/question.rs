@@ -39,7 +39,10 @@ pub enum Question {
 /// Lower-case, single-spaced, without surrounding quotes or end punctuation.
 pub fn normalize(text: &str) -> String {
     let lowered = text.to_lowercase();
-    let trimmed = lowered.trim().trim_matches(|c| c == '"' || c == '\'').trim();
+    let trimmed = lowered
+        .trim()
+        .trim_matches(|c| c == '"' || c == '\'')
+        .trim();
     let trimmed = trimmed.trim_end_matches(['?', '.', '!', ' ']);
     trimmed.split_whitespace().collect::<Vec<_>>().join(" ")
 }
@@ -63,7 +66,14 @@ pub fn parse_phrase(text: &str, receptacles: &[String]) -> ObjectPhrase {
     let text = strip_article(text.trim());
     let mut body = text;
     let mut receptacle = None;
-    for sep in [" on the ", " in the ", " from the ", " at the ", " on ", " in "] {
+    for sep in [
+        " on the ",
+        " in the ",
+        " from the ",
+        " at the ",
+        " on ",
+        " in ",
+    ] {
         if let Some(pos) = text.find(sep) {
             if let Some(r) = match_receptacle(&text[pos + sep.len()..], receptacles) {
                 receptacle = Some(r);
@@ -72,7 +82,10 @@ pub fn parse_phrase(text: &str, receptacles: &[String]) -> ObjectPhrase {
             }
         }
     }
-    let mut phrase = ObjectPhrase { receptacle, ..ObjectPhrase::default() };
+    let mut phrase = ObjectPhrase {
+        receptacle,
+        ..ObjectPhrase::default()
+    };
     for word in body.split(' ') {
         if let Some(size) = Size::parse(word) {
             phrase.size = Some(size);
@@ -96,10 +109,14 @@ pub fn parse_question(text: &str, receptacles: &[String]) -> Question {
         "is target ",
         "is it ",
     ] {
-        let Some(rest) = s.strip_prefix(prefix) else { continue };
+        let Some(rest) = s.strip_prefix(prefix) else {
+            continue;
+        };
         for loc in ["on the ", "in the ", "on ", "in "] {
             if let Some(r) = rest.strip_prefix(loc) {
-                return Question::TargetOnReceptacle { receptacle: strip_article(r).to_string() };
+                return Question::TargetOnReceptacle {
+                    receptacle: strip_article(r).to_string(),
+                };
             }
         }
         if let Some(r) = rest.strip_prefix("the ") {
@@ -117,7 +134,12 @@ pub fn parse_question(text: &str, receptacles: &[String]) -> Question {
         }
     }
     if let Some(rest) = s.strip_prefix("is ") {
-        for suffix in [" the target object", " the target", " the one you want", " what you want"] {
+        for suffix in [
+            " the target object",
+            " the target",
+            " the one you want",
+            " what you want",
+        ] {
             if let Some(p) = rest.strip_suffix(suffix) {
                 return Question::IsInstanceTarget(phrase(p));
             }
@@ -142,7 +164,12 @@ pub fn parse_question(text: &str, receptacles: &[String]) -> Question {
             return Question::WhereIs(phrase(p));
         }
     }
-    for prefix in ["what color is ", "what colour is ", "which color is ", "what color are "] {
+    for prefix in [
+        "what color is ",
+        "what colour is ",
+        "which color is ",
+        "what color are ",
+    ] {
         if let Some(p) = s.strip_prefix(prefix) {
             return Question::WhatColour(phrase(p));
         }
@@ -178,7 +205,14 @@ mod tests {
     use super::*;
 
     fn recs() -> Vec<String> {
-        ["light table", "kitchen counter", "left counter drawer", "sofa"].map(String::from).to_vec()
+        [
+            "light table",
+            "kitchen counter",
+            "left counter drawer",
+            "sofa",
+        ]
+        .map(String::from)
+        .to_vec()
     }
 
     #[test]
@@ -186,7 +220,9 @@ mod tests {
         let r = recs();
         assert_eq!(
             parse_question("Is target object on the light table?", &r),
-            Question::TargetOnReceptacle { receptacle: "light table".into() }
+            Question::TargetOnReceptacle {
+                receptacle: "light table".into()
+            }
         );
         let q = parse_question("Is the small red cup on the sofa the target object?", &r);
         assert_eq!(
@@ -198,17 +234,33 @@ mod tests {
                 receptacle: Some("sofa".into())
             })
         );
-        assert_eq!(parse_question("Is target object the large one?", &r), Question::TargetIsSize(Size::Large));
-        assert!(matches!(parse_question("Where is the cup located?", &r), Question::WhereIs(p) if p.category == Some("cup")));
-        assert!(matches!(parse_question("What color is the bowl?", &r), Question::WhatColour(p) if p.category == Some("bowl")));
-        assert!(matches!(parse_question("Can you describe the shoe?", &r), Question::Describe(p) if p.category == Some("shoe")));
-        assert!(matches!(parse_question("Is the red cup clutter?", &r), Question::IsInstanceClutter(p) if p.colour == Some("red")));
-        assert!(matches!(parse_question("Are cups clutter?", &r), Question::AreCategoryClutter(p) if p.category == Some("cup")));
+        assert_eq!(
+            parse_question("Is target object the large one?", &r),
+            Question::TargetIsSize(Size::Large)
+        );
+        assert!(
+            matches!(parse_question("Where is the cup located?", &r), Question::WhereIs(p) if p.category == Some("cup"))
+        );
+        assert!(
+            matches!(parse_question("What color is the bowl?", &r), Question::WhatColour(p) if p.category == Some("bowl"))
+        );
+        assert!(
+            matches!(parse_question("Can you describe the shoe?", &r), Question::Describe(p) if p.category == Some("shoe"))
+        );
+        assert!(
+            matches!(parse_question("Is the red cup clutter?", &r), Question::IsInstanceClutter(p) if p.colour == Some("red"))
+        );
+        assert!(
+            matches!(parse_question("Are cups clutter?", &r), Question::AreCategoryClutter(p) if p.category == Some("cup"))
+        );
         assert!(matches!(
             parse_question("Which receptacle to place the green plate on/in?", &r),
             Question::WhichReceptacle(p) if p.category == Some("plate") && p.colour == Some("green")
         ));
-        assert!(matches!(parse_question("how are you", &r), Question::FreeForm(_)));
+        assert!(matches!(
+            parse_question("how are you", &r),
+            Question::FreeForm(_)
+        ));
     }
 
     #[test]

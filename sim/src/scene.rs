@@ -69,12 +69,25 @@ impl Receptacle {
     /// Local (x, y) in the receptacle frame to world (x, y).
     pub fn local_to_world_xy(&self, local: [f32; 2]) -> [f32; 2] {
         let (s, c) = self.yaw_rad.sin_cos();
-        [self.centre_m[0] + c * local[0] - s * local[1], self.centre_m[1] + s * local[0] + c * local[1]]
+        [
+            self.centre_m[0] + c * local[0] - s * local[1],
+            self.centre_m[1] + s * local[0] + c * local[1],
+        ]
     }
     /// The front normal in world xy.
     pub fn front(&self) -> [f32; 2] {
         let (s, c) = self.yaw_rad.sin_cos();
         [-s, c]
+    }
+    /// Box centre now: an open drawer is pulled out along its front normal.
+    pub fn current_centre_m(&self) -> [f32; 3] {
+        let front = self.front();
+        let slide = self.open_offset_m();
+        [
+            self.centre_m[0] + front[0] * slide,
+            self.centre_m[1] + front[1] * slide,
+            self.centre_m[2],
+        ]
     }
     /// Current drawer slide offset (0 unless an open drawer).
     pub fn open_offset_m(&self) -> f32 {
@@ -124,7 +137,15 @@ const fn t(
     against_wall: bool,
     optional: bool,
 ) -> Template {
-    Template { names, kind, size_m, rgb, storage, against_wall, optional }
+    Template {
+        names,
+        kind,
+        size_m,
+        rgb,
+        storage,
+        against_wall,
+        optional,
+    }
 }
 
 const WOOD: [u8; 3] = [150, 110, 70];
@@ -137,35 +158,179 @@ fn room_templates(room: &str) -> Vec<Template> {
     use Storage::*;
     match room {
         "kitchen" => vec![
-            t(&["kitchen counter"], "counter", [2.2, 0.6, 0.9], LIGHT, Top, true, false),
+            t(
+                &["kitchen counter"],
+                "counter",
+                [2.2, 0.6, 0.9],
+                LIGHT,
+                Top,
+                true,
+                false,
+            ),
             t(&["sink"], "sink", [0.9, 0.6, 0.9], STEEL, Top, true, false),
-            t(&["fridge"], "fridge", [0.8, 0.7, 1.8], STEEL, Behind, true, false),
-            t(&["kitchen cabinet"], "cabinet", [0.9, 0.45, 0.9], WOOD, Behind, true, true),
-            t(&["kitchen island"], "counter", [1.4, 0.8, 0.9], LIGHT, Top, false, true),
+            t(
+                &["fridge"],
+                "fridge",
+                [0.8, 0.7, 1.8],
+                STEEL,
+                Behind,
+                true,
+                false,
+            ),
+            t(
+                &["kitchen cabinet"],
+                "cabinet",
+                [0.9, 0.45, 0.9],
+                WOOD,
+                Behind,
+                true,
+                true,
+            ),
+            t(
+                &["kitchen island"],
+                "counter",
+                [1.4, 0.8, 0.9],
+                LIGHT,
+                Top,
+                false,
+                true,
+            ),
         ],
         "living room" => vec![
-            t(&["sofa"], "sofa", [2.0, 0.9, 0.45], FABRIC, Top, true, false),
-            t(&["tv stand"], "tv_stand", [1.5, 0.45, 0.5], DARK, Top, true, false),
-            t(&["coffee table"], "table", [1.0, 0.6, 0.45], WOOD, Top, false, false),
-            t(&["light table"], "table", [1.2, 0.5, 0.75], LIGHT, Top, true, true),
-            t(&["armchair"], "chair", [0.8, 0.8, 0.45], FABRIC, Top, true, true),
-            t(&["white shelf"], "shelf", [1.0, 0.35, 1.1], [235, 235, 235], Top, true, true),
+            t(
+                &["sofa"],
+                "sofa",
+                [2.0, 0.9, 0.45],
+                FABRIC,
+                Top,
+                true,
+                false,
+            ),
+            t(
+                &["tv stand"],
+                "tv_stand",
+                [1.5, 0.45, 0.5],
+                DARK,
+                Top,
+                true,
+                false,
+            ),
+            t(
+                &["coffee table"],
+                "table",
+                [1.0, 0.6, 0.45],
+                WOOD,
+                Top,
+                false,
+                false,
+            ),
+            t(
+                &["light table"],
+                "table",
+                [1.2, 0.5, 0.75],
+                LIGHT,
+                Top,
+                true,
+                true,
+            ),
+            t(
+                &["armchair"],
+                "chair",
+                [0.8, 0.8, 0.45],
+                FABRIC,
+                Top,
+                true,
+                true,
+            ),
+            t(
+                &["white shelf"],
+                "shelf",
+                [1.0, 0.35, 1.1],
+                [235, 235, 235],
+                Top,
+                true,
+                true,
+            ),
         ],
         "dining room" => vec![
-            t(&["dark table"], "table", [1.6, 0.9, 0.75], DARK, Top, false, false),
+            t(
+                &["dark table"],
+                "table",
+                [1.6, 0.9, 0.75],
+                DARK,
+                Top,
+                false,
+                false,
+            ),
             t(&["chair"], "chair", [0.5, 0.5, 0.45], WOOD, Top, true, true),
-            t(&["blue cabinet"], "cabinet", [1.0, 0.45, 0.9], [50, 80, 170], Behind, true, false),
+            t(
+                &["blue cabinet"],
+                "cabinet",
+                [1.0, 0.45, 0.9],
+                [50, 80, 170],
+                Behind,
+                true,
+                false,
+            ),
         ],
         "bedroom" => vec![
-            t(&["bedside table"], "table", [0.5, 0.45, 0.55], WOOD, Top, true, false),
-            t(&["white cabinet"], "cabinet", [1.0, 0.5, 0.9], [235, 235, 235], Behind, true, false),
-            t(&["bookshelf"], "shelf", [0.9, 0.35, 1.1], DARK, Top, true, true),
-            t(&["bench"], "chair", [1.2, 0.45, 0.45], WOOD, Top, true, true),
+            t(
+                &["bedside table"],
+                "table",
+                [0.5, 0.45, 0.55],
+                WOOD,
+                Top,
+                true,
+                false,
+            ),
+            t(
+                &["white cabinet"],
+                "cabinet",
+                [1.0, 0.5, 0.9],
+                [235, 235, 235],
+                Behind,
+                true,
+                false,
+            ),
+            t(
+                &["bookshelf"],
+                "shelf",
+                [0.9, 0.35, 1.1],
+                DARK,
+                Top,
+                true,
+                true,
+            ),
+            t(
+                &["bench"],
+                "chair",
+                [1.2, 0.45, 0.45],
+                WOOD,
+                Top,
+                true,
+                true,
+            ),
         ],
         _ => vec![
             t(&["desk"], "table", [1.2, 0.6, 0.75], WOOD, Top, true, false),
-            t(&["office chair"], "chair", [0.55, 0.55, 0.45], [40, 40, 45], Top, false, true),
-            t(&["grey cabinet"], "cabinet", [0.6, 0.5, 0.9], [130, 130, 135], Behind, true, true),
+            t(
+                &["office chair"],
+                "chair",
+                [0.55, 0.55, 0.45],
+                [40, 40, 45],
+                Top,
+                false,
+                true,
+            ),
+            t(
+                &["grey cabinet"],
+                "cabinet",
+                [0.6, 0.5, 0.9],
+                [130, 130, 135],
+                Behind,
+                true,
+                true,
+            ),
         ],
     }
 }
@@ -173,8 +338,15 @@ fn room_templates(room: &str) -> Vec<Template> {
 /// Errors building a scene.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum SceneError {
-    #[error("scene {scene_seed}: could not fit receptacle {name:?} in the {room} after {tries} tries")]
-    NoSpace { scene_seed: u64, name: String, room: String, tries: usize },
+    #[error(
+        "scene {scene_seed}: could not fit receptacle {name:?} in the {room} after {tries} tries"
+    )]
+    NoSpace {
+        scene_seed: u64,
+        name: String,
+        room: String,
+        tries: usize,
+    },
 }
 
 const WALL_THICKNESS_M: f32 = 0.1;
@@ -213,9 +385,21 @@ pub fn generate_scene(scene_seed: u64) -> Result<Scene, SceneError> {
     let walls = build_walls(&rooms);
     let mut receptacles = Vec::new();
     for (room_index, room) in rooms.iter().enumerate() {
-        place_room(scene_seed, &mut rng, room_index, room, &rooms, &mut receptacles)?;
+        place_room(
+            scene_seed,
+            &mut rng,
+            room_index,
+            room,
+            &rooms,
+            &mut receptacles,
+        )?;
     }
-    Ok(Scene { scene_seed, rooms, walls, receptacles })
+    Ok(Scene {
+        scene_seed,
+        rooms,
+        walls,
+        receptacles,
+    })
 }
 
 fn shares(a: f32, b: f32) -> bool {
@@ -230,9 +414,20 @@ fn door_intervals(room: &Room, rooms: &[Room]) -> Vec<(usize, f32, f32)> {
         if other == room {
             continue;
         }
-        let x_overlap = (room.min_xy_m[0].max(other.min_xy_m[0]), room.max_xy_m[0].min(other.max_xy_m[0]));
-        let y_overlap = (room.min_xy_m[1].max(other.min_xy_m[1]), room.max_xy_m[1].min(other.max_xy_m[1]));
-        let door = |lo: f32, origin: f32| (lo - origin + DOOR_OFFSET_M - DOOR_WIDTH_M / 2.0, lo - origin + DOOR_OFFSET_M + DOOR_WIDTH_M / 2.0);
+        let x_overlap = (
+            room.min_xy_m[0].max(other.min_xy_m[0]),
+            room.max_xy_m[0].min(other.max_xy_m[0]),
+        );
+        let y_overlap = (
+            room.min_xy_m[1].max(other.min_xy_m[1]),
+            room.max_xy_m[1].min(other.max_xy_m[1]),
+        );
+        let door = |lo: f32, origin: f32| {
+            (
+                lo - origin + DOOR_OFFSET_M - DOOR_WIDTH_M / 2.0,
+                lo - origin + DOOR_OFFSET_M + DOOR_WIDTH_M / 2.0,
+            )
+        };
         if x_overlap.1 - x_overlap.0 > 2.0 {
             let (a, b) = door(x_overlap.0, room.min_xy_m[0]);
             if shares(room.min_xy_m[1], other.max_xy_m[1]) {
@@ -265,8 +460,11 @@ fn build_walls(rooms: &[Room]) -> Vec<Wall> {
         for side in 0..4 {
             let length = if side < 2 { w } else { d };
             // Split the side into segments around its doors.
-            let mut cuts: Vec<(f32, f32)> =
-                doors.iter().filter(|(s, _, _)| *s == side).map(|(_, a, b)| (*a, *b)).collect();
+            let mut cuts: Vec<(f32, f32)> = doors
+                .iter()
+                .filter(|(s, _, _)| *s == side)
+                .map(|(_, a, b)| (*a, *b))
+                .collect();
             cuts.sort_by(|a, b| a.0.total_cmp(&b.0));
             let mut start = 0.0;
             let mut segments = Vec::new();
@@ -283,12 +481,27 @@ fn build_walls(rooms: &[Room]) -> Vec<Wall> {
                 let half_len = (b - a) / 2.0;
                 let t2 = WALL_THICKNESS_M / 2.0;
                 let (centre, half) = match side {
-                    0 => ([room.min_xy_m[0] + mid, room.min_xy_m[1], h], [half_len, t2, h]),
-                    1 => ([room.min_xy_m[0] + mid, room.max_xy_m[1], h], [half_len, t2, h]),
-                    2 => ([room.min_xy_m[0], room.min_xy_m[1] + mid, h], [t2, half_len, h]),
-                    _ => ([room.max_xy_m[0], room.min_xy_m[1] + mid, h], [t2, half_len, h]),
+                    0 => (
+                        [room.min_xy_m[0] + mid, room.min_xy_m[1], h],
+                        [half_len, t2, h],
+                    ),
+                    1 => (
+                        [room.min_xy_m[0] + mid, room.max_xy_m[1], h],
+                        [half_len, t2, h],
+                    ),
+                    2 => (
+                        [room.min_xy_m[0], room.min_xy_m[1] + mid, h],
+                        [t2, half_len, h],
+                    ),
+                    _ => (
+                        [room.max_xy_m[0], room.min_xy_m[1] + mid, h],
+                        [t2, half_len, h],
+                    ),
                 };
-                walls.push(Wall { centre_m: centre, half_extents_m: half });
+                walls.push(Wall {
+                    centre_m: centre,
+                    half_extents_m: half,
+                });
             }
         }
     }
@@ -341,9 +554,21 @@ fn place_room(
                 // Local +y (front) points into the room.
                 let (cx, cy, yaw) = match side {
                     0 => (room.min_xy_m[0] + along, room.min_xy_m[1] + inset, 0.0),
-                    1 => (room.min_xy_m[0] + along, room.max_xy_m[1] - inset, std::f32::consts::PI),
-                    2 => (room.min_xy_m[0] + inset, room.min_xy_m[1] + along, -std::f32::consts::FRAC_PI_2),
-                    _ => (room.max_xy_m[0] - inset, room.min_xy_m[1] + along, std::f32::consts::FRAC_PI_2),
+                    1 => (
+                        room.min_xy_m[0] + along,
+                        room.max_xy_m[1] - inset,
+                        std::f32::consts::PI,
+                    ),
+                    2 => (
+                        room.min_xy_m[0] + inset,
+                        room.min_xy_m[1] + along,
+                        -std::f32::consts::FRAC_PI_2,
+                    ),
+                    _ => (
+                        room.max_xy_m[0] - inset,
+                        room.min_xy_m[1] + along,
+                        std::f32::consts::FRAC_PI_2,
+                    ),
                 };
                 placed = Some(([cx, cy], yaw));
                 break;
@@ -419,8 +644,12 @@ fn add_drawers(counter: &Receptacle, out: &mut Vec<Receptacle>) {
         let lateral = side * (counter.half_extents_m[0] - 0.4);
         let depth_in = 0.27;
         let half = [0.26, 0.25, 0.08];
-        let cx = counter.centre_m[0] + left[0] * lateral + front[0] * (counter.half_extents_m[1] - depth_in);
-        let cy = counter.centre_m[1] + left[1] * lateral + front[1] * (counter.half_extents_m[1] - depth_in);
+        let cx = counter.centre_m[0]
+            + left[0] * lateral
+            + front[0] * (counter.half_extents_m[1] - depth_in);
+        let cy = counter.centre_m[1]
+            + left[1] * lateral
+            + front[1] * (counter.half_extents_m[1] - depth_in);
         let mut d = Receptacle {
             id: out.len() as u32,
             name: format!("{label} counter drawer"),
@@ -456,7 +685,16 @@ mod tests {
             let a = generate_scene(seed).unwrap();
             let b = generate_scene(seed).unwrap();
             assert_eq!(a, b);
-            for name in ["kitchen counter", "left counter drawer", "right counter drawer", "sofa", "tv stand", "fridge", "sink", "coffee table"] {
+            for name in [
+                "kitchen counter",
+                "left counter drawer",
+                "right counter drawer",
+                "sofa",
+                "tv stand",
+                "fridge",
+                "sink",
+                "coffee table",
+            ] {
                 assert!(a.receptacle(name).is_some(), "scene {seed} lacks {name}");
             }
             let mut names = a.receptacle_names();

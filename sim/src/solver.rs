@@ -39,10 +39,15 @@ impl Question {
     pub fn to_text(&self) -> String {
         match self {
             Question::TargetOnReceptacle { receptacle } => {
-                format!("Is the target object {} the {receptacle}?", preposition(receptacle))
+                format!(
+                    "Is the target object {} the {receptacle}?",
+                    preposition(receptacle)
+                )
             }
             Question::IsInstanceTarget(p) => format!("Is {} the target object?", p.to_text()),
-            Question::TargetIsSize(size) => format!("Is the target object the {} one?", size.as_str()),
+            Question::TargetIsSize(size) => {
+                format!("Is the target object the {} one?", size.as_str())
+            }
             Question::WhereIs(p) => format!("Where is {} located?", p.to_text()),
             Question::WhatColour(p) => format!("What color is {}?", p.to_text()),
             Question::Describe(p) => format!("Can you describe {}?", p.to_text()),
@@ -51,14 +56,19 @@ impl Question {
                 let plural = p.category.and_then(category).map_or("they", |c| c.plural);
                 format!("Are {plural} clutter?")
             }
-            Question::WhichReceptacle(p) => format!("Which receptacle to place {} on/in?", p.to_text()),
+            Question::WhichReceptacle(p) => {
+                format!("Which receptacle to place {} on/in?", p.to_text())
+            }
             Question::FreeForm(text) => text.clone(),
         }
     }
 }
 
 fn category_phrase(cat: &str) -> ObjectPhrase {
-    ObjectPhrase { category: category(cat).map(|c| c.name), ..ObjectPhrase::default() }
+    ObjectPhrase {
+        category: category(cat).map(|c| c.name),
+        ..ObjectPhrase::default()
+    }
 }
 
 /// The questions worth considering for a slot, in the expert's preference order.
@@ -83,13 +93,17 @@ pub fn candidate_questions(state: &OracleState, slot: &Slot) -> Vec<Question> {
             let mut receptacles: Vec<&String> = objects.iter().map(|o| &o.receptacle).collect();
             receptacles.dedup();
             for r in receptacles {
-                out.push(Question::TargetOnReceptacle { receptacle: r.clone() });
+                out.push(Question::TargetOnReceptacle {
+                    receptacle: r.clone(),
+                });
             }
             for o in &objects {
                 for mask in 1u8..8 {
                     out.push(Question::IsInstanceTarget(ObjectPhrase {
                         category: cat.category,
-                        colour: (mask & 1 != 0).then(|| crate::catalog::colour_from_word(&o.colour)).flatten(),
+                        colour: (mask & 1 != 0)
+                            .then(|| crate::catalog::colour_from_word(&o.colour))
+                            .flatten(),
                         size: (mask & 2 != 0).then_some(o.size),
                         receptacle: (mask & 4 != 0).then(|| o.receptacle.clone()),
                     }));
@@ -111,7 +125,9 @@ fn mask_of(indices: &[usize]) -> u64 {
 }
 
 fn indices_of(mask: u64) -> Vec<usize> {
-    (0..MAX_HYPOTHESES).filter(|i| mask & (1u64 << i) != 0).collect()
+    (0..MAX_HYPOTHESES)
+        .filter(|i| mask & (1u64 << i) != 0)
+        .collect()
 }
 
 /// Exact per-slot minimax.
@@ -125,7 +141,12 @@ pub struct SlotSolver<'a> {
 impl<'a> SlotSolver<'a> {
     pub fn new(state: &'a OracleState, slot: &'a Slot) -> Self {
         let questions = candidate_questions(state, slot);
-        SlotSolver { state, slot, questions, memo: HashMap::new() }
+        SlotSolver {
+            state,
+            slot,
+            questions,
+            memo: HashMap::new(),
+        }
     }
 
     /// Answer classes of question `q` over `remaining` (masks), in a stable order.
@@ -192,8 +213,14 @@ impl<'a> SlotSolver<'a> {
 /// Errors of the K computation.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum SolveError {
-    #[error("slot {slot} ({category}) has {count} hypotheses; at most {MAX_HYPOTHESES} are supported")]
-    TooManyHypotheses { slot: usize, category: String, count: usize },
+    #[error(
+        "slot {slot} ({category}) has {count} hypotheses; at most {MAX_HYPOTHESES} are supported"
+    )]
+    TooManyHypotheses {
+        slot: usize,
+        category: String,
+        count: usize,
+    },
     #[error("slot {slot} ({category}) cannot be resolved by any question template")]
     Unresolvable { slot: usize, category: String },
 }
@@ -214,7 +241,10 @@ pub fn slot_ks(state: &OracleState) -> Result<Vec<u32>, SolveError> {
             }
             let v = SlotSolver::new(state, slot).value(mask_of(&slot.remaining));
             if v == u32::MAX {
-                return Err(SolveError::Unresolvable { slot: i, category: slot.category.clone() });
+                return Err(SolveError::Unresolvable {
+                    slot: i,
+                    category: slot.category.clone(),
+                });
             }
             Ok(v)
         })

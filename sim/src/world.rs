@@ -64,13 +64,21 @@ impl World {
         let xy = r.local_to_world_xy([local_m[0], local_m[1]]);
         let front = r.front();
         let slide = r.open_offset_m();
-        [xy[0] + front[0] * slide, xy[1] + front[1] * slide, r.surface_z_m + local_m[2]]
+        [
+            xy[0] + front[0] * slide,
+            xy[1] + front[1] * slide,
+            r.surface_z_m + local_m[2],
+        ]
     }
 
     /// Recomputes the positions of the objects on receptacle `ri` (after open/close).
     pub fn refresh_receptacle(&mut self, ri: usize) {
         let r = &self.receptacles[ri];
-        for o in self.objects.iter_mut().filter(|o| !o.held && o.receptacle == ri) {
+        for o in self
+            .objects
+            .iter_mut()
+            .filter(|o| !o.held && o.receptacle == ri)
+        {
             o.position_m = World::rest_position(r, o.local_m);
         }
     }

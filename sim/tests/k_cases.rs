@@ -9,10 +9,20 @@ use sim::{Env, EpisodeSpec, Goal, ObjectSpec, PreferenceSpec, SimConfig, Split, 
 const SCENE: u64 = 1000;
 
 fn o(category: &str, colour: &str, size: Size, receptacle: &str) -> ObjectSpec {
-    ObjectSpec { category: category.into(), colour: colour.into(), size, receptacle: receptacle.into() }
+    ObjectSpec {
+        category: category.into(),
+        colour: colour.into(),
+        size,
+        receptacle: receptacle.into(),
+    }
 }
 
-fn spec(task_type: TaskType, objects: Vec<ObjectSpec>, goals: Vec<Goal>, preferences: Vec<PreferenceSpec>) -> EpisodeSpec {
+fn spec(
+    task_type: TaskType,
+    objects: Vec<ObjectSpec>,
+    goals: Vec<Goal>,
+    preferences: Vec<PreferenceSpec>,
+) -> EpisodeSpec {
     EpisodeSpec {
         episode_id: "hand".into(),
         seed: 1,
@@ -28,11 +38,17 @@ fn spec(task_type: TaskType, objects: Vec<ObjectSpec>, goals: Vec<Goal>, prefere
 }
 
 fn fetch(target: usize, candidates: Vec<usize>, destination: &str) -> Goal {
-    Goal::Fetch { target, candidates, destination: Some(destination.into()) }
+    Goal::Fetch {
+        target,
+        candidates,
+        destination: Some(destination.into()),
+    }
 }
 
 fn k_of(s: &EpisodeSpec) -> u32 {
-    Env::new(s, &SimConfig::default()).unwrap().k()
+    Env::new(s, &SimConfig::default())
+        .expect("hand-built episode builds")
+        .k()
 }
 
 use Size::{Large as L, Small as S};
@@ -42,7 +58,10 @@ fn joint_k(state: &OracleState) -> u32 {
     joint_k_memo(state, &mut std::collections::HashMap::new())
 }
 
-fn joint_k_memo(state: &OracleState, memo: &mut std::collections::HashMap<Vec<Vec<usize>>, u32>) -> u32 {
+fn joint_k_memo(
+    state: &OracleState,
+    memo: &mut std::collections::HashMap<Vec<Vec<usize>>, u32>,
+) -> u32 {
     if state.slots.iter().all(|s| s.is_resolved()) {
         return 0;
     }
@@ -56,7 +75,9 @@ fn joint_k_memo(state: &OracleState, memo: &mut std::collections::HashMap<Vec<Ve
     }
     let mut best = u32::MAX;
     for q in &questions {
-        let Route::Slot(i) = route(state, q) else { continue };
+        let Route::Slot(i) = route(state, q) else {
+            continue;
+        };
         let slot = &state.slots[i];
         let mut classes: Vec<(String, Vec<usize>)> = Vec::new();
         for &h in &slot.remaining {
@@ -86,14 +107,31 @@ fn joint_k_memo(state: &OracleState, memo: &mut std::collections::HashMap<Vec<Ve
 
 #[test]
 fn no_ambiguity_is_zero() {
-    let s = spec(TaskType::NoAmbiguity, vec![o("cup", "red", S, "kitchen counter"), o("bowl", "red", S, "sofa")], vec![fetch(0, vec![0], "sofa")], vec![]);
+    let s = spec(
+        TaskType::NoAmbiguity,
+        vec![
+            o("cup", "red", S, "kitchen counter"),
+            o("bowl", "red", S, "sofa"),
+        ],
+        vec![fetch(0, vec![0], "sofa")],
+        vec![],
+    );
     assert_eq!(k_of(&s), 0);
 }
 
 #[test]
 fn attribute_three_colours_is_one_colour_question() {
-    let objs = vec![o("cup", "red", S, "kitchen counter"), o("cup", "green", S, "kitchen counter"), o("cup", "white", S, "kitchen counter")];
-    let s = spec(TaskType::Attribute, objs, vec![fetch(1, vec![0, 1, 2], "sofa")], vec![]);
+    let objs = vec![
+        o("cup", "red", S, "kitchen counter"),
+        o("cup", "green", S, "kitchen counter"),
+        o("cup", "white", S, "kitchen counter"),
+    ];
+    let s = spec(
+        TaskType::Attribute,
+        objs,
+        vec![fetch(1, vec![0, 1, 2], "sofa")],
+        vec![],
+    );
     assert_eq!(k_of(&s), 1);
     let env = Env::new(&s, &SimConfig::default()).unwrap();
     let seq = optimal_sequence(env.oracle_state());
@@ -103,8 +141,18 @@ fn attribute_three_colours_is_one_colour_question() {
 
 #[test]
 fn spatial_lookalikes_need_one_where_question() {
-    let objs = vec![o("cup", "red", S, "kitchen counter"), o("cup", "red", S, "coffee table"), o("cup", "red", S, "tv stand"), o("cup", "red", S, "sofa")];
-    let s = spec(TaskType::Spatial, objs, vec![fetch(2, vec![0, 1, 2, 3], "sink")], vec![]);
+    let objs = vec![
+        o("cup", "red", S, "kitchen counter"),
+        o("cup", "red", S, "coffee table"),
+        o("cup", "red", S, "tv stand"),
+        o("cup", "red", S, "sofa"),
+    ];
+    let s = spec(
+        TaskType::Spatial,
+        objs,
+        vec![fetch(2, vec![0, 1, 2, 3], "sink")],
+        vec![],
+    );
     assert_eq!(k_of(&s), 1);
     let env = Env::new(&s, &SimConfig::default()).unwrap();
     // Yes/no location questions alone would need 3; "where" needs 1.
@@ -116,12 +164,22 @@ fn spatial_lookalikes_need_one_where_question() {
 
 #[test]
 fn size_lookalikes() {
-    let two = spec(TaskType::Size, vec![o("bowl", "red", S, "sofa"), o("bowl", "red", L, "sofa")], vec![fetch(1, vec![0, 1], "sink")], vec![]);
+    let two = spec(
+        TaskType::Size,
+        vec![o("bowl", "red", S, "sofa"), o("bowl", "red", L, "sofa")],
+        vec![fetch(1, vec![0, 1], "sink")],
+        vec![],
+    );
     assert_eq!(k_of(&two), 1);
     // Two sizes on two receptacles: size and location both needed.
     let four = spec(
         TaskType::Size,
-        vec![o("bowl", "red", S, "sofa"), o("bowl", "red", L, "sofa"), o("bowl", "red", S, "tv stand"), o("bowl", "red", L, "tv stand")],
+        vec![
+            o("bowl", "red", S, "sofa"),
+            o("bowl", "red", L, "sofa"),
+            o("bowl", "red", S, "tv stand"),
+            o("bowl", "red", L, "tv stand"),
+        ],
         vec![fetch(2, vec![0, 1, 2, 3], "sink")],
         vec![],
     );
@@ -129,7 +187,11 @@ fn size_lookalikes() {
     // Three of the four: still two in the worst case.
     let three = spec(
         TaskType::Size,
-        vec![o("bowl", "red", S, "sofa"), o("bowl", "red", L, "sofa"), o("bowl", "red", S, "tv stand")],
+        vec![
+            o("bowl", "red", S, "sofa"),
+            o("bowl", "red", L, "sofa"),
+            o("bowl", "red", S, "tv stand"),
+        ],
         vec![fetch(0, vec![0, 1, 2], "sink")],
         vec![],
     );
@@ -147,10 +209,23 @@ fn compositional_paper_shoes() {
         o("shoe", "orange", S, "tv stand"),
         o("shoe", "black", L, "sofa"),
     ];
-    let s = spec(TaskType::Compositional, objs, vec![fetch(3, vec![0, 1, 2, 3, 4], "sink")], vec![]);
+    let s = spec(
+        TaskType::Compositional,
+        objs,
+        vec![fetch(3, vec![0, 1, 2, 3, 4], "sink")],
+        vec![],
+    );
     assert_eq!(k_of(&s), 2);
     // Two attributes differ but one question splits two instances.
-    let pair = spec(TaskType::Compositional, vec![o("shoe", "blue", L, "sofa"), o("shoe", "orange", S, "tv stand")], vec![fetch(0, vec![0, 1], "sink")], vec![]);
+    let pair = spec(
+        TaskType::Compositional,
+        vec![
+            o("shoe", "blue", L, "sofa"),
+            o("shoe", "orange", S, "tv stand"),
+        ],
+        vec![fetch(0, vec![0, 1], "sink")],
+        vec![],
+    );
     assert_eq!(k_of(&pair), 1);
     // A 2x2x2 grid needs three.
     let mut grid = Vec::new();
@@ -161,18 +236,42 @@ fn compositional_paper_shoes() {
             }
         }
     }
-    let s = spec(TaskType::Compositional, grid, vec![fetch(5, (0..8).collect(), "sink")], vec![]);
+    let s = spec(
+        TaskType::Compositional,
+        grid,
+        vec![fetch(5, (0..8).collect(), "sink")],
+        vec![],
+    );
     assert_eq!(k_of(&s), 3);
 }
 
 #[test]
 fn clutter_one_question_per_category() {
-    let objs = vec![o("cup", "red", S, "coffee table"), o("cup", "green", S, "coffee table"), o("bowl", "red", S, "coffee table"), o("shoe", "black", L, "coffee table"), o("toy", "grey", S, "sofa")];
+    let objs = vec![
+        o("cup", "red", S, "coffee table"),
+        o("cup", "green", S, "coffee table"),
+        o("bowl", "red", S, "coffee table"),
+        o("shoe", "black", L, "coffee table"),
+        o("toy", "grey", S, "sofa"),
+    ];
     let prefs = ["cup", "bowl", "shoe"]
         .iter()
-        .map(|c| PreferenceSpec { category: c.to_string(), options: vec!["sink".into(), "left counter drawer".into(), "fridge".into()], choice: "left counter drawer".into() })
+        .map(|c| PreferenceSpec {
+            category: c.to_string(),
+            options: vec!["sink".into(), "left counter drawer".into(), "fridge".into()],
+            choice: "left counter drawer".into(),
+        })
         .collect();
-    let hidden = spec(TaskType::CleanClutter, objs.clone(), vec![Goal::Clutter { source: "coffee table".into(), clutter: vec!["cup".into(), "shoe".into()], destination: None }], prefs);
+    let hidden = spec(
+        TaskType::CleanClutter,
+        objs.clone(),
+        vec![Goal::Clutter {
+            source: "coffee table".into(),
+            clutter: vec!["cup".into(), "shoe".into()],
+            destination: None,
+        }],
+        prefs,
+    );
     assert_eq!(k_of(&hidden), 3);
     let env = Env::new(&hidden, &SimConfig::default()).unwrap();
     // With the placement hidden, "is it clutter?" is not enough; the placement question is.
@@ -185,34 +284,85 @@ fn clutter_one_question_per_category() {
     assert_eq!(e.remaining_after.len(), 1);
     let e = evaluate(st, "Which receptacle to place the red bowl on/in?");
     assert_eq!(e.answer, "Leave it where it is, it isn't clutter.");
-    let given = spec(TaskType::CleanClutter, objs, vec![Goal::Clutter { source: "coffee table".into(), clutter: vec!["bowl".into()], destination: Some("sink".into()) }], vec![]);
+    let given = spec(
+        TaskType::CleanClutter,
+        objs,
+        vec![Goal::Clutter {
+            source: "coffee table".into(),
+            clutter: vec!["bowl".into()],
+            destination: Some("sink".into()),
+        }],
+        vec![],
+    );
     assert_eq!(k_of(&given), 3);
     let env = Env::new(&given, &SimConfig::default()).unwrap();
-    assert_eq!(evaluate(env.oracle_state(), "Is the green cup clutter?").answer, "No.");
-    assert_eq!(evaluate(env.oracle_state(), "Are bowls clutter?").answer, "Yes.");
+    assert_eq!(
+        evaluate(env.oracle_state(), "Is the green cup clutter?").answer,
+        "No."
+    );
+    assert_eq!(
+        evaluate(env.oracle_state(), "Are bowls clutter?").answer,
+        "Yes."
+    );
 }
 
 #[test]
 fn preference_one_question_per_category_and_paper_example() {
     // Two cups and a plate: ask where cups go, then where plates go; asking whether the
     // plate is on the table is not useful.
-    let objs = vec![o("cup", "red", S, "coffee table"), o("cup", "green", S, "coffee table"), o("plate", "white", S, "coffee table")];
-    let prefs = vec![
-        PreferenceSpec { category: "cup".into(), options: vec!["left counter drawer".into(), "right counter drawer".into(), "kitchen counter".into()], choice: "left counter drawer".into() },
-        PreferenceSpec { category: "plate".into(), options: vec!["left counter drawer".into(), "right counter drawer".into(), "kitchen counter".into()], choice: "kitchen counter".into() },
+    let objs = vec![
+        o("cup", "red", S, "coffee table"),
+        o("cup", "green", S, "coffee table"),
+        o("plate", "white", S, "coffee table"),
     ];
-    let s = spec(TaskType::Preference, objs, vec![Goal::MoveAll { categories: vec!["cup".into(), "plate".into()] }], prefs);
+    let prefs = vec![
+        PreferenceSpec {
+            category: "cup".into(),
+            options: vec![
+                "left counter drawer".into(),
+                "right counter drawer".into(),
+                "kitchen counter".into(),
+            ],
+            choice: "left counter drawer".into(),
+        },
+        PreferenceSpec {
+            category: "plate".into(),
+            options: vec![
+                "left counter drawer".into(),
+                "right counter drawer".into(),
+                "kitchen counter".into(),
+            ],
+            choice: "kitchen counter".into(),
+        },
+    ];
+    let s = spec(
+        TaskType::Preference,
+        objs,
+        vec![Goal::MoveAll {
+            categories: vec!["cup".into(), "plate".into()],
+        }],
+        prefs,
+    );
     assert_eq!(k_of(&s), 2);
     let mut env = Env::new(&s, &SimConfig::default()).unwrap();
     let a = env.step_with_oracle("ask(Where should I place the cups?)");
-    assert_eq!(a.answer.as_deref(), Some("Put it in the left counter drawer."));
-    assert!(a.terms.useful > 0.49 && a.terms.useful < 0.51, "r3 = 1/K = 0.5");
+    assert_eq!(
+        a.answer.as_deref(),
+        Some("Put it in the left counter drawer.")
+    );
+    assert!(
+        a.terms.useful > 0.49 && a.terms.useful < 0.51,
+        "r3 = 1/K = 0.5"
+    );
     let b = env.step_with_oracle("ask(Is the plate on the coffee table?)");
     assert_eq!(b.terms.useful, 0.0);
     let c = env.step_with_oracle("ask(Which receptacle to place the green cup on/in?)");
     assert_eq!(c.terms.useful, 0.0, "the cups' preference is already known");
     let d = env.step_with_oracle("ask(Where should I move the plates?)");
-    assert!(d.terms.useful == 0.0 && d.terms.over_budget < 0.0, "useful, but the 4th question exceeds B = K = 2: no r3");
+    assert!(
+        d.terms.useful == 0.0 && d.terms.over_budget < 0.0,
+        "useful, but the 4th question exceeds B = K = 2: no r3"
+    );
     let m = env.metrics();
     assert_eq!((m.q_relevant, m.q_irrelevant), (2, 2));
 }
@@ -225,18 +375,32 @@ fn multi_object_and_hidden_destination_sum() {
         o("bowl", "white", S, "sofa"),
         o("bowl", "white", S, "tv stand"),
     ];
-    let prefs = vec![PreferenceSpec { category: "bowl".into(), options: vec!["sink".into(), "fridge".into()], choice: "fridge".into() }];
+    let prefs = vec![PreferenceSpec {
+        category: "bowl".into(),
+        options: vec!["sink".into(), "fridge".into()],
+        choice: "fridge".into(),
+    }];
     let s = spec(
         TaskType::Compositional,
         objs,
-        vec![fetch(0, vec![0, 1], "sofa"), Goal::Fetch { target: 3, candidates: vec![2, 3], destination: None }],
+        vec![
+            fetch(0, vec![0, 1], "sofa"),
+            Goal::Fetch {
+                target: 3,
+                candidates: vec![2, 3],
+                destination: None,
+            },
+        ],
         prefs,
     );
     let env = Env::new(&s, &SimConfig::default()).unwrap();
     assert_eq!(env.k(), 3);
     assert_eq!(joint_k(env.oracle_state()), 3);
     // "Target object" means the first open target slot: here the cup.
-    let e = evaluate(env.oracle_state(), "Is the target object on the kitchen counter?");
+    let e = evaluate(
+        env.oracle_state(),
+        "Is the target object on the kitchen counter?",
+    );
     assert_eq!(e.slot, Some(0));
 }
 
@@ -250,7 +414,15 @@ fn joint_minimax_equals_sum_on_small_episodes() {
         o("cup", "red", L, "sofa"),
         o("cup", "red", S, "kitchen counter"),
     ];
-    let s = spec(TaskType::Compositional, objs, vec![fetch(1, vec![0, 1, 2], "sink"), fetch(5, vec![3, 4, 5], "sink")], vec![]);
+    let s = spec(
+        TaskType::Compositional,
+        objs,
+        vec![
+            fetch(1, vec![0, 1, 2], "sink"),
+            fetch(5, vec![3, 4, 5], "sink"),
+        ],
+        vec![],
+    );
     let env = Env::new(&s, &SimConfig::default()).unwrap();
     assert_eq!(compute_k(env.oracle_state()).unwrap(), 4);
     assert_eq!(joint_k(env.oracle_state()), 4);
@@ -258,8 +430,16 @@ fn joint_minimax_equals_sum_on_small_episodes() {
 
 #[test]
 fn usefulness_depends_on_history() {
-    let objs = vec![o("cup", "red", S, "kitchen counter"), o("cup", "green", S, "kitchen counter")];
-    let s = spec(TaskType::Attribute, objs, vec![fetch(0, vec![0, 1], "sofa")], vec![]);
+    let objs = vec![
+        o("cup", "red", S, "kitchen counter"),
+        o("cup", "green", S, "kitchen counter"),
+    ];
+    let s = spec(
+        TaskType::Attribute,
+        objs,
+        vec![fetch(0, vec![0, 1], "sofa")],
+        vec![],
+    );
     let mut env = Env::new(&s, &SimConfig::default()).unwrap();
     let first = env.step_with_oracle("ask(What color is the cup?)");
     assert_eq!(first.answer.as_deref(), Some("It's red."));
@@ -278,19 +458,38 @@ fn usefulness_depends_on_history() {
 
 #[test]
 fn judge_contract_round_trips_as_json() {
-    let objs = vec![o("cup", "red", S, "kitchen counter"), o("cup", "green", S, "kitchen counter")];
-    let s = spec(TaskType::Attribute, objs, vec![fetch(1, vec![0, 1], "sofa")], vec![]);
+    let objs = vec![
+        o("cup", "red", S, "kitchen counter"),
+        o("cup", "green", S, "kitchen counter"),
+    ];
+    let s = spec(
+        TaskType::Attribute,
+        objs,
+        vec![fetch(1, vec![0, 1], "sofa")],
+        vec![],
+    );
     let mut env = Env::new(&s, &SimConfig::default()).unwrap();
-    let sim::StepResult::NeedsJudge(ctx) = env.step("ask(What color is the cup?)") else { panic!("expected a judge request") };
+    let sim::StepResult::NeedsJudge(ctx) = env.step("ask(What color is the cup?)") else {
+        panic!("expected a judge request")
+    };
     let json = serde_json::to_string(&*ctx).unwrap();
     let back: sim::JudgeContext = serde_json::from_str(&json).unwrap();
     assert_eq!(back, *ctx);
     assert_eq!(ctx.targets[0].name, "green cup");
     assert_eq!(ctx.targets[0].target_location, "sofa");
     let verdict = sim::oracle_judge(&back);
-    assert_eq!(verdict, sim::Verdict { answer: "It's green.".into(), useful: true });
+    assert_eq!(
+        verdict,
+        sim::Verdict {
+            answer: "It's green.".into(),
+            useful: true
+        }
+    );
     // An LLM judge may disagree; the reward follows its verdict, the metrics the exact oracle.
-    let out = env.complete_ask(&sim::Verdict { answer: "green".into(), useful: false });
+    let out = env.complete_ask(&sim::Verdict {
+        answer: "green".into(),
+        useful: false,
+    });
     assert_eq!(out.terms.useful, 0.0);
     assert_eq!(env.metrics().q_relevant, 1);
     assert_eq!(env.metrics().judged_useful, 0);

@@ -1,7 +1,7 @@
 //! `askact actor`: one env-actor process (M envs publishing frames over iceoryx2).
 
+use actors::{ActorConfig, EnvKind, JudgeMode};
 use anyhow::Context;
-use actors::{ActorConfig, JudgeMode};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -25,6 +25,9 @@ pub struct Args {
     pub seed: Option<u64>,
     #[arg(long, value_enum)]
     pub judge: Option<JudgeArg>,
+    /// The real world + renderer, or the cheap synthetic stand-in.
+    #[arg(long, value_enum)]
+    pub env: Option<EnvArg>,
     /// Stop after this many env steps in total.
     #[arg(long)]
     pub max_steps: Option<u64>,
@@ -38,6 +41,12 @@ pub struct Args {
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum EnvArg {
+    Sim,
+    Synthetic,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
 pub enum JudgeArg {
     Broker,
     Oracle,
@@ -46,22 +55,51 @@ pub enum JudgeArg {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let mut cfg: ActorConfig = match &args.config {
         Some(path) => {
-            let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
             toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?
         }
         None => ActorConfig::default(),
     };
-    if let Some(v) = args.prefix { cfg.transport.prefix = v; }
-    if let Some(v) = args.run_id { cfg.transport.run_id = v; }
-    if let Some(v) = args.max_actors { cfg.transport.max_actors = v; }
-    if let Some(v) = args.max_envs_per_actor { cfg.transport.max_envs_per_actor = v; }
-    if let Some(v) = args.actor_id { cfg.actor_id = v; }
-    if let Some(v) = args.envs { cfg.n_envs = v; }
-    if let Some(v) = args.height { cfg.height = v; }
-    if let Some(v) = args.width { cfg.width = v; }
-    if let Some(v) = args.seed { cfg.seed = v; }
-    if let Some(v) = args.max_steps { cfg.max_steps = Some(v); }
-    if let Some(v) = args.fake_layout_version { cfg.layout_version_override = Some(v); }
+    if let Some(v) = args.prefix {
+        cfg.transport.prefix = v;
+    }
+    if let Some(v) = args.run_id {
+        cfg.transport.run_id = v;
+    }
+    if let Some(v) = args.max_actors {
+        cfg.transport.max_actors = v;
+    }
+    if let Some(v) = args.max_envs_per_actor {
+        cfg.transport.max_envs_per_actor = v;
+    }
+    if let Some(v) = args.actor_id {
+        cfg.actor_id = v;
+    }
+    if let Some(v) = args.envs {
+        cfg.n_envs = v;
+    }
+    if let Some(v) = args.height {
+        cfg.height = v;
+    }
+    if let Some(v) = args.width {
+        cfg.width = v;
+    }
+    if let Some(v) = args.seed {
+        cfg.seed = v;
+    }
+    if let Some(v) = args.max_steps {
+        cfg.max_steps = Some(v);
+    }
+    if let Some(v) = args.fake_layout_version {
+        cfg.layout_version_override = Some(v);
+    }
+    if let Some(e) = args.env {
+        cfg.env = match e {
+            EnvArg::Sim => EnvKind::Sim,
+            EnvArg::Synthetic => EnvKind::Synthetic,
+        };
+    }
     if let Some(j) = args.judge {
         cfg.judge = match j {
             JudgeArg::Broker => JudgeMode::Broker,

@@ -54,7 +54,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!(
         "method: closed-loop clients ({}), {:.1} s warm-up, {:.1} s measured per phase; \
          baseline = plain HTTP to the same servers in the same run",
-        if c.clients == 0 { c.servers * c.concurrency } else { c.clients },
+        if c.clients == 0 {
+            c.servers * c.concurrency
+        } else {
+            c.clients
+        },
         c.warmup_s,
         c.measure_s
     );

@@ -24,11 +24,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {
-        println!("env logic (no render), one thread: {} episodes x {} rounds, {} steps", r.episodes, r.rounds, r.steps);
+        println!(
+            "env logic (no render), one thread: {} episodes x {} rounds, {} steps",
+            r.episodes, r.rounds, r.steps
+        );
         println!("  steps/s            {:>12.0}", r.steps_per_second);
         println!("  env builds/s       {:>12.0}", r.builds_per_second);
-        println!("  steps/s w/ resets  {:>12.0}  (ratio {:.2}x)", r.steps_per_second_with_resets, r.reset_overhead_ratio);
+        println!(
+            "  steps/s w/ resets  {:>12.0}  (ratio {:.2}x)",
+            r.steps_per_second_with_resets, r.reset_overhead_ratio
+        );
         println!("  mean episode steps {:>12.1}", r.mean_episode_steps);
+        println!(
+            "  cold env builds/s  {:>12.0}  (physics settle not cached)",
+            r.cold_builds_per_second
+        );
     }
     Ok(())
 }

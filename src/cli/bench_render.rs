@@ -12,7 +12,7 @@ pub struct Args {
     #[arg(long, default_value_t = 16)]
     pub batch: u32,
     /// Frames per measured case.
-    #[arg(long, default_value_t = 480)]
+    #[arg(long, default_value_t = 960)]
     pub frames: u32,
     /// Horizontal field of view, degrees.
     #[arg(long, default_value_t = 90.0)]
@@ -26,8 +26,14 @@ fn parse_resolution(text: &str) -> anyhow::Result<(u32, u32)> {
     let (h, w) = text
         .split_once('x')
         .with_context(|| format!("resolution {text:?} is not HxW, e.g. 224x224 or 480x640"))?;
-    let h = h.trim().parse().with_context(|| format!("height in {text:?}"))?;
-    let w = w.trim().parse().with_context(|| format!("width in {text:?}"))?;
+    let h = h
+        .trim()
+        .parse()
+        .with_context(|| format!("height in {text:?}"))?;
+    let w = w
+        .trim()
+        .parse()
+        .with_context(|| format!("width in {text:?}"))?;
     Ok((h, w))
 }
 

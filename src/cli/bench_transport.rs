@@ -92,13 +92,36 @@ struct Report {
     sizes: Vec<SizeResult>,
 }
 
-/// CPU time of this process (all threads) in ns, from /proc (USER_HZ = 100 on Linux).
+/// CPU time of this process in ns: the sum over its threads of the scheduler's
+/// on-CPU time (`/proc/self/task/*/schedstat`, nanosecond resolution).
 fn cpu_ns() -> u64 {
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return 0;
+    };
+    tasks
+        .flatten()
+        .filter_map(|t| std::fs::read_to_string(t.path().join("schedstat")).ok())
+        .filter_map(|s| {
+            s.split_whitespace()
+                .next()
+                .and_then(|v| v.parse::<u64>().ok())
+        })
+        .sum()
+}
+
+/// CPU time of this process in ns including threads that already exited (the socket
+/// readers), from `/proc/self/stat` (USER_HZ = 100 on Linux: 10 ms resolution).
+fn process_cpu_ns() -> u64 {
     let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
     // Fields after the ")" of the command name: utime is the 12th, stime the 13th.
     let after = stat.rsplit(')').next().unwrap_or("");
     let fields: Vec<&str> = after.split_whitespace().collect();
-    let ticks = |i: usize| fields.get(i).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0);
+    let ticks = |i: usize| {
+        fields
+            .get(i)
+            .and_then(|v| v.parse::<u64>().ok())
+            .unwrap_or(0)
+    };
     (ticks(11) + ticks(12)) * 10_000_000
 }
 
@@ -135,6 +158,7 @@ fn shm_source(args: &Args) -> anyhow::Result<()> {
     let publisher = transport.obs_publisher(&service, args.frame_bytes)?;
     let inbox = transport.inbox_service(&transport.names().learner_inbox())?;
     let notifier = transport.inbox_notifier(&inbox, "learner inbox")?;
+    // Start together: the learner subscribes only once every source's publisher exists.
     while service.dynamic_config().number_of_subscribers() == 0 {
         std::thread::sleep(Duration::from_millis(1));
     }
@@ -171,8 +195,12 @@ fn shm_source(args: &Args) -> anyhow::Result<()> {
 
 fn socket_source(args: &Args) -> anyhow::Result<()> {
     let addr = SocketAddr::from_abstract_name(args.socket.as_bytes())?;
-    let mut stream = UnixStream::connect_addr(&addr).with_context(|| format!("connecting {}", args.socket))?;
+    let mut stream =
+        UnixStream::connect_addr(&addr).with_context(|| format!("connecting {}", args.socket))?;
     let mut frame = vec![0u8; 16 + args.frame_bytes];
+    // Start together: the learner sends one byte once every source is connected.
+    let mut go = [0u8; 1];
+    stream.read_exact(&mut go)?;
     let cpu0 = cpu_ns();
     let start = Instant::now();
     for seq in 0..args.frames {
@@ -188,14 +216,37 @@ fn socket_source(args: &Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn spawn_sources(args: &Args, role: &str, frame_bytes: usize, frames: u64, rate_hz: f64, extra: &[String]) -> anyhow::Result<Vec<Child>> {
+fn spawn_sources(
+    args: &Args,
+    role: &str,
+    frame_bytes: usize,
+    frames: u64,
+    rate_hz: f64,
+    extra: &[String],
+) -> anyhow::Result<Vec<Child>> {
     let exe = std::env::current_exe().context("finding the askact binary")?;
     (0..args.actors)
         .map(|id| {
             Command::new(&exe)
-                .args(["bench-transport", "--role", role, "--source-id", &id.to_string()])
-                .args(["--actors", &args.actors.to_string(), "--frames", &frames.to_string()])
-                .args(["--frame-bytes", &frame_bytes.to_string(), "--rate-hz", &rate_hz.to_string()])
+                .args([
+                    "bench-transport",
+                    "--role",
+                    role,
+                    "--source-id",
+                    &id.to_string(),
+                ])
+                .args([
+                    "--actors",
+                    &args.actors.to_string(),
+                    "--frames",
+                    &frames.to_string(),
+                ])
+                .args([
+                    "--frame-bytes",
+                    &frame_bytes.to_string(),
+                    "--rate-hz",
+                    &rate_hz.to_string(),
+                ])
                 .args(extra)
                 .stdout(Stdio::piped())
                 .spawn()
@@ -217,16 +268,42 @@ fn collect_source_cpu(children: Vec<Child>) -> anyhow::Result<u64> {
     Ok(total)
 }
 
-fn run_shm(args: &Args, frame_bytes: usize, frames: u64, rate_hz: f64) -> anyhow::Result<PathResult> {
-    let prefix = format!("bench-{}-{}", std::process::id(), shm_schema::now_ns() % 1_000_000_007);
+fn run_shm(
+    args: &Args,
+    frame_bytes: usize,
+    frames: u64,
+    rate_hz: f64,
+) -> anyhow::Result<PathResult> {
+    let prefix = format!(
+        "bench-{}-{}",
+        std::process::id(),
+        shm_schema::now_ns() % 1_000_000_007
+    );
     shm_schema::sweep_run_resources(&prefix)?;
     let settings = bench_settings(&prefix, args.actors);
     let transport = Transport::new(&settings, "bench-learner")?;
     let service = transport.obs_service()?;
-    let subscriber = transport.obs_subscriber(&service)?;
     let inbox = transport.inbox_service(&transport.names().learner_inbox())?;
     let listener = transport.inbox_listener(&inbox, "learner inbox")?;
-    let children = spawn_sources(args, "shm-source", frame_bytes, frames, rate_hz, &["--prefix".into(), prefix.clone()])?;
+    let mut children = spawn_sources(
+        args,
+        "shm-source",
+        frame_bytes,
+        frames,
+        rate_hz,
+        &["--prefix".into(), prefix.clone()],
+    )?;
+    // The start barrier: subscribing is the sources' signal to go.
+    while service.dynamic_config().number_of_publishers() < args.actors {
+        if let Some(status) = children
+            .iter_mut()
+            .find_map(|c| c.try_wait().ok().flatten())
+        {
+            bail!("a bench source exited before starting ({status})");
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let subscriber = transport.obs_subscriber(&service)?;
     let total = frames * args.actors as u64;
     let mut expected = vec![0u64; args.actors];
     let (mut received, mut lost, mut checksum) = (0u64, 0u64, 0u64);
@@ -236,7 +313,10 @@ fn run_shm(args: &Args, frame_bytes: usize, frames: u64, rate_hz: f64) -> anyhow
     let mut idle = Instant::now();
     while received < total {
         let mut got = false;
-        while let Some(sample) = subscriber.receive().map_err(|e| anyhow::anyhow!("receive: {e:?}"))? {
+        while let Some(sample) = subscriber
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receive: {e:?}"))?
+        {
             let h = sample.user_header();
             if started.is_none() {
                 started = Some(Instant::now());
@@ -255,7 +335,18 @@ fn run_shm(args: &Args, frame_bytes: usize, frames: u64, rate_hz: f64) -> anyhow
         if got {
             idle = Instant::now();
         } else if idle.elapsed() > Duration::from_secs(30) {
-            bail!("iceoryx2 path stalled at {received} of {total} frames");
+            let states: Vec<String> = children
+                .iter_mut()
+                .map(|c| match c.try_wait() {
+                    Ok(Some(status)) => format!("exited {status}"),
+                    _ => format!(
+                        "running ({})",
+                        std::fs::read_to_string(format!("/proc/{}/wchan", c.id()))
+                            .unwrap_or_default()
+                    ),
+                })
+                .collect();
+            bail!("iceoryx2 path stalled at {received} of {total} frames (next seq per source {expected:?}, sources {states:?})");
         }
         if received < total {
             listener
@@ -281,47 +372,77 @@ fn run_shm(args: &Args, frame_bytes: usize, frames: u64, rate_hz: f64) -> anyhow
     })
 }
 
-fn run_socket(args: &Args, frame_bytes: usize, frames: u64, rate_hz: f64) -> anyhow::Result<PathResult> {
+fn run_socket(
+    args: &Args,
+    frame_bytes: usize,
+    frames: u64,
+    rate_hz: f64,
+) -> anyhow::Result<PathResult> {
     // An abstract socket: no file to clean up, unique per run.
-    let name = format!("askact-bench-{}-{}", std::process::id(), shm_schema::now_ns());
+    let name = format!(
+        "askact-bench-{}-{}",
+        std::process::id(),
+        shm_schema::now_ns()
+    );
     let addr = SocketAddr::from_abstract_name(name.as_bytes())?;
     let listener = UnixListener::bind_addr(&addr)?;
-    let children = spawn_sources(args, "socket-source", frame_bytes, frames, rate_hz, &["--socket".into(), name])?;
+    let children = spawn_sources(
+        args,
+        "socket-source",
+        frame_bytes,
+        frames,
+        rate_hz,
+        &["--socket".into(), name],
+    )?;
+    let cpu0 = process_cpu_ns();
     let (tx, rx) = std::sync::mpsc::channel::<(u64, u64, u64)>();
     let mut readers = Vec::new();
-    for i in 0..args.actors {
-        let (mut stream, _) = listener.accept()?;
+    let mut streams = Vec::new();
+    for _ in 0..args.actors {
+        streams.push(listener.accept()?.0);
+    }
+    for stream in &mut streams {
+        stream.write_all(&[1])?;
+    }
+    for (i, mut stream) in streams.into_iter().enumerate() {
         let tx = tx.clone();
-        readers.push(std::thread::Builder::new().name(format!("bench-sock-{i}")).spawn(move || -> std::io::Result<(u64, u64)> {
-            // The copy this baseline stands for: kernel buffer into a user buffer.
-            let mut buf = vec![0u8; 16 + frame_bytes];
-            let (mut expected, mut lost) = (0u64, 0u64);
-            while stream.read_exact(&mut buf).is_ok() {
-                let seq = u64::from_le_bytes(buf[..8].try_into().unwrap_or_default());
-                let sent = u64::from_le_bytes(buf[8..16].try_into().unwrap_or_default());
-                lost += seq.saturating_sub(expected);
-                expected = seq + 1;
-                let _ = tx.send((shm_schema::now_ns().saturating_sub(sent), u64::from(buf[16]), 0));
-            }
-            Ok((expected, lost))
-        })?);
+        readers.push(
+            std::thread::Builder::new()
+                .name(format!("bench-sock-{i}"))
+                .spawn(move || -> std::io::Result<(u64, u64)> {
+                    // The copy this baseline stands for: kernel buffer into a user buffer.
+                    let mut buf = vec![0u8; 16 + frame_bytes];
+                    let (mut expected, mut lost) = (0u64, 0u64);
+                    while stream.read_exact(&mut buf).is_ok() {
+                        let seq = u64::from_le_bytes(buf[..8].try_into().unwrap_or_default());
+                        let sent = u64::from_le_bytes(buf[8..16].try_into().unwrap_or_default());
+                        lost += seq.saturating_sub(expected);
+                        expected = seq + 1;
+                        let _ = tx.send((
+                            shm_schema::now_ns().saturating_sub(sent),
+                            u64::from(buf[16]),
+                            0,
+                        ));
+                    }
+                    Ok((expected, lost))
+                })?,
+        );
     }
     drop(tx);
     let mut latencies = Vec::new();
     let mut started = None;
-    let mut cpu0 = 0;
     for (latency, _, _) in rx.iter() {
         if started.is_none() {
             started = Some(Instant::now());
-            cpu0 = cpu_ns();
         }
         latencies.push(latency);
     }
     let elapsed = started.map(|s| s.elapsed()).unwrap_or_default();
-    let learner_cpu = cpu_ns() - cpu0;
     let mut lost = 0;
     for reader in readers {
-        let (_, l) = reader.join().map_err(|_| anyhow::anyhow!("socket reader panicked"))??;
+        let (_, l) = reader
+            .join()
+            .map_err(|_| anyhow::anyhow!("socket reader panicked"))??;
         lost += l;
     }
     let source_cpu = collect_source_cpu(children)?;
@@ -347,28 +468,53 @@ fn script_path() -> std::path::PathBuf {
     std::path::PathBuf::from("benches/vectorenv_pipe.py")
 }
 
-fn run_pickle(args: &Args, shape: [usize; 3], frames: u64, rate_hz: f64) -> anyhow::Result<Option<PathResult>> {
+fn run_pickle(
+    args: &Args,
+    shape: [usize; 3],
+    frames: u64,
+    rate_hz: f64,
+) -> anyhow::Result<Option<PathResult>> {
     let out = Command::new(&args.python)
         .arg(script_path())
-        .args(["--sources", &args.actors.to_string(), "--frames", &frames.to_string()])
-        .args(["--height", &shape[0].to_string(), "--width", &shape[1].to_string()])
+        .args([
+            "--sources",
+            &args.actors.to_string(),
+            "--frames",
+            &frames.to_string(),
+        ])
+        .args([
+            "--height",
+            &shape[0].to_string(),
+            "--width",
+            &shape[1].to_string(),
+        ])
         .args(["--rate-hz", &rate_hz.to_string()])
         .output();
     let out = match out {
         Ok(out) => out,
         Err(err) => {
-            println!("pickle baseline skipped: cannot run {} ({err})", args.python);
+            println!(
+                "pickle baseline skipped: cannot run {} ({err})",
+                args.python
+            );
             return Ok(None);
         }
     };
     if out.status.code() == Some(3) {
-        println!("pickle baseline skipped: numpy is not installed for {} (pip install numpy)", args.python);
+        println!(
+            "pickle baseline skipped: numpy is not installed for {} (pip install numpy)",
+            args.python
+        );
         return Ok(None);
     }
     if !out.status.success() {
-        bail!("pickle baseline failed: {}", String::from_utf8_lossy(&out.stderr));
+        bail!(
+            "pickle baseline failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).context("pickle baseline output")?;
+    let v: serde_json::Value =
+        serde_json::from_slice(&out.stdout).context("pickle baseline output")?;
     let f = |k: &str| v[k].as_f64().unwrap_or(0.0);
     Ok(Some(PathResult {
         frames: v["frames"].as_u64().unwrap_or(0),
@@ -382,7 +528,9 @@ fn run_pickle(args: &Args, shape: [usize; 3], frames: u64, rate_hz: f64) -> anyh
 }
 
 fn parse_shape(s: &str) -> anyhow::Result<[usize; 3]> {
-    let (h, w) = s.split_once('x').with_context(|| format!("shape {s:?} is not HxW"))?;
+    let (h, w) = s
+        .split_once('x')
+        .with_context(|| format!("shape {s:?} is not HxW"))?;
     let h: usize = h.parse().with_context(|| format!("shape {s:?}: height"))?;
     let w: usize = w.parse().with_context(|| format!("shape {s:?}: width"))?;
     if h == 0 || w == 0 {
@@ -415,23 +563,34 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for shape in &args.shapes {
         let shape = parse_shape(shape)?;
         let frame_bytes = shape[0] * shape[1] * shape[2];
-        println!("{}x{}x3 ({frame_bytes} bytes), {} sources x {} frames", shape[0], shape[1], args.actors, args.frames);
+        // Small frames go fast: send more of them so each phase lasts long enough.
+        let frames = args.frames * (921_600 / frame_bytes).clamp(1, 10) as u64;
+        println!(
+            "{}x{}x3 ({frame_bytes} bytes), {} sources x {frames} frames",
+            shape[0], shape[1], args.actors
+        );
         let shm = merge(
-            run_shm(&args, frame_bytes, args.frames, 0.0)?,
+            run_shm(&args, frame_bytes, frames, 0.0)?,
             run_shm(&args, frame_bytes, args.paced_frames, per_source_hz)?,
         );
         let socket = merge(
-            run_socket(&args, frame_bytes, args.frames, 0.0)?,
+            run_socket(&args, frame_bytes, frames, 0.0)?,
             run_socket(&args, frame_bytes, args.paced_frames, per_source_hz)?,
         );
-        let pickle_frames = (args.frames / 4).max(1);
+        let pickle_frames = (frames / 4).max(1);
         let pickle = match run_pickle(&args, shape, pickle_frames, 0.0)? {
-            Some(t) => run_pickle(&args, shape, args.paced_frames, per_source_hz)?.map(|p| merge(t, p)),
+            Some(t) => {
+                run_pickle(&args, shape, args.paced_frames, per_source_hz)?.map(|p| merge(t, p))
+            }
             None => None,
         };
         let ratio_vs_socket = shm.fps / socket.fps.max(1e-9);
         let ratio_vs_pickle = pickle.as_ref().map(|p| shm.fps / p.fps.max(1e-9));
-        for (name, r) in [("iceoryx2", Some(&shm)), ("unix socket", Some(&socket)), ("pickle pipe", pickle.as_ref())] {
+        for (name, r) in [
+            ("iceoryx2", Some(&shm)),
+            ("unix socket", Some(&socket)),
+            ("pickle pipe", pickle.as_ref()),
+        ] {
             if let Some(r) = r {
                 println!(
                     "  {name:<12} {:>10.0} frames/s  learner {:>7.2} CPU-us/frame  source {:>7.2} CPU-us/frame  p50 {:>8.1} us  p99 {:>8.1} us  lost {}",
@@ -462,7 +621,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         sizes,
     };
     if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_vec_pretty(&report)?).with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(path, serde_json::to_vec_pretty(&report)?)
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }

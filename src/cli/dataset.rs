@@ -36,7 +36,12 @@ pub enum DatasetCommand {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let cfg = sim::SimConfig::default();
     match args.command {
-        DatasetCommand::Generate { split, episodes, seed, out } => {
+        DatasetCommand::Generate {
+            split,
+            episodes,
+            seed,
+            out,
+        } => {
             let specs = sim::generate_episodes(split, episodes, seed, &cfg)
                 .with_context(|| format!("generating {episodes} {} episodes", split.as_str()))?;
             sim::dataset::write_episodes(&out, &specs)?;

@@ -36,15 +36,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     .zip(&per_slot)
                     .map(|(s, k)| serde_json::json!({"kind": s.kind, "category": s.category, "hypotheses": s.hypotheses.len(), "k": k}))
                     .collect();
-                let seq: Vec<serde_json::Value> =
-                    sequence.iter().map(|(q, a)| serde_json::json!({"question": q, "answer": a})).collect();
+                let seq: Vec<serde_json::Value> = sequence
+                    .iter()
+                    .map(|(q, a)| serde_json::json!({"question": q, "answer": a}))
+                    .collect();
                 let out = serde_json::json!({"episode_id": spec.episode_id, "k": env.k(), "slots": slots, "questions": seq});
                 println!("{}", serde_json::to_string_pretty(&out)?);
             } else {
                 println!("episode {}: {}", spec.episode_id, spec.instruction);
                 println!("K = {}", env.k());
                 for (s, k) in env.oracle_state().slots.iter().zip(&per_slot) {
-                    println!("  slot {:?} {}: {} hypotheses, K {k}", s.kind, s.category, s.hypotheses.len());
+                    println!(
+                        "  slot {:?} {}: {} hypotheses, K {k}",
+                        s.kind,
+                        s.category,
+                        s.hypotheses.len()
+                    );
                 }
                 for (i, (q, a)) in sequence.iter().enumerate() {
                     println!("{}. ask({q})  ->  {a}", i + 1);

@@ -3,9 +3,9 @@
 
 use std::io::Write;
 
-use anyhow::Context;
 use actors::gather::{Gather, GatherConfig};
 use actors::policy::{Policy, RandomPolicy, ScriptedPolicy};
+use anyhow::Context;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -51,8 +51,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut cfg = GatherConfig::default();
     cfg.transport.prefix = args.prefix.clone();
     cfg.transport.run_id = args.run_id.clone();
-    if let Some(v) = args.max_actors { cfg.transport.max_actors = v; }
-    if let Some(v) = args.max_envs_per_actor { cfg.transport.max_envs_per_actor = v; }
+    if let Some(v) = args.max_actors {
+        cfg.transport.max_actors = v;
+    }
+    if let Some(v) = args.max_envs_per_actor {
+        cfg.transport.max_envs_per_actor = v;
+    }
     cfg.serve_judge_stub = args.serve_judge_stub;
     cfg.step_timeout_s = args.step_timeout_s;
     let mut gather = Gather::new(cfg).context("starting the gather loop")?;
@@ -90,11 +94,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let stats = gather.close();
     if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_vec_pretty(&stats)?).with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(path, serde_json::to_vec_pretty(&stats)?)
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     let mut lat: Vec<u64> = stats.latencies_ns.clone();
     lat.sort_unstable();
-    let pct = |p: f64| lat.get(((lat.len() as f64 - 1.0) * p) as usize).copied().unwrap_or(0) as f64 / 1000.0;
+    let pct = |p: f64| {
+        lat.get(((lat.len() as f64 - 1.0) * p) as usize)
+            .copied()
+            .unwrap_or(0) as f64
+            / 1000.0
+    };
     eprintln!(
         "gather: {} steps, {} frames, lost {}, duplicates {}, died {}, joined {}, latency p50 {:.1} us p99 {:.1} us",
         stats.steps, stats.frames_accepted, stats.frames_lost, stats.dropped_duplicate, stats.actors_died, stats.actors_joined, pct(0.5), pct(0.99)

@@ -2,24 +2,31 @@
 
 use clap::{Parser, Subcommand};
 
-mod bench_broker;
-mod judge_serve;
 mod actor;
+mod bench_broker;
+mod bench_env;
+mod bench_learner;
+mod bench_render;
 mod bench_transport;
-mod gather;
-mod probe_shm;
+mod broker;
 mod dataset;
 mod episode;
+mod eval;
+mod gather;
+mod judge_serve;
+mod learner;
 mod play;
-mod bench_env;
-mod bench_render;
+mod probe_shm;
+mod render;
 mod render_scene;
 mod tokenize;
-mod bench_learner;
-mod learner;
 
 #[derive(Debug, Parser)]
-#[command(name = "askact", version, about = "Training system for robots that ask for help (Ask-to-Act)")]
+#[command(
+    name = "askact",
+    version,
+    about = "Training system for robots that ask for help (Ask-to-Act)"
+)]
 pub struct Cli {
     /// More log output (-v debug, -vv trace); RUST_LOG overrides.
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]
@@ -30,6 +37,8 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// The reward broker: judges the actors' questions (oracle or OpenAI-compatible servers) and logs episodes to MCAP.
+    Broker(broker::Args),
     /// Benchmark the reward broker against judge-serve servers (direct-HTTP baseline in the same run).
     BenchBroker(bench_broker::Args),
     /// Serve an OpenAI-compatible judge answered by the exact oracle (tests, benches, no-GPU runs).
@@ -38,6 +47,8 @@ pub enum Command {
     Tokenize(tokenize::Args),
     /// Benchmark the learner: inference steps/s, PPO-update seconds, trie vs full-vocab logits.
     BenchLearner(bench_learner::Args),
+    /// Evaluate a policy (random, expert, ReAct LLM baselines): SR/ARS/QR in the paper's Table 1 layout.
+    Eval(eval::Args),
     /// Run the learner: policy inference for every env and PPO updates.
     Learner(learner::Args),
     /// Run one env-actor process: M envs publishing frames over iceoryx2.
@@ -57,6 +68,8 @@ pub enum Command {
     BenchEnv(bench_env::Args),
     /// Renderer frames/s per core and CPU-ms/frame, single and batched, readback share.
     BenchRender(bench_render::Args),
+    /// Render what the robot sees in a generated episode to a PNG.
+    Render(render::Args),
     /// Render the built-in demo room to a PNG.
     RenderScene(render_scene::Args),
     /// Pass one sample through iceoryx2 shared memory (a setup check and test role).
@@ -67,12 +80,15 @@ pub enum Command {
 pub fn dispatch(command: Command) -> anyhow::Result<()> {
     match command {
         Command::BenchBroker(args) => bench_broker::run(args),
+        Command::Broker(args) => broker::run(args),
         Command::JudgeServe(args) => judge_serve::run(args),
         Command::Tokenize(args) => tokenize::run(args),
         Command::BenchLearner(args) => bench_learner::run(args),
         Command::Learner(args) => learner::run(args),
+        Command::Eval(args) => eval::run(args),
         Command::BenchRender(args) => bench_render::run(args),
         Command::RenderScene(args) => render_scene::run(args),
+        Command::Render(args) => render::run(args),
         Command::ProbeShm(args) => probe_shm::run(args),
         Command::Dataset(args) => dataset::run(args),
         Command::Episode(args) => episode::run(args),

@@ -35,7 +35,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut env = sim::Env::new(&spec, &cfg)?;
     let interactive = std::io::stdin().is_terminal();
     let mut out = std::io::stdout().lock();
-    writeln!(out, "episode {} ({}, {}), K = {}, budget {}", spec.episode_id, spec.split.as_str(), spec.task_type.as_str(), env.k(), env.budget())?;
+    writeln!(
+        out,
+        "episode {} ({}, {}), K = {}, budget {}",
+        spec.episode_id,
+        spec.split.as_str(),
+        spec.task_type.as_str(),
+        env.k(),
+        env.budget()
+    )?;
     writeln!(out, "{HELP}\n")?;
     writeln!(out, "{}", env.observation_text())?;
     let stdin = std::io::stdin();
@@ -72,8 +80,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     let m = env.metrics();
-    writeln!(out, "\nepisode over: success {}  steps {}  return {:.3}", m.success, m.steps, m.episode_return)?;
-    writeln!(out, "questions {} (relevant {}, irrelevant {}), K {}  ARS {:.3}  QR {:.3}", m.questions, m.q_relevant, m.q_irrelevant, m.k, m.ars, m.qr)?;
-    writeln!(out, "subgoals {}/{}  invalid actions {}", m.subgoals_achieved, m.subgoals_total, m.invalid_actions)?;
+    writeln!(
+        out,
+        "\nepisode over: success {}  steps {}  return {:.3}",
+        m.success, m.steps, m.episode_return
+    )?;
+    writeln!(
+        out,
+        "questions {} (relevant {}, irrelevant {}), K {}  ARS {:.3}  QR {:.3}",
+        m.questions, m.q_relevant, m.q_irrelevant, m.k, m.ars, m.qr
+    )?;
+    writeln!(
+        out,
+        "subgoals {}/{}  invalid actions {}",
+        m.subgoals_achieved, m.subgoals_total, m.invalid_actions
+    )?;
     Ok(())
 }

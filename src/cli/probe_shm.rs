@@ -73,7 +73,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 if Instant::now() > deadline {
                     break Err(anyhow::anyhow!("no subscriber within {} s", args.timeout_s));
                 }
-                node.wait(POLL).map_err(|e| anyhow::anyhow!("interrupted: {e:?}"))?;
+                node.wait(POLL)
+                    .map_err(|e| anyhow::anyhow!("interrupted: {e:?}"))?;
             }
         }
         Role::Subscribe => {
@@ -95,9 +96,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     break Err(anyhow::anyhow!("received {got}, expected {}", args.value));
                 }
                 if Instant::now() > deadline {
-                    break Err(anyhow::anyhow!("nothing received within {} s", args.timeout_s));
+                    break Err(anyhow::anyhow!(
+                        "nothing received within {} s",
+                        args.timeout_s
+                    ));
                 }
-                node.wait(POLL).map_err(|e| anyhow::anyhow!("interrupted: {e:?}"))?;
+                node.wait(POLL)
+                    .map_err(|e| anyhow::anyhow!("interrupted: {e:?}"))?;
             }
         }
     };

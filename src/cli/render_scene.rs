@@ -48,7 +48,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         stats.draw_calls
     );
     for m in &stats.marks {
-        println!("mark {} = object {} ({} px)", m.number, m.object_id, m.pixels);
+        println!(
+            "mark {} = object {} ({} px)",
+            m.number, m.object_id, m.pixels
+        );
     }
     Ok(())
 }

@@ -81,7 +81,11 @@ impl PromptCache {
             for line in text.split(|&b| b == b'\n').filter(|l| !l.is_empty()) {
                 let parsed = serde_json::from_slice::<CacheLine>(line)
                     .ok()
-                    .and_then(|l| u128::from_str_radix(&l.key, 16).ok().map(|k| (k, l.verdict)));
+                    .and_then(|l| {
+                        u128::from_str_radix(&l.key, 16)
+                            .ok()
+                            .map(|k| (k, l.verdict))
+                    });
                 match parsed {
                     Some((key, verdict)) if entries.len() < max_entries => {
                         entries.insert(key, verdict);

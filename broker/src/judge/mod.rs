@@ -403,7 +403,10 @@ mod tests {
         assert_eq!(outcome.verdict, sim::oracle_judge(&ctx));
         assert_eq!(outcome.source, VerdictSource::Oracle);
         let stats = judge.stats();
-        assert_eq!((stats.requests, stats.answered, stats.from_oracle), (1, 1, 1));
+        assert_eq!(
+            (stats.requests, stats.answered, stats.from_oracle),
+            (1, 1, 1)
+        );
     }
 
     #[test]

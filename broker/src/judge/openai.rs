@@ -12,8 +12,8 @@ use tokio::sync::{Semaphore, SemaphorePermit};
 
 use super::cache::{prompt_key, CacheOpenError, PromptCache};
 use super::{
-    elapsed_us, FallbackPolicy, JudgeBackend, JudgeCounters, JudgeFuture, JudgeOutcome,
-    JudgeStats, OpenAiConfig, VerdictSource,
+    elapsed_us, FallbackPolicy, JudgeBackend, JudgeCounters, JudgeFuture, JudgeOutcome, JudgeStats,
+    OpenAiConfig, VerdictSource,
 };
 use crate::prompt::{build_prompt, parse_chat_response, request_body, VerdictParseError};
 
@@ -495,7 +495,8 @@ impl Inner {
             Err(AttemptError::NoServer) => return,
         }
         let failures = server.consecutive_failures.fetch_add(1, Ordering::Relaxed) + 1;
-        if failures >= self.cfg.eject_after_failures && server.healthy.swap(false, Ordering::Relaxed)
+        if failures >= self.cfg.eject_after_failures
+            && server.healthy.swap(false, Ordering::Relaxed)
         {
             JudgeCounters::bump(&counters.ejections);
             tracing::warn!(server = %server.base, failures, "judge server left the pool");
@@ -548,10 +549,7 @@ mod tests {
             normalize_base("http://127.0.0.1:8000/").unwrap(),
             "http://127.0.0.1:8000/v1"
         );
-        assert_eq!(
-            normalize_base("https://h/v1").unwrap(),
-            "https://h/v1"
-        );
+        assert_eq!(normalize_base("https://h/v1").unwrap(), "https://h/v1");
         assert!(matches!(
             normalize_base("127.0.0.1:8000"),
             Err(OpenAiConnectError::BadUrl { .. })
@@ -580,7 +578,10 @@ mod tests {
             matches!(err, OpenAiConnectError::NoServerReachable { .. }),
             "{err}"
         );
-        assert!(err.to_string().contains(&format!("127.0.0.1:{port}")), "{err}");
+        assert!(
+            err.to_string().contains(&format!("127.0.0.1:{port}")),
+            "{err}"
+        );
         let empty = OpenAiConfig {
             servers: vec![],
             ..OpenAiConfig::default()

@@ -99,7 +99,8 @@ impl McapLogConfig {
     pub fn selects(&self, episode_id: u64, eval: bool) -> bool {
         self.enabled
             && ((eval && self.all_eval)
-                || (self.every_nth_episode > 0 && episode_id % self.every_nth_episode == 0))
+                || (self.every_nth_episode > 0
+                    && episode_id.is_multiple_of(self.every_nth_episode)))
     }
 
     pub fn log_time_ns(&self, step: u64) -> u64 {
@@ -335,7 +336,12 @@ impl EpisodeWriter {
         }
     }
 
-    fn write(&mut self, channel_id: u16, log_time_ns: u64, data: &[u8]) -> Result<(), McapLogError> {
+    fn write(
+        &mut self,
+        channel_id: u16,
+        log_time_ns: u64,
+        data: &[u8],
+    ) -> Result<(), McapLogError> {
         self.sequence += 1;
         self.last_log_time_ns = self.last_log_time_ns.max(log_time_ns);
         let header = mcap::records::MessageHeader {
@@ -379,24 +385,27 @@ impl EpisodeWriter {
             });
         }
         let message = match self.frame_format {
-            FrameFormat::Raw => {
-                proto::raw_image(log_time_ns, CAMERA_FRAME_ID, width, height, rgb)
-            }
+            FrameFormat::Raw => proto::raw_image(log_time_ns, CAMERA_FRAME_ID, width, height, rgb),
             FrameFormat::Png => {
-                let png = png::encode_rgb(width, height, rgb, self.png_level).map_err(|source| {
-                    McapLogError::Png {
-                        episode_id: self.episode_id,
-                        step,
-                        source,
-                    }
-                })?;
+                let png =
+                    png::encode_rgb(width, height, rgb, self.png_level).map_err(|source| {
+                        McapLogError::Png {
+                            episode_id: self.episode_id,
+                            step,
+                            source,
+                        }
+                    })?;
                 proto::compressed_image(log_time_ns, CAMERA_FRAME_ID, "png", &png)
             }
         };
         self.write(self.frame_channel, log_time_ns, &message)
     }
 
-    pub fn write_step(&mut self, log_time_ns: u64, record: &StepRecord) -> Result<(), McapLogError> {
+    pub fn write_step(
+        &mut self,
+        log_time_ns: u64,
+        record: &StepRecord,
+    ) -> Result<(), McapLogError> {
         let json = serde_json::to_vec(record).unwrap_or_default();
         self.write(self.step_channel, log_time_ns, &json)
     }
@@ -675,6 +684,46 @@ pub struct McapSummary {
     pub stopped_at: Option<String>,
 }
 
+impl std::fmt::Display for McapSummary {
+    /// The `askact replay --info` view: state, then channels with schemas and counts.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let state = if self.complete {
+            "complete (summary and index present)".to_string()
+        } else {
+            format!(
+                "torn, read up to the last whole chunk ({})",
+                self.stopped_at.as_deref().unwrap_or("unknown end")
+            )
+        };
+        writeln!(f, "file:     {state}")?;
+        writeln!(
+            f,
+            "messages: {} in {} chunks, log time {:.3} s .. {:.3} s",
+            self.messages,
+            self.chunks,
+            self.start_time_ns as f64 / 1e9,
+            self.end_time_ns as f64 / 1e9
+        )?;
+        writeln!(
+            f,
+            "{:>4}  {:<16} {:>8}  {:<10} schema",
+            "id", "topic", "messages", "encoding"
+        )?;
+        for c in &self.channels {
+            writeln!(
+                f,
+                "{:>4}  {:<16} {:>8}  {:<10} {} ({})",
+                c.id, c.topic, c.messages, c.message_encoding, c.schema_name, c.schema_encoding
+            )?;
+        }
+        for (name, fields) in &self.metadata {
+            let keys: Vec<&str> = fields.keys().map(String::as_str).collect();
+            writeln!(f, "metadata {name}: {}", keys.join(", "))?;
+        }
+        Ok(())
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum SummarizeError {
     #[error("cannot read {path}: {source}")]
@@ -717,13 +766,21 @@ pub fn summarize(path: &Path) -> Result<McapSummary, SummarizeError> {
                     id: c.id,
                     topic: c.topic.clone(),
                     message_encoding: c.message_encoding.clone(),
-                    schema_name: c.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
+                    schema_name: c
+                        .schema
+                        .as_ref()
+                        .map(|s| s.name.clone())
+                        .unwrap_or_default(),
                     schema_encoding: c
                         .schema
                         .as_ref()
                         .map(|s| s.encoding.clone())
                         .unwrap_or_default(),
-                    messages: stats.channel_message_counts.get(&c.id).copied().unwrap_or(0),
+                    messages: stats
+                        .channel_message_counts
+                        .get(&c.id)
+                        .copied()
+                        .unwrap_or(0),
                 })
                 .collect();
             channels.sort_by_key(|c| c.id);
@@ -795,7 +852,10 @@ impl LinearTally {
             }
             Record::Message { header, .. } => {
                 self.messages += 1;
-                self.start = Some(self.start.map_or(header.log_time, |s| s.min(header.log_time)));
+                self.start = Some(
+                    self.start
+                        .map_or(header.log_time, |s| s.min(header.log_time)),
+                );
                 self.end = self.end.max(header.log_time);
                 if let Some(c) = self.channels.get_mut(&header.channel_id) {
                     c.messages += 1;
@@ -810,11 +870,7 @@ impl LinearTally {
                     ..LinearTally::default()
                 };
                 let result = mcap::read::ChunkReader::new(header, &data)
-                    .and_then(|records| {
-                        records
-                            .map(|r| r.and_then(|r| inner.add(r)))
-                            .collect::<Result<(), _>>()
-                    });
+                    .and_then(|mut records| records.try_for_each(|r| r.and_then(|r| inner.add(r))));
                 self.schemas = inner.schemas;
                 self.channels = inner.channels;
                 self.schema_of = inner.schema_of;

@@ -35,7 +35,12 @@ fn chunk(out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]) {
 }
 
 /// Encodes packed RGB rows (`height * width * 3` bytes) as a PNG.
-pub fn encode_rgb(width: u32, height: u32, rgb: &[u8], level: u32) -> Result<Vec<u8>, PngEncodeError> {
+pub fn encode_rgb(
+    width: u32,
+    height: u32,
+    rgb: &[u8],
+    level: u32,
+) -> Result<Vec<u8>, PngEncodeError> {
     if width == 0 || height == 0 {
         return Err(PngEncodeError::Empty { width, height });
     }

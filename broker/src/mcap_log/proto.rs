@@ -124,12 +124,7 @@ struct Field {
     type_name: Option<&'static str>,
 }
 
-const fn field(
-    name: &'static str,
-    json_name: &'static str,
-    number: u32,
-    kind: FieldType,
-) -> Field {
+const fn field(name: &'static str, json_name: &'static str, number: u32, kind: FieldType) -> Field {
     Field {
         name,
         json_name,
@@ -366,7 +361,10 @@ mod tests {
         let mut w = ProtoWriter::default();
         w.int(2, -1);
         assert_eq!(w.buf.len(), 11);
-        assert_eq!(decode_fields(&w.buf).unwrap(), [(2, ProtoValue::Varint(u64::MAX))]);
+        assert_eq!(
+            decode_fields(&w.buf).unwrap(),
+            [(2, ProtoValue::Varint(u64::MAX))]
+        );
     }
 
     #[test]

@@ -17,7 +17,9 @@ fn meta(episode_id: u64) -> EpisodeMeta {
 }
 
 fn frame(step: u64) -> Vec<u8> {
-    (0..4 * 3 * 3).map(|i| (i as u64 * 7 + step) as u8).collect()
+    (0..4 * 3 * 3)
+        .map(|i| (i as u64 * 7 + step) as u8)
+        .collect()
 }
 
 fn step(step: u64) -> StepRecord {
@@ -125,6 +127,12 @@ fn episode_reads_back_with_the_mcap_crate() {
     assert_eq!(episode["config_hash"], "abc123");
     let back: EpisodeMeta = serde_json::from_str(&episode["episode"]).unwrap();
     assert_eq!(back, meta(7));
+    let info = summary.to_string();
+    assert!(info.contains("complete"), "{info}");
+    assert!(
+        info.contains("/camera/rgb") && info.contains("foxglove.RawImage (protobuf)"),
+        "{info}"
+    );
 }
 
 #[test]
@@ -191,11 +199,20 @@ fn torn_file_reads_up_to_the_last_full_chunk() {
     // Torn anywhere, the file reads up to its last whole chunk: counts only grow with length.
     let full = std::fs::read(&path).unwrap();
     let mut last = 0;
-    for cut in (mcap::MAGIC.len()..=full.len()).rev().step_by(7).collect::<Vec<_>>().into_iter().rev() {
+    for cut in (mcap::MAGIC.len()..=full.len())
+        .rev()
+        .step_by(7)
+        .collect::<Vec<_>>()
+        .into_iter()
+        .rev()
+    {
         std::fs::write(&path, &full[..cut]).unwrap();
         let summary = summarize(&path).unwrap();
         let steps = count(&summary, STEP_TOPIC);
-        assert!(steps >= last && steps <= 4, "cut {cut}: {steps} after {last}");
+        assert!(
+            steps >= last && steps <= 4,
+            "cut {cut}: {steps} after {last}"
+        );
         last = steps;
     }
     assert_eq!(last, 4);
