@@ -3,6 +3,9 @@
 use clap::Parser;
 
 mod cli;
+mod config;
+mod run_config;
+mod supervise;
 mod eval;
 
 fn main() -> std::process::ExitCode {

@@ -13,10 +13,12 @@ pub struct RunConfig {
     pub run: RunSection,
     #[serde(default)]
     pub train: TrainSection,
+    /// Shared-memory QoS for every process of the run (copied into each role).
+    #[serde(default)]
+    pub transport: shm_schema::TransportConfig,
+    /// The world used by the final evaluation (actors carry their own copy).
     #[serde(default)]
     pub sim: sim::SimConfig,
-    #[serde(default)]
-    pub render: render::RenderConfig,
     #[serde(default)]
     pub actor: actors::ActorConfig,
     #[serde(default)]
@@ -142,7 +144,8 @@ impl RunLayout {
     }
 
     pub fn metrics_path(&self) -> PathBuf {
-        self.logs.join("metrics.jsonl")
+        // The learner writes its JSONL beside the TensorBoard events.
+        self.tb.join("metrics.jsonl")
     }
 
     pub fn write_config(&self, cfg: &RunConfig) -> anyhow::Result<()> {
@@ -160,4 +163,62 @@ pub fn fresh_run_id() -> String {
         .map(|d| d.as_nanos())
         .unwrap_or(0);
     format!("r{}-{:x}", std::process::id(), nanos % 0xffff_ffff)
+}
+
+/// The per-role config files `askact train` hands its children.
+#[derive(Debug, Clone)]
+pub struct RoleConfigs {
+    pub actor: PathBuf,
+    pub learner: PathBuf,
+    pub broker: PathBuf,
+}
+
+/// Writes each role's section, with the run's identity (run id, shm prefix, run
+/// directory) filled in, to `logs/roles/<role>.toml`.
+pub fn write_role_configs(
+    cfg: &RunConfig,
+    layout: &RunLayout,
+    run_id: &str,
+    prefix: &str,
+    resume: bool,
+) -> anyhow::Result<RoleConfigs> {
+    let dir = layout.logs.join("roles");
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut transport = cfg.transport.clone();
+    transport.run_id = run_id.to_owned();
+    transport.prefix = prefix.to_owned();
+    transport.max_actors = transport.max_actors.max(cfg.train.actors as usize);
+
+    let mut actor = cfg.actor.clone();
+    actor.transport = transport.clone();
+    actor.seed = actor.seed.wrapping_add(cfg.run.seed);
+
+    let mut broker = cfg.broker.clone();
+    broker.transport = transport.clone();
+    broker.mcap.dir = layout.episodes.clone();
+    broker.stats_path = Some(layout.logs.join("broker_stats.json"));
+
+    let mut learner = cfg.learner.clone();
+    learner.run_dir = layout.root.clone();
+    if let learner::run::EnvSource::Gather(source) = &mut learner.source {
+        source.gather.transport = transport;
+    }
+    let envs = u64::from(cfg.train.actors.max(1)) * u64::from(actor.n_envs.max(1));
+    let steps_per_update = envs * (learner.trainer.ppo.rollout_len as u64).max(1);
+    learner.total_updates = cfg.train.total_steps.div_ceil(steps_per_update).max(1);
+    if resume {
+        learner.resume = Some(layout.checkpoints.clone());
+    }
+
+    let write = |name: &str, text: Result<String, toml::ser::Error>| -> anyhow::Result<PathBuf> {
+        let path = dir.join(format!("{name}.toml"));
+        let text = text.with_context(|| format!("serialising the {name} config"))?;
+        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+        Ok(path)
+    };
+    Ok(RoleConfigs {
+        actor: write("actor", toml::to_string_pretty(&actor))?,
+        learner: write("learner", toml::to_string_pretty(&learner))?,
+        broker: write("broker", toml::to_string_pretty(&broker))?,
+    })
 }

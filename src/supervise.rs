@@ -87,14 +87,6 @@ impl Supervisor {
         Ok(())
     }
 
-    pub fn pid_of(&self, name: &str) -> Option<u32> {
-        self.slots
-            .iter()
-            .find(|s| s.spec.name == name)
-            .and_then(|s| s.child.as_ref())
-            .map(Child::id)
-    }
-
     pub fn total_restarts(&self) -> u32 {
         self.slots.iter().map(|s| s.restarts).sum()
     }

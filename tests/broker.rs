@@ -631,7 +631,10 @@ frame_format = "png"
         assert_eq!(stats["responses_sent"].as_u64().unwrap(), asked);
         assert_eq!(stats["logger"]["write_errors"], 0, "{stats:#}");
         assert_eq!(stats["logger"]["frames_dropped"], 0);
-        assert!(stats["logger"]["episodes_started"].as_u64().unwrap() >= 2, "{stats:#}");
+        assert!(
+            stats["logger"]["episodes_started"].as_u64().unwrap() >= 2,
+            "{stats:#}"
+        );
 
         let mut files: Vec<_> = std::fs::read_dir(&mcap_dir)
             .unwrap()
@@ -663,7 +666,10 @@ frame_format = "png"
                         let judge = record.judge.expect("an ask step carries its verdict");
                         assert_eq!(judge.fallback, judge.source == VerdictSource::Fallback);
                         // The logged verdict is the one that reached the env.
-                        assert_eq!(record.answer.as_deref(), Some(judge.verdict.answer.as_str()));
+                        assert_eq!(
+                            record.answer.as_deref(),
+                            Some(judge.verdict.answer.as_str())
+                        );
                     }
                 }
             }

@@ -1,6 +1,10 @@
 //! `askact eval` end to end: the real binary against the built-in policies and against
 //! small fake OpenAI-compatible policy servers.
 
+// Helpers outside #[test] fns count as non-test code for clippy; a failed unwrap here is a
+// failed test.
+#![allow(clippy::unwrap_used)]
+
 use std::process::{Command, Output};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -127,7 +131,7 @@ fn bad_input_is_named() {
     ]);
     assert!(!out.status.success());
     assert!(
-        stderr(&out).contains("not available yet"),
+        stderr(&out).contains("no checkpoint-*.safetensors"),
         "{}",
         stderr(&out)
     );
@@ -340,7 +344,7 @@ fn react_retries_then_succeeds_and_a_400_is_a_clear_error() {
     let seen = calls.clone();
     let url = fake_server(Arc::new(move |_body: &Value| {
         let n = seen.fetch_add(1, Ordering::SeqCst);
-        if n % 2 == 0 {
+        if n.is_multiple_of(2) {
             (500, "flaky".to_string())
         } else {
             (200, "Action: stop()".to_string())
@@ -438,6 +442,8 @@ fn som_vision_sends_marked_png_frames() {
         m.fetch_add(u64::from(has_mark), Ordering::SeqCst);
         expert(body)
     }));
+    let frames = tempfile::tempdir().unwrap();
+    let frames_arg = frames.path().join("frames").to_str().unwrap().to_string();
     let (out, report) = eval_json(&[
         "eval",
         "--split",
@@ -446,6 +452,8 @@ fn som_vision_sends_marked_png_frames() {
         "3",
         "--seed",
         "2",
+        "--save-frames",
+        &frames_arg,
         "--policy",
         "react",
         "--endpoint",
@@ -467,5 +475,88 @@ fn som_vision_sends_marked_png_frames() {
         marked.load(Ordering::SeqCst) > 0,
         "no frame had Set-of-Marks labels\n{out}"
     );
+    let saved = std::fs::read_dir(&frames_arg).unwrap().count() as u64;
+    assert_eq!(saved, requests, "one saved PNG per request");
     assert!(report["splits"][0]["sr"].as_f64().unwrap() >= 0.6, "{out}");
+}
+
+#[test]
+fn silent_endpoint_is_a_clear_error_not_a_hang() {
+    // Accepts connections and never answers.
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let url = format!("http://{}", listener.local_addr().unwrap());
+    let out = askact(&[
+        "eval",
+        "--split",
+        "unseen_scenes",
+        "--episodes",
+        "1",
+        "--policy",
+        "react",
+        "--endpoint",
+        &url,
+        "--max-retries",
+        "0",
+        "--request-timeout-s",
+        "1",
+    ]);
+    drop(listener);
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(err.contains("first request") && err.contains(&url), "{err}");
+}
+
+#[test]
+fn a_saved_checkpoint_is_evaluated() {
+    let dir = tempfile::tempdir().unwrap();
+    let tokenizer = learner::tokenizer::Tokenizer::load_default(None).unwrap();
+    let trainer = learner::train::Trainer::new(
+        learner::train::TrainerConfig::default(),
+        Arc::new(tokenizer),
+        1,
+        tch::Device::Cpu,
+    )
+    .unwrap();
+    let path = dir.path().join("checkpoint-000001.safetensors");
+    learner::checkpoint::save(&trainer, &path, Value::Null).unwrap();
+    let dir_arg = dir.path().to_str().unwrap().to_string();
+    let (out, report) = eval_json(&[
+        "eval",
+        "--split",
+        "unseen_scenes",
+        "--episodes",
+        "2",
+        "--checkpoint",
+        &dir_arg,
+    ]);
+    assert!(
+        report["policy"].as_str().unwrap().starts_with("checkpoint"),
+        "{out}"
+    );
+    assert_eq!(report["splits"][0]["episodes"], 2);
+    assert!(report["splits"][0]["mean_steps"].as_f64().unwrap() >= 1.0);
+}
+
+#[test]
+fn same_seed_gives_the_same_report() {
+    let args = [
+        "eval",
+        "--split",
+        "unseen_tasks",
+        "--episodes",
+        "14",
+        "--seed",
+        "9",
+        "--policy",
+        "random",
+    ];
+    let (out_a, a) = eval_json(&args);
+    let (out_b, b) = eval_json(&args);
+    assert_eq!(a, b);
+    assert_eq!(out_a, out_b);
+    let (_, other) = eval_json(&[&args[..6], &["10", "--policy", "random"]].concat());
+    assert_ne!(
+        a["splits"], other["splits"],
+        "another seed plays other episodes"
+    );
 }

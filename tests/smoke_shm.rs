@@ -1,5 +1,8 @@
 //! Two real askact processes pass one value through iceoryx2 shared memory.
 
+// Test helpers outside #[test] fns: a failed unwrap is the test failing.
+#![allow(clippy::unwrap_used)]
+
 use std::process::{Command, Stdio};
 
 fn unique(tag: &str) -> String {

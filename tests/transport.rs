@@ -1,6 +1,9 @@
 //! Multi-process tests of the frame transport with the real binary: actors and a gather
 //! loop under their own iceoryx2 prefix each.
 
+// Test helpers outside #[test] fns: a failed unwrap is the test failing.
+#![allow(clippy::unwrap_used)]
+
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -242,5 +245,45 @@ fn mismatched_layout_version_is_rejected() {
     stop_all(vec![good]);
     let stats = stats(&json);
     assert_eq!(stats["actors_joined"], 1);
+    assert_no_leak(&prefix);
+}
+
+#[test]
+fn scripted_policy_solves_real_sim_episodes_over_shm() {
+    let prefix = unique("sim");
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("stats.json");
+    let runtime = tempfile::tempdir().unwrap();
+    let (gather, rx) = spawn_gather(&prefix, 60, 1, &json, &["--serve-judge-stub"]);
+    wait_for_line(&rx, "ready");
+    // The real world and renderer; questions go to the gather's judge stub.
+    let actor = askact()
+        .args([
+            "actor",
+            "--prefix",
+            &prefix,
+            "--actor-id",
+            "0",
+            "--envs",
+            "2",
+        ])
+        .args([
+            "--height", "64", "--width", "64", "--env", "sim", "--judge", "oracle",
+        ])
+        .env("XDG_RUNTIME_DIR", runtime.path())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    assert!(gather.wait_with_output().unwrap().status.success());
+    stop_all(vec![actor]);
+    let stats = stats(&json);
+    assert_every_seq_once(&stats);
+    let done = stats["episodes_done"].as_u64().unwrap();
+    let succeeded = stats["episodes_succeeded"].as_u64().unwrap();
+    assert!(
+        done > 0 && succeeded > 0,
+        "the expert solved nothing: {stats:#}"
+    );
     assert_no_leak(&prefix);
 }

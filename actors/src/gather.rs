@@ -99,6 +99,9 @@ pub struct GatherStats {
     pub actors_died: u64,
     pub rejected_layout: u64,
     pub judge_stub_answers: u64,
+    /// Episodes that ended (DONE flags seen) and those that ended in success.
+    pub episodes_done: u64,
+    pub episodes_succeeded: u64,
     pub seqs: Vec<SeqRecord>,
     #[serde(skip)]
     pub latencies_ns: Vec<u64>,
@@ -419,6 +422,8 @@ impl Gather {
         record.last_seq = Some(header.seq);
         record.accepted += 1;
         self.stats.frames_accepted += 1;
+        self.stats.episodes_done += u64::from(header.has(shm_schema::obs_flags::DONE));
+        self.stats.episodes_succeeded += u64::from(header.has(shm_schema::obs_flags::SUCCESS));
         self.stats
             .latencies_ns
             .push(shm_schema::now_ns().saturating_sub(header.publish_ns));
@@ -551,9 +556,12 @@ impl Gather {
                 }
             }
             let mut woke = false;
-            self.inbox
-                .timed_wait(|_| woke = true, tick)
-                .map_err(|e| io("waiting for frames", e))?;
+            match self.inbox.timed_wait(|_| woke = true, tick) {
+                Ok(_) => {}
+                // A signal interrupted the wait: SIGTERM/SIGINT end the loop below.
+                Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
+                Err(err) => return Err(io("waiting for frames", err)),
+            }
             if self.transport.node().wait(Duration::ZERO).is_err() {
                 return Err(GatherError::Terminated);
             }

@@ -193,6 +193,9 @@ fn unjudged(reason: &str) -> Verdict {
     }
 }
 
+/// Actions remembered per env until their obs arrives (a few steps of slack).
+const ACTIONS_KEPT_PER_ENV: usize = 16;
+
 fn fallback_record(verdict: Verdict, latency_us: u64) -> JudgeRecord {
     JudgeRecord {
         verdict,
@@ -272,7 +275,8 @@ struct Loop<'a> {
     summary: BrokerSummary,
     logger: Option<EpisodeLogger>,
     envs: HashMap<(u32, u32), EnvLog>,
-    last_action: HashMap<(u32, u32), (u64, String)>,
+    /// Recent action texts per env, by the `seq` of the obs they answer.
+    actions: HashMap<(u32, u32), std::collections::BTreeMap<u64, String>>,
     last_judge: HashMap<(u32, u32), JudgeRecord>,
     actor_ports: HashMap<u32, ActorPorts>,
     bad_request_logs: u32,
@@ -333,7 +337,7 @@ fn serve(
         summary: BrokerSummary::default(),
         logger,
         envs: HashMap::new(),
-        last_action: HashMap::new(),
+        actions: HashMap::new(),
         last_judge: HashMap::new(),
         actor_ports: HashMap::new(),
         bad_request_logs: 0,
@@ -385,6 +389,11 @@ fn serve(
                     .wants_frame(&header)
                     .then(|| sample.payload().to_vec());
                 drop(sample);
+                // The action that led to this obs reached our action queue before the actor
+                // saw it; it may have come in after the drain above.
+                if state.is_logging(&header) && !state.knows_action_for(&header) {
+                    state.drain_actions()?;
+                }
                 state.on_obs(&header, frame);
             }
         }
@@ -706,11 +715,42 @@ impl Loop<'_> {
 
     fn on_action(&mut self, msg: &shm_schema::ActionMsg) {
         self.summary.actions_received += 1;
-        let key = (msg.actor_id, msg.env_id);
-        if self.envs.get(&key).is_some_and(|e| e.logging) {
-            let text = msg.action().unwrap_or("").to_string();
-            self.last_action.insert(key, (msg.obs_seq, text));
+        if self.logger.is_none() {
+            return;
         }
+        // Kept for every env: an action can arrive before the obs that starts its episode's
+        // log is read (both land in one pass), and it is matched by seq, not by order.
+        let recent = self.actions.entry((msg.actor_id, msg.env_id)).or_default();
+        recent.insert(msg.obs_seq, msg.action().unwrap_or("").to_string());
+        while recent.len() > ACTIONS_KEPT_PER_ENV {
+            recent.pop_first();
+        }
+    }
+
+    /// The text of the action that produced `header`'s obs, forgetting older ones.
+    fn take_action(&mut self, header: &shm_schema::ObsHeader) -> Option<String> {
+        let recent = self.actions.get_mut(&(header.actor_id, header.env_id))?;
+        let answered = header.seq.checked_sub(1)?;
+        let text = recent.remove(&answered);
+        recent.retain(|&seq, _| seq > answered);
+        text
+    }
+
+    fn is_logging(&self, header: &shm_schema::ObsHeader) -> bool {
+        self.envs
+            .get(&(header.actor_id, header.env_id))
+            .is_some_and(|e| e.logging)
+    }
+
+    fn knows_action_for(&self, header: &shm_schema::ObsHeader) -> bool {
+        self.actions
+            .get(&(header.actor_id, header.env_id))
+            .is_some_and(|recent| {
+                header
+                    .seq
+                    .checked_sub(1)
+                    .is_some_and(|answered| recent.contains_key(&answered))
+            })
     }
 
     fn wants_frame(&self, header: &shm_schema::ObsHeader) -> bool {
@@ -760,10 +800,7 @@ impl Loop<'_> {
         // both ends one episode and starts the next, to the one that ended).
         if env.logging && (!starts || ended) {
             let judge = self.last_judge.remove(&key);
-            let action = match self.last_action.remove(&key) {
-                Some((obs_seq, text)) if obs_seq + 1 == header.seq => text,
-                _ => String::new(),
-            };
+            let action = self.take_action(header).unwrap_or_default();
             let env = self.envs.entry(key).or_default();
             env.steps += 1;
             env.return_sum += f64::from(header.reward);
@@ -824,7 +861,6 @@ impl Loop<'_> {
                 logging: selected,
                 ..EnvLog::default()
             };
-            self.last_action.remove(&key);
             self.last_judge.remove(&key);
             if selected {
                 let instruction = header.instruction().unwrap_or("").to_string();

@@ -85,8 +85,8 @@ pub enum RunError {
     Save(#[from] SaveWeightsError),
     #[error(transparent)]
     Gather(#[from] actors::gather::GatherError),
-    #[error("the gather source needs `valid_actions` (the wire does not carry them yet)")]
-    NoValidActions,
+    #[error(transparent)]
+    ActionSpace(#[from] sim::action_space::ActionSpaceError),
 }
 
 /// Final counters of a run.
@@ -96,6 +96,9 @@ pub struct RunSummary {
     pub env_steps: u64,
     pub last_checkpoint: Option<PathBuf>,
 }
+
+/// Written into the run directory once the learner is subscribed to the actors.
+pub const READY_FILE: &str = "learner.ready";
 
 pub fn run(cfg: LearnerConfig) -> Result<RunSummary, RunError> {
     let device = if cfg.cuda {
@@ -111,18 +114,50 @@ pub fn run(cfg: LearnerConfig) -> Result<RunSummary, RunError> {
             train(&cfg, tokenizer, device, &mut env)
         }
         EnvSource::Gather(g) => {
-            if g.valid_actions.is_empty() {
-                return Err(RunError::NoValidActions);
-            }
+            // An empty list means the world's fixed vocabulary (the paper's predefined
+            // skills plus templated questions); per-episode lists are not on the wire.
+            let valid_actions = if g.valid_actions.is_empty() {
+                sim::action_space::global_actions(&sim::SimConfig::default())?
+            } else {
+                g.valid_actions.clone()
+            };
+            tracing::info!(actions = valid_actions.len(), "action vocabulary");
             let gather = actors::gather::Gather::new(g.gather.clone())?;
+            // Subscribed now: tell the launcher it may start the actors (frames sent
+            // before a subscriber exists are not replayed to it).
+            let ready = cfg.run_dir.join(READY_FILE);
+            if let Err(e) = std::fs::write(&ready, b"ready\n") {
+                tracing::warn!(path = %ready.display(), "cannot write the ready marker: {e}");
+            }
             let mut env = GatherEnv::new(
                 gather,
-                g.valid_actions.clone(),
+                valid_actions,
                 cfg.trainer.policy.image_size,
             )?;
             train(&cfg, tokenizer, device, &mut env)
         }
     }
+}
+
+/// `given` may be a checkpoint file or a directory of them (the newest wins).
+fn latest_checkpoint(given: &std::path::Path) -> PathBuf {
+    if !given.is_dir() {
+        return given.to_path_buf();
+    }
+    let mut files: Vec<PathBuf> = std::fs::read_dir(given)
+        .map(|entries| {
+            entries
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| {
+                    p.file_name()
+                        .and_then(|n| n.to_str())
+                        .is_some_and(|n| n.starts_with("checkpoint-") && n.ends_with(".safetensors"))
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    files.sort();
+    files.pop().unwrap_or_else(|| given.join("checkpoint-missing.safetensors"))
 }
 
 fn train(
@@ -132,7 +167,8 @@ fn train(
     env: &mut dyn VecEnv,
 ) -> Result<RunSummary, RunError> {
     let mut trainer = Trainer::new(cfg.trainer.clone(), tokenizer.clone(), env.n_envs(), device)?;
-    if let Some(path) = &cfg.resume {
+    if let Some(given) = &cfg.resume {
+        let path = &latest_checkpoint(given);
         checkpoint::load(&mut trainer, path)?;
         tracing::info!(path = %path.display(), update = trainer.counters.update, "resumed");
     }
@@ -140,10 +176,22 @@ fn train(
         path: cfg.run_dir.clone(),
         reason: e.to_string(),
     })?;
+    std::fs::create_dir_all(cfg.run_dir.join("checkpoints")).map_err(|e| SaveWeightsError::Write {
+        path: cfg.run_dir.join("checkpoints"),
+        reason: e.to_string(),
+    })?;
     let mut metrics = Metrics::create(&cfg.run_dir.join("tb"))?;
+    // SIGINT/SIGTERM (from the launcher or a person) end the run after the current
+    // update, with a checkpoint, rather than losing it.
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        if let Err(e) = signal_hook::flag::register(sig, Arc::clone(&stop)) {
+            tracing::warn!("cannot watch signal {sig}: {e}");
+        }
+    }
     let mut last_checkpoint = None;
     let save = |trainer: &Trainer| -> Result<PathBuf, RunError> {
-        let path = cfg.run_dir.join(format!(
+        let path = cfg.run_dir.join("checkpoints").join(format!(
             "checkpoint-{:06}.safetensors",
             trainer.counters.update
         ));
@@ -152,6 +200,10 @@ fn train(
         Ok(path)
     };
     while cfg.total_updates == 0 || trainer.counters.update < cfg.total_updates {
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            tracing::info!("stop requested: checkpointing");
+            break;
+        }
         if env.n_envs() != trainer.agent.n_envs() {
             // Actors joined or left: a fresh agent for the new batch (their contexts restart).
             tracing::info!(envs = env.n_envs(), "env batch changed size");
@@ -419,13 +471,21 @@ mod tests {
     }
 
     #[test]
-    fn gather_source_without_actions_is_refused() {
-        let cfg = LearnerConfig {
-            source: EnvSource::Gather(GatherSourceConfig::default()),
-            cuda: false,
-            ..Default::default()
-        };
-        assert!(matches!(run(cfg), Err(RunError::NoValidActions)));
+    fn the_world_vocabulary_round_trips_through_the_trie() {
+        let tok = Tokenizer::load_default(None).expect("run `make setup`");
+        let actions = sim::action_space::global_actions(&sim::SimConfig::default()).unwrap();
+        let trie =
+            crate::trie::ActionTrie::build(&tok, &actions, crate::tokenizer::IM_END_ID, None, 0)
+                .unwrap();
+        assert_eq!(trie.actions().len(), actions.len());
+        for (action, seq) in trie.actions().iter().zip(trie.sequences()) {
+            let body: Vec<u32> = seq
+                .iter()
+                .copied()
+                .filter(|&t| t != crate::tokenizer::IM_END_ID)
+                .collect();
+            assert_eq!(&tok.decode(&body).unwrap(), action);
+        }
     }
 
     #[test]

@@ -339,7 +339,7 @@ impl Transport {
                 .attributes()
                 .key_value(&key, 0)
                 .map(|v| v.to_string())
-                .unwrap_or_else(|| "none".to_string()),
+                .unwrap_or_else(|| "none (created outside askact's builders)".to_string()),
             _ => unknown(),
         }
     }
@@ -756,5 +756,53 @@ mod tests {
         drop((subscriber, publisher, service));
         transport.close().unwrap();
         assert!(crate::config::list_run_resources(&s.prefix).is_empty());
+    }
+
+    /// The measured loss (4 lossless publishers into 1 subscriber lost 39 frames): a
+    /// service created with iceoryx2's defaults overflows safely (drops the oldest) with a
+    /// queue of 2, whatever the publishers want. Our builder refuses to open such a
+    /// service instead of losing frames silently.
+    #[test]
+    fn default_qos_loses_frames_and_our_builder_refuses_it() {
+        let s = settings("defaults");
+        let transport = Transport::new(&s, "naive").unwrap();
+        let name = service_name(&transport.names().obs()).unwrap();
+        let naive = transport
+            .node()
+            .service_builder(&name)
+            .publish_subscribe::<[u8]>()
+            .user_header::<ObsHeader>()
+            .open_or_create()
+            .unwrap();
+        let subscriber = naive.subscriber_builder().create().unwrap();
+        let publisher = naive
+            .publisher_builder()
+            .initial_max_slice_len(4)
+            .create()
+            .unwrap();
+        for seq in 0..10u64 {
+            let mut sample = publisher.loan_slice_uninit(4).unwrap();
+            sample.user_header_mut().seq = seq;
+            for b in sample.payload_mut() {
+                b.write(0);
+            }
+            // SAFETY: every byte was written above.
+            unsafe { sample.assume_init() }.send().unwrap();
+        }
+        let mut received = Vec::new();
+        while let Some(sample) = subscriber.receive().unwrap() {
+            received.push(sample.user_header().seq);
+        }
+        assert_eq!(received, vec![8, 9], "defaults keep only the newest two");
+        let err = transport.obs_service().unwrap_err();
+        assert!(
+            matches!(
+                err,
+                OpenServiceError::IncompatibleQos { .. } | OpenServiceError::LayoutMismatch { .. }
+            ),
+            "{err:?}"
+        );
+        drop((subscriber, publisher, naive));
+        transport.close().unwrap();
     }
 }

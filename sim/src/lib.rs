@@ -2,6 +2,7 @@
 //! oracle user, skills, reward (paper eq. 3) and the SR/ARS/QR metrics.
 
 pub mod bench;
+pub mod action_space;
 pub mod catalog;
 pub mod config;
 pub mod dataset;

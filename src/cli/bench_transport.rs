@@ -188,6 +188,8 @@ fn shm_source(args: &Args) -> anyhow::Result<()> {
         let _ = notifier.notify_with_custom_event_id(EventId::new(inbox_event::OBS));
     }
     println!("{}", serde_json::json!({ "cpu_ns": cpu_ns() - cpu0 }));
+    drop((notifier, inbox, publisher, service));
+    let _ = transport.close();
     // A subscriber keeps a departed publisher's undelivered samples (expired connection
     // buffer), so the source may leave as soon as it has sent.
     Ok(())
@@ -359,6 +361,7 @@ fn run_shm(
     let source_cpu = collect_source_cpu(children)?;
     std::hint::black_box(checksum);
     drop((subscriber, listener, inbox, service));
+    // Every source has exited, so this sweep (the last process out) removes all files.
     let _ = transport.close();
     latencies.sort_unstable();
     Ok(PathResult {
@@ -445,6 +448,7 @@ fn run_socket(
             .map_err(|_| anyhow::anyhow!("socket reader panicked"))??;
         lost += l;
     }
+    let learner_cpu = process_cpu_ns() - cpu0;
     let source_cpu = collect_source_cpu(children)?;
     let received = latencies.len() as u64;
     let total = frames * args.actors as u64;

@@ -48,6 +48,9 @@ pub struct Args {
     /// Frame size of som-vision (H x W): 128x128, 224x224 or 480x640.
     #[arg(long, default_value = "480x640")]
     pub frame_size: String,
+    /// som-vision: also save every frame sent to the model as PNG in this directory.
+    #[arg(long)]
+    pub save_frames: Option<PathBuf>,
     /// Retries per policy request (connection errors, timeouts, 429, 5xx).
     #[arg(long, default_value_t = 2)]
     pub max_retries: u32,
@@ -78,6 +81,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             cfg.request_timeout_s = args.request_timeout_s;
             cfg.max_retries = args.max_retries;
             cfg.render = render::RenderConfig::preset(&args.frame_size).context("--frame-size")?;
+            if let Some(dir) = &args.save_frames {
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("creating --save-frames {}", dir.display()))?;
+            }
+            cfg.frames_dir = args.save_frames.clone();
             cfg.api_key = std::env::var("OPENAI_API_KEY")
                 .ok()
                 .filter(|k| !k.is_empty());

@@ -20,6 +20,7 @@ mod probe_shm;
 mod render;
 mod render_scene;
 mod tokenize;
+mod train;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -37,6 +38,8 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Train: start the broker, the learner and N actors, supervise them, print the eval table.
+    Train(train::Args),
     /// The reward broker: judges the actors' questions (oracle or OpenAI-compatible servers) and logs episodes to MCAP.
     Broker(broker::Args),
     /// Benchmark the reward broker against judge-serve servers (direct-HTTP baseline in the same run).
@@ -79,6 +82,7 @@ pub enum Command {
 
 pub fn dispatch(command: Command) -> anyhow::Result<()> {
     match command {
+        Command::Train(args) => train::run(args),
         Command::BenchBroker(args) => bench_broker::run(args),
         Command::Broker(args) => broker::run(args),
         Command::JudgeServe(args) => judge_serve::run(args),

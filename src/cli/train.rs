@@ -2,7 +2,7 @@
 //! the learner and N actors as children of this binary, supervises them, shows
 //! progress, and ends with the eval table.
 
-use std::io::{BufRead, Seek};
+use std::io::BufRead;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -38,40 +38,30 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let swept = shm_schema::sweep_run_resources(&prefix).context("cleaning stale shared memory")?;
     tracing::info!(run = %run_id, dir = %run_dir.display(), "starting ({swept:?})");
 
+    let _ = std::fs::remove_file(layout.root.join(learner::run::READY_FILE));
     let exe = std::env::current_exe().context("locating the askact binary")?;
     let mut sup = Supervisor::new(exe);
-    let config_path = layout.config_path();
-    let common = |role: &str| -> Vec<std::ffi::OsString> {
-        vec![
-            role.into(),
-            "--run-config".into(),
-            config_path.clone().into(),
-            "--run-id".into(),
-            run_id.clone().into(),
-            "--prefix".into(),
-            prefix.clone().into(),
-        ]
+    let roles = run_config::write_role_configs(&cfg, &layout, &run_id, &prefix, args.resume.is_some())?;
+    let role_args = |role: &str, file: &Path| -> Vec<std::ffi::OsString> {
+        vec![role.into(), "--config".into(), file.as_os_str().to_owned()]
     };
     sup.spawn(ChildSpec {
         name: "broker".into(),
-        args: common("broker"),
+        args: role_args("broker", &roles.broker),
         env: vec![],
         policy: RestartPolicy::Essential,
         log_path: layout.logs.join("broker.log"),
     })?;
-    let mut learner_args = common("learner");
-    if args.resume.is_some() {
-        learner_args.push("--resume".into());
-    }
     sup.spawn(ChildSpec {
         name: "learner".into(),
-        args: learner_args,
+        args: role_args("learner", &roles.learner),
         env: vec![],
         policy: RestartPolicy::Essential,
         log_path: layout.logs.join("learner.log"),
     })?;
+    wait_for_learner(&mut sup, &layout)?;
     for actor_id in 0..cfg.train.actors {
-        let mut a = common("actor");
+        let mut a = role_args("actor", &roles.actor);
         a.push("--actor-id".into());
         a.push(actor_id.to_string().into());
         sup.spawn(ChildSpec {
@@ -151,7 +141,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 run_dir.display()
             );
             if !args.no_eval {
-                crate::cli::eval::final_table(&cfg, &layout)?;
+                final_eval(&cfg, &layout)?;
             }
             Ok(())
         }
@@ -274,33 +264,30 @@ impl Progress {
         }
     }
 
-    fn step(&self) -> u64 {
-        self.last
-            .as_ref()
-            .and_then(|v| v.get("global_step"))
-            .and_then(serde_json::Value::as_u64)
-            .unwrap_or(0)
+    fn field(&self, section: &str, key: &str) -> Option<f64> {
+        self.last.as_ref()?.get(section)?.get(key)?.as_f64()
     }
 
+    fn step(&self) -> u64 {
+        self.field("counters", "global_step").map_or(0, |v| v as u64)
+    }
+
+    /// One line from the learner's latest iteration record.
     fn summary(&self) -> String {
-        let get = |k: &str| {
-            self.last
-                .as_ref()
-                .and_then(|v| v.get(k))
-                .and_then(serde_json::Value::as_f64)
-        };
         let mut parts = Vec::new();
-        for (key, label) in [
-            ("sps", "SPS"),
-            ("episodes", "episodes"),
-            ("success_rate", "SR"),
-            ("ars", "ARS"),
-            ("question_ratio", "QR"),
-            ("judge_latency_ms", "judge ms"),
-        ] {
-            if let Some(v) = get(key) {
-                parts.push(format!("{label} {v:.2}"));
+        if let Some(sps) = self.field("rollout", "sps") {
+            parts.push(format!("SPS {sps:.0}"));
+        }
+        if let Some(episodes) = self.field("counters", "episodes") {
+            parts.push(format!("episodes {episodes:.0}"));
+        }
+        if let (Some(ok), Some(n)) = (self.field("rollout", "successes"), self.field("rollout", "episodes")) {
+            if n > 0.0 {
+                parts.push(format!("SR {:.2}", ok / n));
             }
+        }
+        if let Some(ret) = self.field("rollout", "mean_return") {
+            parts.push(format!("return {ret:.2}"));
         }
         parts.push(format!("restarts {}", self.restarts));
         parts.join(" | ")
@@ -313,6 +300,34 @@ impl Progress {
     }
 }
 
-pub fn ensure_dir(path: &Path) -> anyhow::Result<()> {
-    std::fs::create_dir_all(path).with_context(|| format!("creating {}", path.display()))
+/// The table a run ends with: the trained checkpoint on both evaluation splits.
+fn final_eval(cfg: &RunConfig, layout: &run_config::RunLayout) -> anyhow::Result<()> {
+    let policy = crate::eval::PolicyChoice::Checkpoint(layout.checkpoints.clone());
+    crate::cli::eval::final_table_for(cfg.train.eval_episodes, cfg.run.seed, &cfg.sim, policy)?;
+    Ok(())
+}
+
+/// Actors start only once the learner subscribes: iceoryx2 does not replay frames
+/// published before a subscriber existed, and the first frame of every env matters.
+fn wait_for_learner(sup: &mut Supervisor, layout: &run_config::RunLayout) -> anyhow::Result<()> {
+    let marker = layout.root.join(learner::run::READY_FILE);
+    let started = Instant::now();
+    while !marker.exists() {
+        for event in sup.poll() {
+            if let Event::EssentialExited { name, status, .. } = event {
+                bail!(
+                    "{name} stopped before the actors started ({status}); see {}",
+                    layout.logs.join(format!("{name}.log")).display()
+                );
+            }
+        }
+        if started.elapsed() > Duration::from_secs(300) {
+            bail!(
+                "the learner did not subscribe within 300 s; see {}",
+                layout.logs.join("learner.log").display()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Ok(())
 }

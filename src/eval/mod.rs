@@ -1,6 +1,7 @@
 //! Evaluation of a policy on the Ask-to-Act splits: rolls out episodes, aggregates SR/ARS/QR
 //! per split and task type, and formats the paper's Table 1 (`askact eval`).
 
+pub mod checkpoint;
 pub mod react;
 pub mod scene_view;
 pub mod table;
@@ -119,6 +120,8 @@ pub struct SplitResult {
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
 pub struct EvalReport {
     pub policy: String,
+    /// The chat model of a react policy.
+    pub model: Option<String>,
     pub full_obs: bool,
     pub seed: u64,
     pub episodes_per_split: usize,
@@ -155,8 +158,13 @@ impl EvalReport {
                 })
             })
             .collect();
+        let model = match &args.policy {
+            PolicyChoice::React(cfg) => Some(cfg.model.clone()),
+            _ => None,
+        };
         EvalReport {
             policy: args.policy.name(),
+            model,
             full_obs: args.policy.full_obs(),
             seed: args.seed,
             episodes_per_split: args.episodes,
@@ -180,11 +188,8 @@ pub enum EvalError {
         episode_id: String,
         source: sim::EnvBuildError,
     },
-    #[error(
-        "--checkpoint {dir}: evaluating trained checkpoints is not available yet (the learner \
-         crate has no loadable agent API); use --policy random|expert|react"
-    )]
-    CheckpointUnavailable { dir: String },
+    #[error("--checkpoint: {0}")]
+    Checkpoint(#[from] checkpoint::CheckpointError),
     #[error("{0}")]
     React(#[from] react::ReactError),
 }
@@ -194,11 +199,12 @@ pub fn run(args: EvalArgs) -> Result<EvalReport, EvalError> {
     if args.episodes == 0 {
         return Err(EvalError::NoEpisodes);
     }
-    if let PolicyChoice::Checkpoint(dir) = &args.policy {
-        return Err(EvalError::CheckpointUnavailable {
-            dir: dir.display().to_string(),
-        });
-    }
+    let mut trained = match &args.policy {
+        PolicyChoice::Checkpoint(dir) => Some(checkpoint::CheckpointPolicy::load(
+            dir, &args.sim, args.seed,
+        )?),
+        _ => None,
+    };
     let mut react = match &args.policy {
         PolicyChoice::React(cfg) => Some(react::ReactPolicy::new(cfg.clone(), &args.sim)?),
         _ => None,
@@ -221,22 +227,24 @@ pub fn run(args: EvalArgs) -> Result<EvalReport, EvalError> {
             episode_id: spec.episode_id.clone(),
             source,
         };
-        let m = match (&args.policy, react.as_mut()) {
-            (_, Some(policy)) => policy.play(spec, &args.sim).map_err(|e| match e {
+        let m = if let Some(policy) = trained.as_mut() {
+            policy.play(spec, &args.sim).map_err(|e| match e {
+                checkpoint::PlayError::Build(source) => build(source),
+                checkpoint::PlayError::Checkpoint(e) => EvalError::Checkpoint(e),
+            })?
+        } else if let Some(policy) = react.as_mut() {
+            policy.play(spec, &args.sim).map_err(|e| match e {
                 react::PlayError::Build(source) => build(source),
                 react::PlayError::React(e) => EvalError::React(e),
-            })?,
-            (PolicyChoice::Random, None) => {
-                let seed = args.seed;
-                sim::metrics::rollout(spec, &args.sim, BuiltinPolicy::Random { seed })
-                    .map_err(build)?
-                    .0
-            }
-            _ => {
-                sim::metrics::rollout(spec, &args.sim, BuiltinPolicy::Expert)
-                    .map_err(build)?
-                    .0
-            }
+            })?
+        } else {
+            let builtin = match args.policy {
+                PolicyChoice::Random => BuiltinPolicy::Random { seed: args.seed },
+                _ => BuiltinPolicy::Expert,
+            };
+            sim::metrics::rollout(spec, &args.sim, builtin)
+                .map_err(build)?
+                .0
         };
         failures.invalid_actions += u64::from(m.invalid_actions);
         bar.inc(1);
@@ -315,6 +323,9 @@ mod tests {
             progress: false,
         })
         .unwrap_err();
-        assert!(err.to_string().contains("not available yet"));
+        assert!(
+            err.to_string().contains("no checkpoint-*.safetensors"),
+            "{err}"
+        );
     }
 }

@@ -76,6 +76,8 @@ pub struct ReactConfig {
     pub history_steps: usize,
     /// Frame settings of the vision variant (Set-of-Marks is forced on).
     pub render: RenderConfig,
+    /// The vision variant also writes each frame it sends here, as PNG.
+    pub frames_dir: Option<std::path::PathBuf>,
 }
 
 impl ReactConfig {
@@ -92,6 +94,7 @@ impl ReactConfig {
             temperature: 0.0,
             history_steps: 40,
             render: RenderConfig::default().with_resolution(480, 640),
+            frames_dir: None,
         }
     }
 
@@ -125,6 +128,15 @@ pub enum ReactError {
         url: String,
         status: u16,
         body: String,
+    },
+    #[error(
+        "the first request to the policy endpoint {url} failed ({attempts} attempts): {reason}; \
+         is the server up and serving an OpenAI-compatible chat API?"
+    )]
+    FirstRequestFailed {
+        url: String,
+        attempts: u32,
+        reason: String,
     },
     #[error("{count} policy requests to {url} failed in a row; last: {last}")]
     TooManyFailures {
@@ -422,6 +434,8 @@ pub struct ReactPolicy {
     renderer: Option<Renderer>,
     counts: ReactCounts,
     consecutive_failures: u32,
+    /// A failure before any success means a broken endpoint, not a flaky one.
+    any_success: bool,
     max_steps: u32,
 }
 
@@ -457,6 +471,7 @@ impl ReactPolicy {
             renderer,
             counts: ReactCounts::default(),
             consecutive_failures: 0,
+            any_success: false,
             max_steps: sim.max_steps,
         })
     }
@@ -558,6 +573,11 @@ impl ReactPolicy {
             .render_into(&view, &mut rgb)
             .map_err(|e| render_err(e.to_string()))?;
         let png = encode_png(w, h, &rgb).map_err(|e| render_err(e.to_string()))?;
+        if let Some(dir) = &self.cfg.frames_dir {
+            let path = dir.join(format!("{}-{:03}.png", env.spec().episode_id, env.steps()));
+            std::fs::write(&path, &png)
+                .map_err(|e| render_err(format!("writing {}: {e}", path.display())))?;
+        }
         let marks = stats
             .marks
             .iter()
@@ -606,6 +626,7 @@ impl ReactPolicy {
                         match reply_text(&text) {
                             Some(content) => {
                                 self.consecutive_failures = 0;
+                                self.any_success = true;
                                 return Ok(Reply::Text(content));
                             }
                             None => {
@@ -629,6 +650,13 @@ impl ReactPolicy {
         }
         if connect_failures == attempts {
             return Err(ReactError::Unreachable {
+                url: self.url.clone(),
+                attempts,
+                reason: last,
+            });
+        }
+        if !self.any_success {
+            return Err(ReactError::FirstRequestFailed {
                 url: self.url.clone(),
                 attempts,
                 reason: last,

@@ -42,7 +42,7 @@ pub fn table1(report: &EvalReport) -> String {
     let mut row = format!(
         "{:<method_w$} | {:^8} |",
         report.policy,
-        if report.full_obs { "yes" } else { "no" }
+        if report.full_obs { "✓" } else { "✗" }
     );
     for split in &groups {
         head1.push_str(&format!(" {:^GROUP_W$} |", title(*split)));
@@ -128,6 +128,7 @@ mod tests {
         };
         EvalReport {
             policy: "expert".into(),
+            model: None,
             full_obs: true,
             seed: 0,
             episodes_per_split: 10,
