@@ -24,8 +24,14 @@ train: setup check-libtorch
 test: setup check-libtorch lint
 	$(CARGO) test --workspace --all-targets --no-fail-fast
 
+# Each bench measures its baseline in the same run and writes JSON beside the others.
+# numpy is only for the habitat-style pickle-pipe baseline (skipped without it).
+BENCHES := bench-env bench-render bench-transport bench-learner bench-broker
 bench: setup check-libtorch
-	$(CARGO) run --release --quiet -- bench all --json runs/bench/report.json
+	@python3 -c "import numpy" 2>/dev/null || python3 -m pip install -q numpy || echo "numpy unavailable: the pickle baseline will be skipped"
+	$(CARGO) build --release --quiet
+	@mkdir -p runs/bench
+	@for b in $(BENCHES); do echo "== $$b"; ./target/release/askact $$b --json runs/bench/$$b.json || exit 1; done
 
 lint:
 	$(CARGO) fmt --all --check

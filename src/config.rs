@@ -39,25 +39,36 @@ pub fn load_table(path: Option<&Path>) -> Result<(toml::Table, String), ConfigEr
             })?,
             p.display().to_string(),
         ),
-        None => (DEFAULT_TOML.to_owned(), "embedded configs/default.toml".to_owned()),
+        None => (
+            DEFAULT_TOML.to_owned(),
+            "embedded configs/default.toml".to_owned(),
+        ),
     };
-    let table = text.parse::<toml::Table>().map_err(|e| ConfigError::Syntax {
-        origin: origin.clone(),
-        message: e.to_string(),
-    })?;
+    let table = text
+        .parse::<toml::Table>()
+        .map_err(|e| ConfigError::Syntax {
+            origin: origin.clone(),
+            message: e.to_string(),
+        })?;
     Ok((table, origin))
 }
 
 /// Applies one `a.b.c=value` override. The value is read as a TOML literal
 /// (`3`, `true`, `"x"`, `[1, 2]`) and falls back to a bare string (`--set run.dir=runs/x`).
 pub fn apply_set(table: &mut toml::Table, arg: &str) -> Result<(), ConfigError> {
-    let (key, raw) = arg.split_once('=').ok_or_else(|| ConfigError::SetSyntax { arg: arg.to_owned() })?;
+    let (key, raw) = arg.split_once('=').ok_or_else(|| ConfigError::SetSyntax {
+        arg: arg.to_owned(),
+    })?;
     let parts: Vec<&str> = key.trim().split('.').collect();
     if parts.iter().any(|p| p.is_empty()) {
-        return Err(ConfigError::SetSyntax { arg: arg.to_owned() });
+        return Err(ConfigError::SetSyntax {
+            arg: arg.to_owned(),
+        });
     }
     let value = parse_value(raw.trim());
-    let (last, parents) = parts.split_last().ok_or_else(|| ConfigError::SetSyntax { arg: arg.to_owned() })?;
+    let (last, parents) = parts.split_last().ok_or_else(|| ConfigError::SetSyntax {
+        arg: arg.to_owned(),
+    })?;
     let mut cursor = table;
     for (depth, part) in parents.iter().enumerate() {
         let entry = cursor
@@ -165,8 +176,14 @@ mod tests {
     #[test]
     fn malformed_set_and_set_through_a_value_are_errors() {
         let mut t = table("[run]\ndir = \"a\"\nsteps = 1\n");
-        assert!(matches!(apply_set(&mut t, "run.steps"), Err(ConfigError::SetSyntax { .. })));
-        assert!(matches!(apply_set(&mut t, "run..x=1"), Err(ConfigError::SetSyntax { .. })));
+        assert!(matches!(
+            apply_set(&mut t, "run.steps"),
+            Err(ConfigError::SetSyntax { .. })
+        ));
+        assert!(matches!(
+            apply_set(&mut t, "run..x=1"),
+            Err(ConfigError::SetSyntax { .. })
+        ));
         assert!(matches!(
             apply_set(&mut t, "run.dir.x=1"),
             Err(ConfigError::SetThroughValue { .. })

@@ -4,9 +4,9 @@ use clap::Parser;
 
 mod cli;
 mod config;
+mod eval;
 mod run_config;
 mod supervise;
-mod eval;
 
 fn main() -> std::process::ExitCode {
     let args = cli::Cli::parse();

@@ -83,7 +83,11 @@ pub fn incompatible_differences(saved: &RunConfig, asked: &RunConfig) -> Vec<Str
     };
     let mut out = Vec::new();
     diff_values("", &a, &b, &mut out);
-    out.retain(|line| !RESUMABLE_KEYS.iter().any(|k| line.starts_with(&format!("{k}:"))));
+    out.retain(|line| {
+        !RESUMABLE_KEYS
+            .iter()
+            .any(|k| line.starts_with(&format!("{k}:")))
+    });
     out
 }
 
@@ -94,7 +98,11 @@ fn diff_values(path: &str, a: &toml::Value, b: &toml::Value, out: &mut Vec<Strin
             keys.sort();
             keys.dedup();
             for k in keys {
-                let sub = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+                let sub = if path.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{path}.{k}")
+                };
                 match (ta.get(k), tb.get(k)) {
                     (Some(x), Some(y)) => diff_values(&sub, x, y, out),
                     (x, y) => out.push(format!("{sub}: {} -> {}", show(x), show(y))),
@@ -133,7 +141,13 @@ impl RunLayout {
 
     pub fn create(root: &Path) -> anyhow::Result<Self> {
         let layout = Self::at(root);
-        for dir in [&layout.root, &layout.checkpoints, &layout.tb, &layout.episodes, &layout.logs] {
+        for dir in [
+            &layout.root,
+            &layout.checkpoints,
+            &layout.tb,
+            &layout.episodes,
+            &layout.logs,
+        ] {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
         Ok(layout)

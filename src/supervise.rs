@@ -37,18 +37,35 @@ pub enum SpawnError {
         source: std::io::Error,
     },
     #[error("cannot start {name}: {source}")]
-    Spawn { name: String, source: std::io::Error },
+    Spawn {
+        name: String,
+        source: std::io::Error,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Event {
     /// An essential child exited; `success` tells whether it exited 0.
-    EssentialExited { name: String, success: bool, status: String },
+    EssentialExited {
+        name: String,
+        success: bool,
+        status: String,
+    },
     /// A restartable child crashed and will be restarted after its backoff.
-    Crashed { name: String, status: String, restarts: u32 },
-    Restarted { name: String, restarts: u32 },
+    Crashed {
+        name: String,
+        status: String,
+        restarts: u32,
+    },
+    Restarted {
+        name: String,
+        restarts: u32,
+    },
     /// A restartable child crashed more often than its policy allows.
-    GaveUp { name: String, status: String },
+    GaveUp {
+        name: String,
+        status: String,
+    },
 }
 
 struct Slot {
@@ -66,13 +83,18 @@ pub struct Supervisor {
 
 impl std::fmt::Debug for Supervisor {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Supervisor").field("children", &self.slots.len()).finish()
+        f.debug_struct("Supervisor")
+            .field("children", &self.slots.len())
+            .finish()
     }
 }
 
 impl Supervisor {
     pub fn new(exe: PathBuf) -> Self {
-        Self { exe, slots: Vec::new() }
+        Self {
+            exe,
+            slots: Vec::new(),
+        }
     }
 
     pub fn spawn(&mut self, spec: ChildSpec) -> Result<(), SpawnError> {
@@ -182,7 +204,11 @@ impl Supervisor {
             })
             .collect();
         let named: Vec<usize> = groups.iter().flatten().copied().collect();
-        groups.push((0..self.slots.len()).filter(|i| !named.contains(i)).collect());
+        groups.push(
+            (0..self.slots.len())
+                .filter(|i| !named.contains(i))
+                .collect(),
+        );
         for group in groups {
             for &i in &group {
                 self.slots[i].restart_at = None;
@@ -194,11 +220,15 @@ impl Supervisor {
             for &i in &group {
                 let slot = &mut self.slots[i];
                 slot.finished = true;
-                let Some(child) = slot.child.as_mut() else { continue };
+                let Some(child) = slot.child.as_mut() else {
+                    continue;
+                };
                 loop {
                     match child.try_wait() {
                         Ok(Some(_)) => break,
-                        Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
+                        Ok(None) if Instant::now() < deadline => {
+                            std::thread::sleep(Duration::from_millis(20))
+                        }
                         _ => {
                             let _ = child.kill();
                             let _ = child.wait();
@@ -242,7 +272,9 @@ fn start(exe: &PathBuf, spec: &ChildSpec) -> Result<Child, SpawnError> {
 }
 
 fn send_signal(pid: u32, signal: i32) {
-    let Ok(pid) = libc::pid_t::try_from(pid) else { return };
+    let Ok(pid) = libc::pid_t::try_from(pid) else {
+        return;
+    };
     // SAFETY: kill(2) has no memory-safety preconditions; pid is our own child.
     unsafe {
         libc::kill(pid, signal);

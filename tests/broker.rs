@@ -2,6 +2,9 @@
 //! failover without loss, malformed replies, the cache, `both` mode's agreement metric,
 //! prompt injection, and pool ejection and readmission.
 
+// Test helpers outside #[test] fns: a panic is the failure report.
+#![allow(clippy::unwrap_used)]
+
 use std::net::SocketAddr;
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};

@@ -129,11 +129,7 @@ pub fn run(cfg: LearnerConfig) -> Result<RunSummary, RunError> {
             if let Err(e) = std::fs::write(&ready, b"ready\n") {
                 tracing::warn!(path = %ready.display(), "cannot write the ready marker: {e}");
             }
-            let mut env = GatherEnv::new(
-                gather,
-                valid_actions,
-                cfg.trainer.policy.image_size,
-            )?;
+            let mut env = GatherEnv::new(gather, valid_actions, cfg.trainer.policy.image_size)?;
             train(&cfg, tokenizer, device, &mut env)
         }
     }
@@ -149,15 +145,17 @@ fn latest_checkpoint(given: &std::path::Path) -> PathBuf {
             entries
                 .filter_map(|e| e.ok().map(|e| e.path()))
                 .filter(|p| {
-                    p.file_name()
-                        .and_then(|n| n.to_str())
-                        .is_some_and(|n| n.starts_with("checkpoint-") && n.ends_with(".safetensors"))
+                    p.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
+                        n.starts_with("checkpoint-") && n.ends_with(".safetensors")
+                    })
                 })
                 .collect()
         })
         .unwrap_or_default();
     files.sort();
-    files.pop().unwrap_or_else(|| given.join("checkpoint-missing.safetensors"))
+    files
+        .pop()
+        .unwrap_or_else(|| given.join("checkpoint-missing.safetensors"))
 }
 
 fn train(
@@ -176,9 +174,11 @@ fn train(
         path: cfg.run_dir.clone(),
         reason: e.to_string(),
     })?;
-    std::fs::create_dir_all(cfg.run_dir.join("checkpoints")).map_err(|e| SaveWeightsError::Write {
-        path: cfg.run_dir.join("checkpoints"),
-        reason: e.to_string(),
+    std::fs::create_dir_all(cfg.run_dir.join("checkpoints")).map_err(|e| {
+        SaveWeightsError::Write {
+            path: cfg.run_dir.join("checkpoints"),
+            reason: e.to_string(),
+        }
     })?;
     let mut metrics = Metrics::create(&cfg.run_dir.join("tb"))?;
     // SIGINT/SIGTERM (from the launcher or a person) end the run after the current

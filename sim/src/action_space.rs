@@ -48,7 +48,9 @@ pub fn global_actions(cfg: &SimConfig) -> Result<Vec<String>, ActionSpaceError> 
     for r in &receptacles {
         out.insert(format!("nav({r})"));
         out.insert(format!("place({r})"));
-        let q = Question::TargetOnReceptacle { receptacle: r.clone() };
+        let q = Question::TargetOnReceptacle {
+            receptacle: r.clone(),
+        };
         out.insert(format!("ask({})", q.to_text()));
     }
     for r in &articulated {
@@ -58,8 +60,14 @@ pub fn global_actions(cfg: &SimConfig) -> Result<Vec<String>, ActionSpaceError> 
     for o in &objects {
         out.insert(format!("pick({o})"));
         let named = crate::question::parse_phrase(o, &[]);
-        out.insert(format!("ask({})", Question::IsInstanceTarget(named.clone()).to_text()));
-        out.insert(format!("ask({})", Question::IsInstanceClutter(named).to_text()));
+        out.insert(format!(
+            "ask({})",
+            Question::IsInstanceTarget(named.clone()).to_text()
+        ));
+        out.insert(format!(
+            "ask({})",
+            Question::IsInstanceClutter(named).to_text()
+        ));
     }
     for size in [Size::Small, Size::Large] {
         out.insert(format!("ask({})", Question::TargetIsSize(size).to_text()));

@@ -1,8 +1,8 @@
 //! The Ask-to-Act world: procedural homes, the seven task types with exact K, the
 //! oracle user, skills, reward (paper eq. 3) and the SR/ARS/QR metrics.
 
-pub mod bench;
 pub mod action_space;
+pub mod bench;
 pub mod catalog;
 pub mod config;
 pub mod dataset;

@@ -41,7 +41,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let _ = std::fs::remove_file(layout.root.join(learner::run::READY_FILE));
     let exe = std::env::current_exe().context("locating the askact binary")?;
     let mut sup = Supervisor::new(exe);
-    let roles = run_config::write_role_configs(&cfg, &layout, &run_id, &prefix, args.resume.is_some())?;
+    let roles =
+        run_config::write_role_configs(&cfg, &layout, &run_id, &prefix, args.resume.is_some())?;
     let role_args = |role: &str, file: &Path| -> Vec<std::ffi::OsString> {
         vec![role.into(), "--config".into(), file.as_os_str().to_owned()]
     };
@@ -91,7 +92,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let mut fatal = None;
         for event in sup.poll() {
             match event {
-                Event::EssentialExited { name, success, status } => {
+                Event::EssentialExited {
+                    name,
+                    success,
+                    status,
+                } => {
                     if name == "learner" && success {
                         fatal.get_or_insert(Outcome::Finished);
                     } else {
@@ -121,9 +126,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
 
     // The learner checkpoints on SIGINT; the broker closes its MCAP files on SIGINT.
-    let killed = sup.stop(&["learner", "actor", "broker"], libc::SIGINT, Duration::from_secs(20));
+    let killed = sup.stop(
+        &["learner", "actor", "broker"],
+        libc::SIGINT,
+        Duration::from_secs(20),
+    );
     progress.finish();
-    let swept = shm_schema::sweep_run_resources(&prefix).context("cleaning shared memory at exit")?;
+    let swept =
+        shm_schema::sweep_run_resources(&prefix).context("cleaning shared memory at exit")?;
     tracing::debug!("exit sweep: {swept:?}");
     if !killed.is_empty() {
         tracing::warn!("had to SIGKILL: {}", killed.join(", "));
@@ -132,7 +142,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     match outcome {
         Outcome::Failed(cause) => bail!("training stopped: {cause}"),
         Outcome::Interrupted => {
-            eprintln!("interrupted: checkpoint and episode logs are in {}", run_dir.display());
+            eprintln!(
+                "interrupted: checkpoint and episode logs are in {}",
+                run_dir.display()
+            );
             Ok(())
         }
         Outcome::Finished => {
@@ -158,7 +171,10 @@ fn resolve(args: &Args) -> anyhow::Result<(RunConfig, PathBuf)> {
     if let Some(dir) = &args.resume {
         let saved = dir.join("config.toml");
         if !saved.is_file() {
-            bail!("--resume {}: no config.toml there (is it a run directory?)", dir.display());
+            bail!(
+                "--resume {}: no config.toml there (is it a run directory?)",
+                dir.display()
+            );
         }
         let cfg: RunConfig = crate::config::load(Some(&saved), &args.sets)?;
         if let Some(base) = &args.config {
@@ -269,7 +285,8 @@ impl Progress {
     }
 
     fn step(&self) -> u64 {
-        self.field("counters", "global_step").map_or(0, |v| v as u64)
+        self.field("counters", "global_step")
+            .map_or(0, |v| v as u64)
     }
 
     /// One line from the learner's latest iteration record.
@@ -281,7 +298,10 @@ impl Progress {
         if let Some(episodes) = self.field("counters", "episodes") {
             parts.push(format!("episodes {episodes:.0}"));
         }
-        if let (Some(ok), Some(n)) = (self.field("rollout", "successes"), self.field("rollout", "episodes")) {
+        if let (Some(ok), Some(n)) = (
+            self.field("rollout", "successes"),
+            self.field("rollout", "episodes"),
+        ) {
             if n > 0.0 {
                 parts.push(format!("SR {:.2}", ok / n));
             }

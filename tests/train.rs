@@ -1,0 +1,174 @@
+//! `askact train` end to end: broker, learner and two actors as real processes over
+//! real shared memory, writing every part of the run directory; then `--resume`.
+
+use std::path::Path;
+use std::process::Command;
+
+fn askact() -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_askact"));
+    cmd.env("OMP_NUM_THREADS", "1");
+    cmd
+}
+
+fn files_in(dir: &Path, prefix: &str, suffix: &str) -> Vec<String> {
+    std::fs::read_dir(dir)
+        .map(|entries| {
+            entries
+                .filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(prefix) && n.ends_with(suffix))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+fn train(run_dir: &Path, extra: &[&str]) -> std::process::Output {
+    let mut cmd = askact();
+    cmd.arg("train")
+        .args(["--set", &format!("run.dir={}", run_dir.display())])
+        .args(["--set", "train.total_steps=96"])
+        .args(["--set", "train.eval_episodes=2"])
+        .args(["--set", "learner.checkpoint_every=1"])
+        .args(extra);
+    cmd.output().expect("askact runs")
+}
+
+#[test]
+fn train_writes_the_run_directory_and_resumes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run_dir = tmp.path().join("run");
+    let out = train(&run_dir, &[]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "train failed:\n{stderr}\n{stdout}");
+
+    let config = std::fs::read_to_string(run_dir.join("config.toml")).unwrap();
+    assert!(config.contains("total_steps = 96"), "{config}");
+    assert_eq!(
+        files_in(&run_dir.join("checkpoints"), "checkpoint-", ".safetensors").len(),
+        1
+    );
+    assert!(!files_in(&run_dir.join("tb"), "events.out.tfevents.", "").is_empty());
+    let metrics = std::fs::read_to_string(run_dir.join("tb/metrics.jsonl")).unwrap();
+    assert!(metrics.contains("\"global_step\":96"), "{metrics}");
+    assert!(!files_in(&run_dir.join("episodes"), "", ".mcap").is_empty());
+    for log in ["broker.log", "learner.log", "actor-0.log", "actor-1.log"] {
+        assert!(run_dir.join("logs").join(log).is_file(), "{log} missing");
+    }
+    // The final table is the paper's layout, for the checkpoint.
+    assert!(
+        stdout.contains("Unseen Scenes") || stdout.contains("Unseen scenes"),
+        "{stdout}"
+    );
+
+    // Resume continues the step counter from the checkpoint.
+    let out = train(
+        &run_dir,
+        &[
+            "--resume",
+            run_dir.to_str().unwrap(),
+            "--no-eval",
+            "--set",
+            "train.total_steps=192",
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let metrics = std::fs::read_to_string(run_dir.join("tb/metrics.jsonl")).unwrap();
+    let last = metrics.lines().last().unwrap();
+    assert!(last.contains("\"update\":2,\"global_step\":192"), "{last}");
+    assert_eq!(
+        files_in(&run_dir.join("checkpoints"), "checkpoint-", ".safetensors").len(),
+        2
+    );
+}
+
+#[test]
+fn a_bad_config_key_is_named_with_the_valid_ones() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = askact()
+        .arg("train")
+        .args(["--set", &format!("run.dir={}", tmp.path().display())])
+        .args(["--set", "train.total_stepz=5"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("total_stepz") && err.contains("total_steps"),
+        "{err}"
+    );
+}
+
+#[test]
+fn resume_with_a_different_config_says_what_differs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run_dir = tmp.path().join("run");
+    std::fs::create_dir_all(&run_dir).unwrap();
+    std::fs::write(run_dir.join("config.toml"), "[train]\nactors = 2\n").unwrap();
+    let other = tmp.path().join("other.toml");
+    std::fs::write(&other, "[train]\nactors = 3\n").unwrap();
+    let out = askact()
+        .args([
+            "train",
+            "--resume",
+            run_dir.to_str().unwrap(),
+            "--config",
+            other.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("train.actors: 2 -> 3"), "{err}");
+}
+
+#[test]
+fn a_killed_actor_is_restarted_and_the_run_completes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run_dir = tmp.path().join("run");
+    let mut child = askact()
+        .arg("train")
+        .args(["--set", &format!("run.dir={}", run_dir.display())])
+        .args(["--set", "train.total_steps=1440"])
+        .args(["--set", "train.restart_backoff_ms=100"])
+        .arg("--no-eval")
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait for the first update, then SIGKILL actor 0 (found by its unique config path).
+    let metrics = run_dir.join("tb/metrics.jsonl");
+    while std::fs::read_to_string(&metrics).map_or(true, |m| m.is_empty()) {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "train ended before the kill"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let pattern = format!(
+        "{}.*--actor-id 0",
+        run_dir.join("logs/roles/actor.toml").display()
+    );
+    let killed = Command::new("pkill")
+        .args(["-KILL", "-f", &pattern])
+        .status()
+        .unwrap();
+    assert!(killed.success(), "no actor-0 process matched {pattern}");
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("actor-0 crashed"), "{stderr}");
+    assert!(stderr.contains("actor restarts: 1"), "{stderr}");
+    let last = std::fs::read_to_string(&metrics).unwrap();
+    // 1440 steps / (4 envs x rollout 24) = 15 updates, the kill notwithstanding.
+    assert!(
+        last.lines()
+            .last()
+            .unwrap()
+            .contains("\"counters\":{\"update\":15,"),
+        "{last}"
+    );
+}
