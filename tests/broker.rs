@@ -410,6 +410,16 @@ mod shm {
         }
     }
 
+    /// A child process killed if the test fails before stopping it.
+    struct Guard(Child);
+
+    impl Drop for Guard {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+
     fn spawn_broker(config: &std::path::Path) -> Child {
         Command::new(exe())
             .args(["broker", "--config", config.to_str().unwrap()])
@@ -474,7 +484,7 @@ enabled = false
             ),
         )
         .unwrap();
-        let mut broker = spawn_broker(&config);
+        let mut broker = Guard(spawn_broker(&config));
 
         let transport = Transport::new(&settings(&prefix), "test-actor").unwrap();
         let judge_service = transport.judge_service().unwrap();
@@ -537,7 +547,7 @@ enabled = false
         assert_eq!(answered, WAVES * PER_WAVE);
         drop(notifier);
         drop(client);
-        terminate(&mut broker);
+        terminate(&mut broker.0);
         let stats = broker_stats(&stats_path);
         assert_eq!(stats["requests_received"], WAVES * PER_WAVE, "{stats:#}");
         assert_eq!(stats["responses_sent"], WAVES * PER_WAVE);
@@ -572,7 +582,7 @@ frame_format = "png"
             ),
         )
         .unwrap();
-        let mut broker = spawn_broker(&config);
+        let mut broker = Guard(spawn_broker(&config));
         // Wait until the broker serves, so it sees the actor's first frames.
         let transport = Transport::new(
             &TransportConfig {
@@ -589,42 +599,46 @@ frame_format = "png"
         drop(judge_service);
         drop(transport);
         let gather_json = dir.path().join("gather.json");
-        let mut gather = Command::new(exe())
-            .args([
-                "gather",
-                "--prefix",
-                &prefix,
-                "--steps",
-                "30",
-                "--expect-actors",
-                "1",
-            ])
-            .args(["--policy", "scripted", "--step-timeout-s", "300"])
-            .args(["--json", gather_json.to_str().unwrap()])
-            .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .unwrap();
-        let mut actor = Command::new(exe())
-            .args([
-                "actor",
-                "--prefix",
-                &prefix,
-                "--actor-id",
-                "0",
-                "--envs",
-                "2",
-            ])
-            .args([
-                "--height", "24", "--width", "32", "--seed", "3", "--judge", "broker",
-            ])
-            .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .unwrap();
-        assert!(gather.wait().unwrap().success());
-        terminate(&mut actor);
-        terminate(&mut broker);
+        let mut gather = Guard(
+            Command::new(exe())
+                .args([
+                    "gather",
+                    "--prefix",
+                    &prefix,
+                    "--steps",
+                    "30",
+                    "--expect-actors",
+                    "1",
+                ])
+                .args(["--policy", "scripted", "--step-timeout-s", "300"])
+                .args(["--json", gather_json.to_str().unwrap()])
+                .stdout(Stdio::null())
+                .stderr(Stdio::inherit())
+                .spawn()
+                .unwrap(),
+        );
+        let mut actor = Guard(
+            Command::new(exe())
+                .args([
+                    "actor",
+                    "--prefix",
+                    &prefix,
+                    "--actor-id",
+                    "0",
+                    "--envs",
+                    "2",
+                ])
+                .args([
+                    "--height", "24", "--width", "32", "--seed", "3", "--judge", "broker",
+                ])
+                .stdout(Stdio::null())
+                .stderr(Stdio::inherit())
+                .spawn()
+                .unwrap(),
+        );
+        assert!(gather.0.wait().unwrap().success());
+        terminate(&mut actor.0);
+        terminate(&mut broker.0);
 
         let stats = broker_stats(&stats_path);
         // Every question is answered exactly once (a context that is not a sim

@@ -55,6 +55,28 @@ fn train_writes_the_run_directory_and_resumes() {
     for log in ["broker.log", "learner.log", "actor-0.log", "actor-1.log"] {
         assert!(run_dir.join("logs").join(log).is_file(), "{log} missing");
     }
+    // The episode logs read back: `replay --info` lists the frame and step channels.
+    let mcap = files_in(&run_dir.join("episodes"), "", ".mcap").remove(0);
+    let info = askact()
+        .args(["replay", "--info"])
+        .arg(run_dir.join("episodes").join(mcap))
+        .output()
+        .unwrap();
+    let info_text = String::from_utf8_lossy(&info.stdout);
+    assert!(
+        info.status.success(),
+        "{}",
+        String::from_utf8_lossy(&info.stderr)
+    );
+    assert!(
+        info_text.contains("foxglove.RawImage") && info_text.contains("/episode/step"),
+        "{info_text}"
+    );
+    let bad = tmp.path().join("bad.mcap");
+    std::fs::write(&bad, b"not an mcap file").unwrap();
+    let out_bad = askact().arg("replay").arg(&bad).output().unwrap();
+    assert!(!out_bad.status.success());
+    assert!(String::from_utf8_lossy(&out_bad.stderr).contains("not an MCAP file"));
     // The final table is the paper's layout, for the checkpoint.
     assert!(
         stdout.contains("Unseen Scenes") || stdout.contains("Unseen scenes"),

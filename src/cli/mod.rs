@@ -19,6 +19,7 @@ mod play;
 mod probe_shm;
 mod render;
 mod render_scene;
+mod replay;
 mod tokenize;
 mod train;
 
@@ -71,6 +72,8 @@ pub enum Command {
     BenchEnv(bench_env::Args),
     /// Renderer frames/s per core and CPU-ms/frame, single and batched, readback share.
     BenchRender(bench_render::Args),
+    /// Inspect an MCAP episode log: channels, schemas, message counts.
+    Replay(replay::Args),
     /// Render what the robot sees in a generated episode to a PNG.
     Render(render::Args),
     /// Render the built-in demo room to a PNG.
@@ -93,6 +96,7 @@ pub fn dispatch(command: Command) -> anyhow::Result<()> {
         Command::BenchRender(args) => bench_render::run(args),
         Command::RenderScene(args) => render_scene::run(args),
         Command::Render(args) => render::run(args),
+        Command::Replay(args) => replay::run(args),
         Command::ProbeShm(args) => probe_shm::run(args),
         Command::Dataset(args) => dataset::run(args),
         Command::Episode(args) => episode::run(args),

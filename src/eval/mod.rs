@@ -3,7 +3,6 @@
 
 pub mod checkpoint;
 pub mod react;
-pub mod scene_view;
 pub mod table;
 
 use std::path::PathBuf;
