@@ -157,8 +157,24 @@ fn four_actors_one_gather_every_seq_once() {
     let prefix = unique("four");
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("stats.json");
-    // The gather answers questions through the real request-response service.
-    let (gather, rx) = spawn_gather(&prefix, 200, 4, &json, &["--serve-judge-stub"]);
+    // Questions go through the real request-response service to a real broker process
+    // (the exact oracle judge).
+    let broker_stats = dir.path().join("broker.json");
+    let broker = askact()
+        .args([
+            "broker",
+            "--prefix",
+            &prefix,
+            "--judge",
+            "oracle",
+            "--no-mcap",
+        ])
+        .args(["--stats", broker_stats.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (gather, rx) = spawn_gather(&prefix, 200, 4, &json, &[]);
     wait_for_line(&rx, "ready");
     let actors: Vec<Child> = (0..4)
         .map(|id| spawn_actor(&prefix, id, &["--judge", "broker"]))
@@ -166,13 +182,16 @@ fn four_actors_one_gather_every_seq_once() {
     let out = gather.wait_with_output().unwrap();
     assert!(out.status.success());
     stop_all(actors);
+    stop_all(vec![broker]);
     let stats = stats(&json);
     assert_every_seq_once(&stats);
     assert_eq!(stats["actors_joined"], 4);
+    let judged = self::stats(&broker_stats);
     assert!(
-        stats["judge_stub_answers"].as_u64().unwrap() > 0,
+        judged["responses_sent"].as_u64().unwrap() > 0,
         "no question went through the broker path"
     );
+    assert_eq!(judged["responses_sent"], judged["requests_received"]);
     assert!(stats["frames_accepted"].as_u64().unwrap() >= 200 * 8);
     assert_no_leak(&prefix);
 }
@@ -254,9 +273,9 @@ fn scripted_policy_solves_real_sim_episodes_over_shm() {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("stats.json");
     let runtime = tempfile::tempdir().unwrap();
-    let (gather, rx) = spawn_gather(&prefix, 60, 1, &json, &["--serve-judge-stub"]);
+    let (gather, rx) = spawn_gather(&prefix, 60, 1, &json, &[]);
     wait_for_line(&rx, "ready");
-    // The real world and renderer; questions go to the gather's judge stub.
+    // The real world and renderer; questions are answered by the env's exact oracle.
     let actor = askact()
         .args([
             "actor",

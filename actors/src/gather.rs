@@ -26,8 +26,6 @@ pub struct GatherConfig {
     pub tick_ms: u64,
     /// Give up a step after this long with no complete batch (`None`: wait forever).
     pub step_timeout_s: Option<u64>,
-    /// Answer judge requests with a fixed verdict (tests without a broker).
-    pub serve_judge_stub: bool,
 }
 
 impl Default for GatherConfig {
@@ -36,7 +34,6 @@ impl Default for GatherConfig {
             transport: TransportConfig::default(),
             tick_ms: 50,
             step_timeout_s: None,
-            serve_judge_stub: false,
         }
     }
 }
@@ -98,7 +95,6 @@ pub struct GatherStats {
     pub actors_left: u64,
     pub actors_died: u64,
     pub rejected_layout: u64,
-    pub judge_stub_answers: u64,
     /// Episodes that ended (DONE flags seen) and those that ended in success.
     pub episodes_done: u64,
     pub episodes_succeeded: u64,
@@ -151,7 +147,6 @@ pub struct Gather {
     _announce_service: shm_schema::AnnounceService,
     inbox: InboxListener,
     _inbox_service: InboxService,
-    judge_stub: Option<(shm_schema::JudgeService, shm_schema::judge::JudgeServer)>,
     actors: BTreeMap<u32, ActorSlot>,
     dead_instances: HashSet<u64>,
     /// Obs whose actor has not announced yet (the announce is on another service).
@@ -179,13 +174,6 @@ impl Gather {
         let obs_service = transport.obs_service()?;
         let announce_service = transport.announce_service()?;
         let inbox_service = transport.inbox_service(&names.learner_inbox())?;
-        let judge_stub = if cfg.serve_judge_stub {
-            let service = transport.judge_service()?;
-            let server = transport.judge_server(&service)?;
-            Some((service, server))
-        } else {
-            None
-        };
         Ok(Gather {
             obs: transport.obs_subscriber(&obs_service)?,
             announces: transport.announce_subscriber(&announce_service)?,
@@ -193,7 +181,6 @@ impl Gather {
             _obs_service: obs_service,
             _announce_service: announce_service,
             _inbox_service: inbox_service,
-            judge_stub,
             actors: BTreeMap::new(),
             dead_instances: HashSet::new(),
             early: Vec::new(),
@@ -482,40 +469,6 @@ impl Gather {
         }
     }
 
-    fn serve_judge_stub(&mut self) -> Result<(), GatherError> {
-        let Some((_, server)) = &self.judge_stub else {
-            return Ok(());
-        };
-        while let Some(request) = server
-            .receive()
-            .map_err(|e| io("receiving judge requests", e))?
-        {
-            let header = match shm_schema::decode_judge_request(&request) {
-                Ok((header, _)) => *header,
-                Err(err) => {
-                    tracing::warn!(%err, "dropped a malformed judge request");
-                    continue;
-                }
-            };
-            let response = shm_schema::JudgeResponseHeader::answering(&header);
-            if let Err(err) = shm_schema::encode_judge_response(
-                &request,
-                response,
-                br#"{"answer":"yes","useful":true}"#,
-            ) {
-                tracing::warn!(%err, "could not answer a judge request");
-                continue;
-            }
-            self.stats.judge_stub_answers += 1;
-            if let Some(slot) = self.actors.get(&header.actor_id) {
-                let _ = slot
-                    .notifier
-                    .notify_with_custom_event_id(EventId::new(inbox_event::JUDGE_RESPONSE));
-            }
-        }
-        Ok(())
-    }
-
     fn counts(&self) -> (usize, usize) {
         let mut ready = 0;
         let mut expected = 0;
@@ -532,16 +485,11 @@ impl Gather {
     /// actors are masked out on the way). Returns the number of envs in the batch.
     pub fn wait_step(&mut self) -> Result<usize, GatherError> {
         let started = Instant::now();
-        let tick = Duration::from_millis(if self.judge_stub.is_some() {
-            5
-        } else {
-            self.cfg.tick_ms.max(1)
-        });
+        let tick = Duration::from_millis(self.cfg.tick_ms.max(1));
         let mut last_liveness = Instant::now();
         loop {
             self.drain_announces()?;
             self.drain_obs()?;
-            self.serve_judge_stub()?;
             let (ready, expected) = self.counts();
             if expected > 0 && ready == expected {
                 return Ok(expected);
@@ -679,13 +627,12 @@ impl Gather {
             _announce_service,
             inbox,
             _inbox_service,
-            judge_stub,
             actors,
             early,
             ..
         } = self;
         // Ports first, then the node: a port keeps its node's resources alive.
-        drop((early, actors, judge_stub, obs, announces, inbox));
+        drop((early, actors, obs, announces, inbox));
         drop((_obs_service, _announce_service, _inbox_service));
         if let Err(err) = transport.close() {
             tracing::warn!(%err, "sweeping at exit failed");

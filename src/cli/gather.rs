@@ -27,9 +27,6 @@ pub struct Args {
     pub max_actors: Option<usize>,
     #[arg(long)]
     pub max_envs_per_actor: Option<usize>,
-    /// Answer judge requests with a fixed verdict (no broker needed).
-    #[arg(long)]
-    pub serve_judge_stub: bool,
     /// Give up when a step is not complete after this many seconds.
     #[arg(long)]
     pub step_timeout_s: Option<u64>,
@@ -57,7 +54,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(v) = args.max_envs_per_actor {
         cfg.transport.max_envs_per_actor = v;
     }
-    cfg.serve_judge_stub = args.serve_judge_stub;
     cfg.step_timeout_s = args.step_timeout_s;
     let mut gather = Gather::new(cfg).context("starting the gather loop")?;
     let mut policy: Box<dyn Policy> = match args.policy {
