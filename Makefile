@@ -24,14 +24,19 @@ train: setup check-libtorch
 test: setup check-libtorch lint
 	$(CARGO) test --workspace --all-targets --no-fail-fast
 
-# Each bench measures its baseline in the same run and writes JSON beside the others.
-# numpy is only for the habitat-style pickle-pipe baseline (skipped without it).
-BENCHES := bench-env bench-render bench-transport bench-learner bench-broker
+# `askact bench all` measures every target beside a baseline from the same run, prints
+# the Markdown and writes runs/bench/bench-all.{md,json} and the transport plot.
+# `make bench BENCH=e2e` runs one target (transport env render learner broker e2e).
+# numpy is only for the habitat-style pickle-pipe baseline: a private copy goes to
+# target/pydeps when the system has none (skipped, with a note, if pip cannot fetch it).
+BENCH ?= all
+PYDEPS := $(CURDIR)/target/pydeps
 bench: setup check-libtorch
-	@python3 -c "import numpy" 2>/dev/null || python3 -m pip install -q numpy || echo "numpy unavailable: the pickle baseline will be skipped"
+	@python3 -c "import numpy" 2>/dev/null || PYTHONPATH=$(PYDEPS) python3 -c "import numpy" 2>/dev/null \
+		|| python3 -m pip install -q --disable-pip-version-check --target $(PYDEPS) numpy \
+		|| echo "numpy unavailable: the pickle baseline will be skipped"
 	$(CARGO) build --release --quiet
-	@mkdir -p runs/bench
-	@for b in $(BENCHES); do echo "== $$b"; ./target/release/askact $$b --json runs/bench/$$b.json || exit 1; done
+	PYTHONPATH=$(PYDEPS)$${PYTHONPATH:+:$$PYTHONPATH} ./target/release/askact bench $(BENCH) --out runs/bench $(ARGS)
 
 lint:
 	$(CARGO) fmt --all --check

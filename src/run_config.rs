@@ -16,7 +16,8 @@ pub struct RunConfig {
     /// Shared-memory QoS for every process of the run (copied into each role).
     #[serde(default)]
     pub transport: shm_schema::TransportConfig,
-    /// The world used by the final evaluation (actors carry their own copy).
+    /// The world: `askact train` copies it into the actors' and the broker's role
+    /// configs (`actor.sim`, `broker.sim`) and the final evaluation uses it.
     #[serde(default)]
     pub sim: sim::SimConfig,
     #[serde(default)]
@@ -170,6 +171,15 @@ impl RunLayout {
     }
 }
 
+/// A hash of the resolved config without where the run lives (`run.dir`), so two runs
+/// of one config in different directories share it; stored in every episode log.
+pub fn config_hash(cfg: &RunConfig) -> String {
+    let mut identity = cfg.clone();
+    identity.run.dir.clear();
+    let text = toml::to_string(&identity).unwrap_or_default();
+    format!("fnv1a64:{:016x}", shm_schema::fnv1a64(text.as_bytes()))
+}
+
 /// A run id that is unique on this host: pid and start time.
 pub fn fresh_run_id() -> String {
     let nanos = std::time::SystemTime::now()
@@ -203,12 +213,25 @@ pub fn write_role_configs(
     transport.prefix = prefix.to_owned();
     transport.max_actors = transport.max_actors.max(cfg.train.actors as usize);
 
+    // `[sim]` is the one place the world is configured; a differing copy in a role
+    // section would be silently overwritten, so it is refused instead.
+    for (section, copy) in [
+        ("actor.sim", &cfg.actor.sim),
+        ("broker.sim", &cfg.broker.sim),
+    ] {
+        if *copy != sim::SimConfig::default() && *copy != cfg.sim {
+            anyhow::bail!("{section} differs from [sim]; set the world under [sim] only");
+        }
+    }
     let mut actor = cfg.actor.clone();
     actor.transport = transport.clone();
     actor.seed = actor.seed.wrapping_add(cfg.run.seed);
+    actor.sim = cfg.sim.clone();
 
     let mut broker = cfg.broker.clone();
     broker.transport = transport.clone();
+    broker.sim = cfg.sim.clone();
+    broker.config_hash = config_hash(cfg);
     broker.mcap.dir = layout.episodes.clone();
     broker.stats_path = Some(layout.logs.join("broker_stats.json"));
 
@@ -235,4 +258,35 @@ pub fn write_role_configs(
         learner: write("learner", toml::to_string_pretty(&learner))?,
         broker: write("broker", toml::to_string_pretty(&broker))?,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn role_configs_carry_the_run_sim_section_and_a_config_hash() {
+        let tmp = tempfile::tempdir().unwrap();
+        let layout = RunLayout::create(tmp.path()).unwrap();
+        let mut cfg = RunConfig::default();
+        cfg.sim.max_steps = 33;
+        let roles = write_role_configs(&cfg, &layout, "r1", "p1", false).unwrap();
+        let actor: actors::ActorConfig =
+            toml::from_str(&std::fs::read_to_string(&roles.actor).unwrap()).unwrap();
+        let broker: broker::BrokerConfig =
+            toml::from_str(&std::fs::read_to_string(&roles.broker).unwrap()).unwrap();
+        assert_eq!(actor.sim.max_steps, 33);
+        assert_eq!(broker.sim, actor.sim);
+        assert_eq!(broker.config_hash, config_hash(&cfg));
+        // Where the run lives is not part of the hash; what it simulates is.
+        let mut moved = cfg.clone();
+        moved.run.dir = "elsewhere".into();
+        assert_eq!(config_hash(&moved), config_hash(&cfg));
+        moved.sim.max_steps = 34;
+        assert_ne!(config_hash(&moved), config_hash(&cfg));
+        // A differing copy under [actor.sim] would be overwritten, so it is refused.
+        cfg.actor.sim.max_steps = 12;
+        let err = write_role_configs(&cfg, &layout, "r1", "p1", false).unwrap_err();
+        assert!(err.to_string().contains("actor.sim"), "{err}");
+    }
 }

@@ -612,11 +612,16 @@ frame_format = "png"
                 ])
                 .args(["--policy", "scripted", "--step-timeout-s", "300"])
                 .args(["--json", gather_json.to_str().unwrap()])
-                .stdout(Stdio::null())
+                .stdout(Stdio::piped())
                 .stderr(Stdio::inherit())
                 .spawn()
                 .unwrap(),
         );
+        // The actor announces itself once: start it only when the gather listens.
+        let mut gather_out = std::io::BufReader::new(gather.0.stdout.take().unwrap());
+        let mut first = String::new();
+        std::io::BufRead::read_line(&mut gather_out, &mut first).unwrap();
+        assert_eq!(first.trim(), "ready");
         let mut actor = Guard(
             Command::new(exe())
                 .args([
@@ -672,6 +677,13 @@ frame_format = "png"
             assert!(frames.messages >= 1);
             let meta = &summary.metadata[broker::mcap_log::METADATA_NAME];
             assert_eq!(meta["config_hash"], "test-hash");
+            // The log holds the spec and reward terms, and re-simulates bit for bit
+            // (PNG frames decoded and compared with freshly rendered ones).
+            let log = broker::mcap_log::replay::read_episode(path).unwrap();
+            assert_eq!(log.meta.spec_status, "regenerated", "{}", path.display());
+            assert!(log.steps.iter().all(|s| s.terms.is_some() && s.k.is_some()));
+            let report = broker::mcap_log::replay::verify(&log).unwrap();
+            assert!(report.passed(), "{}: {report}", path.display());
             let buf = std::fs::read(path).unwrap();
             for message in mcap::MessageStream::new(&buf).unwrap() {
                 let message = message.unwrap();

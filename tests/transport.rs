@@ -257,7 +257,10 @@ fn mismatched_layout_version_is_rejected() {
     let stderr = String::from_utf8_lossy(&bad_out.stderr);
     assert!(!bad_out.status.success());
     assert!(
-        stderr.contains("layout version 1, this process speaks 99"),
+        stderr.contains(&format!(
+            "layout version {}, this process speaks 99",
+            shm_schema::LAYOUT_VERSION
+        )),
         "{stderr}"
     );
     assert!(gather.wait_with_output().unwrap().status.success());

@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use shm_schema::judge::JudgePending;
 use shm_schema::{
     announce_kind, inbox_event, obs_flags, write_text, ActionMsg, Announce, InboxNotifier,
-    ObsHeader, ObsPublisher, Transport, TransportConfig, MAX_PROPRIO,
+    ObsHeader, ObsPublisher, Transport, TransportConfig, WireRewardTerms, MAX_PROPRIO,
 };
 
 use crate::env_source::{ActorEnv, EnvStep, StepInfo, SyntheticEnv};
@@ -58,6 +58,14 @@ pub struct ActorConfig {
     pub layout_version_override: Option<u32>,
     /// How often the loop wakes without events (liveness, retries); not a busy poll.
     pub tick_ms: u64,
+    /// The world (rewards, budget, step limit, scenes); `askact train` copies the run's
+    /// `[sim]` section here. Left out of written configs while it is the default.
+    #[serde(skip_serializing_if = "is_default_sim")]
+    pub sim: sim::SimConfig,
+}
+
+fn is_default_sim(cfg: &sim::SimConfig) -> bool {
+    *cfg == sim::SimConfig::default()
 }
 
 impl Default for ActorConfig {
@@ -76,6 +84,7 @@ impl Default for ActorConfig {
             max_steps: None,
             layout_version_override: None,
             tick_ms: 100,
+            sim: sim::SimConfig::default(),
         }
     }
 }
@@ -123,8 +132,8 @@ pub struct ActorSummary {
 enum Waiting {
     /// Published an obs; waiting for the learner's action for it.
     Action,
-    /// Sent a question; waiting for the broker's verdict.
-    Judge(JudgePending),
+    /// Sent a question (at the instant); waiting for the broker's verdict.
+    Judge(JudgePending, Instant),
     /// A question that could not be sent yet (no judge server up).
     JudgeQueued(Vec<u8>),
     /// Nothing could receive the last obs; publish it again when a learner is up.
@@ -142,6 +151,10 @@ struct EnvSlot {
     waiting: Waiting,
     /// Outcome of the last step, reported in the next obs.
     last: Option<StepInfo>,
+    /// Round trip and fallback flag of the verdict behind `last`, if it was a question.
+    last_judge: Option<(u32, bool)>,
+    /// The action text of the step in progress (reported with its outcome).
+    action: String,
     episode_start: bool,
 }
 
@@ -222,6 +235,7 @@ impl Actor<'_> {
         };
         let cfg = self.cfg;
         let slot = &mut self.envs[env_id];
+        let identity = slot.env.episode_identity();
         let header = sample.user_header_mut();
         *header = ObsHeader {
             layout_version: self.transport.layout_version(),
@@ -233,6 +247,14 @@ impl Actor<'_> {
             episode_seed: slot.episode_seed,
             step: slot.steps,
             episode_step: slot.env.episode_step(),
+            spec_hash: identity.spec_hash,
+            pool_seed: identity.pool_seed,
+            pool_size: identity.pool_size,
+            pool_index: identity.pool_index,
+            split: identity.split,
+            k: identity.k,
+            question_budget: identity.question_budget,
+            max_episode_steps: identity.max_episode_steps,
             height: cfg.height,
             width: cfg.width,
             channels: 3,
@@ -243,6 +265,26 @@ impl Actor<'_> {
         let mut cut = false;
         if let Some(last) = &slot.last {
             header.reward = last.reward;
+            header.terms = WireRewardTerms {
+                success: last.terms.success,
+                subgoal: last.terms.subgoal,
+                useful: last.terms.useful,
+                over_budget: last.terms.over_budget,
+                step: last.terms.step,
+            };
+            flags |= if last.useful == Some(true) {
+                obs_flags::QUESTION_USEFUL
+            } else {
+                0
+            };
+            if let Some((latency_us, fallback)) = slot.last_judge {
+                header.judge_latency_us = latency_us;
+                flags |= if fallback {
+                    obs_flags::JUDGE_FALLBACK
+                } else {
+                    0
+                };
+            }
             flags |= if last.done { obs_flags::DONE } else { 0 };
             flags |= if last.truncated {
                 obs_flags::TRUNCATED
@@ -255,6 +297,7 @@ impl Actor<'_> {
             } else {
                 0
             };
+            cut |= write_text(&mut header.action, &mut header.action_len, &slot.action);
             if let Some(answer) = &last.answer {
                 flags |= obs_flags::HAS_ANSWER;
                 cut |= write_text(&mut header.answer, &mut header.answer_len, answer);
@@ -301,6 +344,7 @@ impl Actor<'_> {
         }
         slot.next_seq += 1;
         slot.last = None;
+        slot.last_judge = None;
         slot.episode_start = false;
         slot.waiting = Waiting::Action;
         self.summary.frames_published += 1;
@@ -308,11 +352,17 @@ impl Actor<'_> {
     }
 
     /// Records a finished step and publishes the next obs (resetting a finished episode).
-    fn finish_step(&mut self, env_id: usize, info: StepInfo) -> Result<bool, ActorError> {
+    fn finish_step(
+        &mut self,
+        env_id: usize,
+        info: StepInfo,
+        judge: Option<(u32, bool)>,
+    ) -> Result<bool, ActorError> {
         let done = info.done;
         let slot = &mut self.envs[env_id];
         slot.steps += 1;
         slot.last = Some(info);
+        slot.last_judge = judge;
         self.summary.steps += 1;
         if done {
             self.summary.episodes += 1;
@@ -323,9 +373,11 @@ impl Actor<'_> {
 
     fn send_question(&mut self, env_id: usize, context: Vec<u8>) -> Result<(), ActorError> {
         if self.cfg.judge == JudgeMode::Oracle {
+            let asked = Instant::now();
             let verdict = self.envs[env_id].env.oracle_verdict(&context);
             let info = self.envs[env_id].env.complete_ask(&verdict);
-            self.finish_step(env_id, info)?;
+            let latency_us = asked.elapsed().as_micros().min(u128::from(u32::MAX)) as u32;
+            self.finish_step(env_id, info, Some((latency_us, false)))?;
             return Ok(());
         }
         if self.judge_service.dynamic_config().number_of_servers() == 0 {
@@ -353,7 +405,7 @@ impl Actor<'_> {
         self.next_request_id += 1;
         match shm_schema::encode_judge_request(&self.judge_client, header, &context) {
             Ok(pending) => {
-                self.envs[env_id].waiting = Waiting::Judge(pending);
+                self.envs[env_id].waiting = Waiting::Judge(pending, Instant::now());
                 self.summary.judge_requests += 1;
                 let _ = self
                     .broker
@@ -404,8 +456,9 @@ impl Actor<'_> {
                 String::new()
             }
         };
+        self.envs[env_id].action.clone_from(&text);
         match self.envs[env_id].env.step(&text) {
-            EnvStep::Done(info) => self.finish_step(env_id, info),
+            EnvStep::Done(info) => self.finish_step(env_id, info, None),
             EnvStep::NeedsJudge(context) => {
                 self.send_question(env_id, context)?;
                 Ok(matches!(self.envs[env_id].waiting, Waiting::Action))
@@ -418,22 +471,30 @@ impl Actor<'_> {
         let mut published = false;
         for env_id in 0..self.envs.len() {
             match std::mem::replace(&mut self.envs[env_id].waiting, Waiting::Action) {
-                Waiting::Judge(pending) => {
+                Waiting::Judge(pending, asked) => {
                     let reply = pending
                         .receive()
                         .map_err(|err| self.io("receiving a verdict", err))?;
                     match reply {
                         Some(response) => {
-                            let verdict = match shm_schema::decode_judge_response(&response) {
-                                Ok((_, json)) => json.to_vec(),
+                            let (verdict, fallback) = match shm_schema::decode_judge_response(
+                                &response,
+                            ) {
+                                Ok((header, json)) => (
+                                    json.to_vec(),
+                                    header.flags & shm_schema::judge::judge_flags::FALLBACK != 0,
+                                ),
                                 Err(err) => {
                                     tracing::warn!(actor = self.cfg.actor_id, env_id, %err, "malformed verdict; answering as unknown");
-                                    Vec::new()
+                                    (Vec::new(), true)
                                 }
                             };
                             drop(response);
+                            let latency_us =
+                                asked.elapsed().as_micros().min(u128::from(u32::MAX)) as u32;
                             let info = self.envs[env_id].env.complete_ask(&verdict);
-                            published |= self.finish_step(env_id, info)?;
+                            published |=
+                                self.finish_step(env_id, info, Some((latency_us, fallback)))?;
                         }
                         None if !pending.is_connected() => {
                             tracing::warn!(
@@ -445,7 +506,7 @@ impl Actor<'_> {
                             drop(pending);
                             self.send_question(env_id, header_json)?;
                         }
-                        None => self.envs[env_id].waiting = Waiting::Judge(pending),
+                        None => self.envs[env_id].waiting = Waiting::Judge(pending, asked),
                     }
                 }
                 Waiting::JudgeQueued(context) => self.send_question(env_id, context)?,
@@ -519,9 +580,14 @@ fn make_envs(cfg: &ActorConfig) -> Result<Vec<Box<dyn ActorEnv>>, ActorError> {
                 what: "starting the sim envs",
                 reason: e.to_string(),
             };
-            let shared =
-                crate::sim_env::SimShared::new(cfg.seed, cfg.episode_pool, cfg.height, cfg.width)
-                    .map_err(fail)?;
+            let shared = crate::sim_env::SimShared::new(
+                cfg.seed,
+                cfg.episode_pool,
+                cfg.height,
+                cfg.width,
+                &cfg.sim,
+            )
+            .map_err(fail)?;
             (0..n)
                 .map(|_| {
                     Ok(
@@ -573,6 +639,8 @@ fn run_with(
                 episodes: 0,
                 waiting: Waiting::Republish,
                 last: None,
+                last_judge: None,
+                action: String::new(),
                 episode_start: true,
             })
             .collect(),

@@ -9,12 +9,57 @@ use rand_chacha::ChaCha8Rng;
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct StepInfo {
     pub reward: f32,
+    /// The additive parts of `reward`.
+    pub terms: sim::RewardTerms,
     pub done: bool,
     pub truncated: bool,
     pub success: bool,
     pub valid: bool,
     /// The user's answer when the action was `ask(...)`.
     pub answer: Option<String>,
+    /// The judge's usefulness verdict when the action was `ask(...)`.
+    pub useful: Option<bool>,
+}
+
+/// What identifies the episode an env is playing, exactly enough to rebuild it: the
+/// spec is entry `pool_index` of `generate_episodes(split, pool_size, pool_seed, sim)`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct EpisodeIdentity {
+    /// `shm_schema::episode_split` value (`NONE` for an env without a spec).
+    pub split: u32,
+    pub pool_seed: u64,
+    pub pool_size: u32,
+    pub pool_index: u32,
+    /// `shm_schema::fnv1a64` of the spec's JSON.
+    pub spec_hash: u64,
+    pub k: u32,
+    pub question_budget: u32,
+    pub max_episode_steps: u32,
+}
+
+/// The wire code of a split (`shm_schema::episode_split`).
+pub fn split_code(split: sim::Split) -> u32 {
+    match split {
+        sim::Split::Train => shm_schema::episode_split::TRAIN,
+        sim::Split::UnseenScenes => shm_schema::episode_split::UNSEEN_SCENES,
+        sim::Split::UnseenTasks => shm_schema::episode_split::UNSEEN_TASKS,
+    }
+}
+
+/// The split of a wire code; `None` for `NONE` or an unknown code.
+pub fn split_of_code(code: u32) -> Option<sim::Split> {
+    match code {
+        shm_schema::episode_split::TRAIN => Some(sim::Split::Train),
+        shm_schema::episode_split::UNSEEN_SCENES => Some(sim::Split::UnseenScenes),
+        shm_schema::episode_split::UNSEEN_TASKS => Some(sim::Split::UnseenTasks),
+        _ => None,
+    }
+}
+
+/// The hash that identifies a spec on the wire and in logs.
+pub fn spec_hash(spec: &sim::EpisodeSpec) -> u64 {
+    // Serialising plain data cannot fail; an empty hash input would only weaken the check.
+    shm_schema::fnv1a64(&serde_json::to_vec(spec).unwrap_or_default())
 }
 
 /// What `step` did: finished, or waiting for the judge's verdict on a question.
@@ -42,6 +87,10 @@ pub trait ActorEnv {
     /// Renders the current view as `height × width × 3` RGB into `frame`.
     fn render_into(&mut self, frame: &mut [u8]);
     fn episode_step(&self) -> u32;
+    /// The spec identity of the current episode (default: an env without a spec).
+    fn episode_identity(&self) -> EpisodeIdentity {
+        EpisodeIdentity::default()
+    }
 }
 
 /// A seeded stand-in env: the expert's plan is `nav`, `ask`, `pick`, `stop`; following
@@ -83,13 +132,20 @@ impl SyntheticEnv {
         }
         let success = on_plan && self.plan_index == PLAN.len();
         let truncated = !success && self.episode_step >= self.max_steps;
+        let terms = sim::RewardTerms {
+            success: if success { 10.0 } else { 0.0 },
+            step: if success { 0.0 } else { -0.01 },
+            ..sim::RewardTerms::default()
+        };
         StepInfo {
-            reward: if success { 10.0 } else { -0.01 },
+            reward: terms.total(),
+            terms,
             done: success || truncated,
             truncated,
             success,
             valid: on_plan,
             answer: None,
+            useful: None,
         }
     }
 }
@@ -139,6 +195,7 @@ impl ActorEnv for SyntheticEnv {
         let question = self.question.take().unwrap_or_default();
         let mut info = self.outcome(&format!("ask({question})"));
         info.answer = Some(answer);
+        info.useful = Some(false);
         info
     }
 

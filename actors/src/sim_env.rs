@@ -1,14 +1,14 @@
 //! The real env: an Ask-to-Act world (`sim::Env`) drawn by the wgpu renderer, which one
 //! actor shares between its envs (one GPU/lavapipe context per process).
 
-use std::cell::RefCell;
+use std::cell::{Cell, RefCell};
 use std::rc::Rc;
 
-use render::{RenderConfig, Renderer};
+use render::{RenderConfig, Renderer, SceneView};
 use sim::{EpisodeSpec, SimConfig, Split, StepResult};
 
-use crate::env_source::{ActorEnv, EnvStep, StepInfo};
-use crate::scene_view::scene_view;
+use crate::env_source::{spec_hash, split_code, ActorEnv, EnvStep, EpisodeIdentity, StepInfo};
+use crate::scene_view::{scene_view, update_scene_view};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimEnvError {
@@ -25,8 +25,11 @@ pub enum SimEnvError {
 /// Episodes and the renderer an actor's envs share.
 pub struct SimShared {
     pool: Vec<EpisodeSpec>,
+    pool_seed: u64,
     cfg: SimConfig,
     renderer: RefCell<Renderer>,
+    /// The next env's renderer slot.
+    next_slot: Cell<usize>,
 }
 
 impl SimShared {
@@ -36,8 +39,9 @@ impl SimShared {
         pool_size: usize,
         height: u32,
         width: u32,
+        cfg: &SimConfig,
     ) -> Result<Rc<SimShared>, SimEnvError> {
-        let cfg = SimConfig::default();
+        let cfg = cfg.clone();
         let pool = sim::generate_episodes(Split::Train, pool_size.max(1), seed, &cfg)
             .map_err(|e| SimEnvError::Generate(e.to_string()))?;
         if pool.is_empty() {
@@ -52,8 +56,10 @@ impl SimShared {
             Renderer::new(&render_cfg).map_err(|e| SimEnvError::Renderer(e.to_string()))?;
         Ok(Rc::new(SimShared {
             pool,
+            pool_seed: seed,
             cfg,
             renderer: RefCell::new(renderer),
+            next_slot: Cell::new(0),
         }))
     }
 }
@@ -63,16 +69,27 @@ pub struct SimEnv {
     env: sim::Env,
     /// The context of the question in flight (fallback when a verdict is unreadable).
     asking: Option<sim::JudgeContext>,
+    identity: EpisodeIdentity,
+    /// This env's renderer slot: its scene's static geometry stays uploaded between frames
+    /// even though the actor's envs take turns on one renderer.
+    render_slot: usize,
+    /// This episode's scene, built on the first frame; later frames only update poses.
+    scene: Option<SceneView>,
 }
 
 impl SimEnv {
     pub fn new(shared: Rc<SimShared>) -> Result<SimEnv, SimEnvError> {
         let env = sim::Env::new(&shared.pool[0], &shared.cfg)
             .map_err(|e| SimEnvError::Build(e.to_string()))?;
+        let render_slot = shared.next_slot.get();
+        shared.next_slot.set(render_slot + 1);
         Ok(SimEnv {
             shared,
             env,
             asking: None,
+            identity: EpisodeIdentity::default(),
+            render_slot,
+            scene: None,
         })
     }
 }
@@ -80,24 +97,40 @@ impl SimEnv {
 fn info(outcome: sim::StepOutcome) -> StepInfo {
     StepInfo {
         reward: outcome.reward,
+        terms: outcome.terms,
         done: outcome.done,
         truncated: outcome.truncated,
         success: outcome.success,
         valid: outcome.valid,
         answer: outcome.answer,
+        useful: None,
     }
 }
 
 impl ActorEnv for SimEnv {
     fn reset(&mut self, _episode_id: u64, seed: u64) {
-        let spec = &self.shared.pool[(seed % self.shared.pool.len() as u64) as usize];
+        let pool_index = (seed % self.shared.pool.len() as u64) as usize;
+        let spec = &self.shared.pool[pool_index];
         match sim::Env::new(spec, &self.shared.cfg) {
-            Ok(env) => self.env = env,
+            Ok(env) => {
+                self.env = env;
+                self.identity = EpisodeIdentity {
+                    split: split_code(spec.split),
+                    pool_seed: self.shared.pool_seed,
+                    pool_size: self.shared.pool.len() as u32,
+                    pool_index: pool_index as u32,
+                    spec_hash: spec_hash(spec),
+                    k: self.env.k(),
+                    question_budget: self.env.budget(),
+                    max_episode_steps: self.shared.cfg.max_steps,
+                };
+            }
             Err(err) => {
                 tracing::error!(%err, "could not build an episode; replaying the previous one")
             }
         }
         self.asking = None;
+        self.scene = None;
     }
 
     fn instruction(&self) -> String {
@@ -145,7 +178,9 @@ impl ActorEnv for SimEnv {
             }
         };
         self.asking = None;
-        info(self.env.complete_ask(&verdict))
+        let mut step = info(self.env.complete_ask(&verdict));
+        step.useful = Some(verdict.useful);
+        step
     }
 
     fn oracle_verdict(&self, context_json: &[u8]) -> Vec<u8> {
@@ -163,8 +198,20 @@ impl ActorEnv for SimEnv {
     }
 
     fn render_into(&mut self, frame: &mut [u8]) {
-        let scene = scene_view(self.env.world());
-        if let Err(err) = self.shared.renderer.borrow_mut().render_into(&scene, frame) {
+        let world = self.env.world();
+        let scene = match &mut self.scene {
+            Some(scene) => {
+                update_scene_view(scene, world);
+                scene
+            }
+            None => self.scene.insert(scene_view(world)),
+        };
+        let rendered =
+            self.shared
+                .renderer
+                .borrow_mut()
+                .render_into_slot(self.render_slot, scene, frame);
+        if let Err(err) = rendered {
             tracing::error!(%err, "render failed; sending a black frame");
             frame.fill(0);
         }
@@ -172,5 +219,9 @@ impl ActorEnv for SimEnv {
 
     fn episode_step(&self) -> u32 {
         self.env.steps()
+    }
+
+    fn episode_identity(&self) -> EpisodeIdentity {
+        self.identity
     }
 }

@@ -56,6 +56,15 @@ pub struct BrokerConfig {
     pub request_deadline_ms: u64,
     /// The loop wakes at least this often (deadlines, stats), not a busy poll.
     pub tick_ms: u64,
+    /// The actors' world config: episode logs regenerate each episode's spec from it
+    /// (`askact train` copies the run's `[sim]` section here). Left out of written
+    /// configs while it is the default.
+    #[serde(skip_serializing_if = "is_default_sim")]
+    pub sim: sim::SimConfig,
+}
+
+fn is_default_sim(cfg: &sim::SimConfig) -> bool {
+    *cfg == sim::SimConfig::default()
 }
 
 impl Default for BrokerConfig {
@@ -72,6 +81,7 @@ impl Default for BrokerConfig {
             shutdown_grace_ms: 5_000,
             request_deadline_ms: 0,
             tick_ms: 250,
+            sim: sim::SimConfig::default(),
         }
     }
 }
@@ -139,6 +149,8 @@ struct EnvLog {
     actor_instance: u64,
     episode_id: u64,
     logging: bool,
+    /// The episode's K, from its first observation.
+    k: u32,
     steps: u64,
     return_sum: f64,
     questions: u32,
@@ -202,6 +214,7 @@ fn fallback_record(verdict: Verdict, latency_us: u64) -> JudgeRecord {
         source: VerdictSource::Fallback,
         fallback: true,
         latency_us,
+        round_trip_us: 0,
     }
 }
 
@@ -314,7 +327,7 @@ fn serve(
         None => None,
     };
     let logger = if logging {
-        Some(EpisodeLogger::spawn(cfg.mcap.clone())?)
+        Some(EpisodeLogger::spawn(cfg.mcap.clone(), cfg.sim.clone())?)
     } else {
         None
     };
@@ -577,6 +590,7 @@ impl Loop<'_> {
                 source: outcome.source,
                 fallback: outcome.source == VerdictSource::Fallback,
                 latency_us: response.latency_us,
+                round_trip_us: 0,
             };
             self.record_judge(&pending.header, record);
         }
@@ -798,9 +812,51 @@ impl Loop<'_> {
         let env = self.envs.entry(key).or_default();
         // This obs reports the step that led to it; it belongs to the open episode (when it
         // both ends one episode and starts the next, to the one that ended).
+        if env.logging && starts && !ended {
+            // Reset by the learner mid-episode: the old log ends here.
+            env.logging = false;
+            let episode = (key.0, key.1, env.episode_id);
+            let final_metrics = serde_json::json!({"status": "reset", "steps": env.steps});
+            self.send(LogEvent::End {
+                key: episode,
+                final_metrics,
+            });
+        }
+        let env = self.envs.entry(key).or_default();
         if env.logging && (!starts || ended) {
-            let judge = self.last_judge.remove(&key);
-            let action = self.take_action(header).unwrap_or_default();
+            let asked = header.has(obs_flags::HAS_ANSWER);
+            let broker_judge = self.last_judge.remove(&key);
+            let judge = asked.then(|| {
+                let round_trip_us = u64::from(header.judge_latency_us);
+                match broker_judge {
+                    Some(record) => JudgeRecord {
+                        round_trip_us,
+                        ..record
+                    },
+                    // The actor judged in-process (its exact oracle).
+                    None => JudgeRecord {
+                        verdict: Verdict {
+                            answer: header.answer().unwrap_or("").to_string(),
+                            useful: header.has(obs_flags::QUESTION_USEFUL),
+                        },
+                        source: if header.has(obs_flags::JUDGE_FALLBACK) {
+                            VerdictSource::Fallback
+                        } else {
+                            VerdictSource::Oracle
+                        },
+                        fallback: header.has(obs_flags::JUDGE_FALLBACK),
+                        latency_us: 0,
+                        round_trip_us,
+                    },
+                }
+            });
+            // The obs carries the action it followed; the action stream is only a fallback
+            // for actors that do not fill it (it can miss the first actions of a run).
+            let streamed = self.take_action(header);
+            let action = match header.action() {
+                Ok(text) if header.action_len > 0 => text.to_string(),
+                _ => streamed.unwrap_or_default(),
+            };
             let env = self.envs.entry(key).or_default();
             env.steps += 1;
             env.return_sum += f64::from(header.reward);
@@ -818,12 +874,19 @@ impl Loop<'_> {
                     .has(obs_flags::HAS_ANSWER)
                     .then(|| header.answer().unwrap_or("").to_string()),
                 reward: header.reward,
-                terms: serde_json::Value::Null,
+                terms: Some(sim::RewardTerms {
+                    success: header.terms.success,
+                    subgoal: header.terms.subgoal,
+                    useful: header.terms.useful,
+                    over_budget: header.terms.over_budget,
+                    step: header.terms.step,
+                }),
                 judge,
-                k: None,
+                k: Some(env.k),
                 done: ended,
                 truncated: header.has(obs_flags::TRUNCATED),
                 success: header.has(obs_flags::SUCCESS),
+                text_truncated: header.has(obs_flags::TEXT_TRUNCATED),
             };
             let episode = (key.0, key.1, env.episode_id);
             let final_metrics = ended.then(|| {
@@ -833,6 +896,7 @@ impl Loop<'_> {
                     "truncated": header.has(obs_flags::TRUNCATED),
                     "steps": env.steps,
                     "return": env.return_sum,
+                    "k": env.k,
                     "questions": env.questions,
                     "useful_questions": env.useful_questions,
                     "judge_fallbacks": env.judge_fallbacks,
@@ -859,30 +923,41 @@ impl Loop<'_> {
                 actor_instance: header.actor_instance,
                 episode_id: header.episode_id,
                 logging: selected,
+                k: header.k,
                 ..EnvLog::default()
             };
             self.last_judge.remove(&key);
             if selected {
-                let instruction = header.instruction().unwrap_or("").to_string();
+                let split = actors::env_source::split_of_code(header.split)
+                    .and_then(|s| serde_json::to_value(s).ok())
+                    .and_then(|v| v.as_str().map(str::to_string))
+                    .unwrap_or_default();
                 let meta = EpisodeMeta {
                     run_id: self.transport.names().run_id().to_string(),
                     episode_id: header.episode_id,
                     actor_id: header.actor_id,
                     env_id: header.env_id,
                     seed: header.episode_seed,
-                    split: String::new(),
+                    split,
                     eval: self.cfg.eval,
-                    episode_spec: serde_json::json!({
-                        "episode_id": header.episode_id,
-                        "episode_seed": header.episode_seed,
-                        "instruction": instruction,
-                        "actor_instance": header.actor_instance,
-                    }),
+                    pool_seed: header.pool_seed,
+                    pool_size: header.pool_size,
+                    pool_index: header.pool_index,
+                    spec_hash: format!("{:016x}", header.spec_hash),
+                    k: header.k,
+                    question_budget: header.question_budget,
+                    max_episode_steps: header.max_episode_steps,
                     config_hash: self.cfg.config_hash.clone(),
                     image_width: header.width,
                     image_height: header.height,
+                    // The writer thread fills the spec (regenerating the pool is slow).
+                    ..EpisodeMeta::default()
                 };
-                self.send(LogEvent::Begin(Box::new(meta)));
+                self.send(LogEvent::Begin {
+                    meta: Box::new(meta),
+                    split: header.split,
+                    spec_hash: header.spec_hash,
+                });
             }
         }
         if let Some(rgb) = frame {

@@ -23,6 +23,9 @@ pub struct Observation {
     pub frame: Option<Tensor>,
     /// The user's answer to the previous step's question, if it asked one.
     pub feedback: Option<String>,
+    /// What the agent perceives as text this step (e.g. the objects it has seen),
+    /// fed after the frame; None for frames only (the paper's setting).
+    pub perception: Option<String>,
     pub valid_actions: Vec<String>,
 }
 
@@ -272,6 +275,9 @@ impl Agent {
                     pixels: pixels.shallow_clone(),
                 }));
                 self.next_frame_id += 1;
+            }
+            if let Some(text) = &o.perception {
+                step.push(Segment::Text(encode(&format!("{text}\n"))?));
             }
             step.push(Segment::Text(self.prompt.clone()));
             let env = &mut self.envs[b];
@@ -537,6 +543,13 @@ impl Agent {
                     pixels: pixels.shallow_clone(),
                 }));
             }
+            if let Some(text) = &o.perception {
+                row.push(Segment::Text(
+                    self.tokenizer
+                        .encode(&format!("{text}\n"))
+                        .map_err(|source| ActError::Encode { env: b, source })?,
+                ));
+            }
             row.push(Segment::Text(self.prompt.clone()));
             // Same truncation rule as `act`, without the action allowance.
             let max_ctx = policy.cfg.max_context_tokens;
@@ -685,6 +698,7 @@ mod tests {
             instruction: "Bring the cup to the sofa.".into(),
             frame: Some(frame(step as i64, size)),
             feedback: (step % 2 == 1).then(|| "the red one".to_string()),
+            perception: (step % 3 == 2).then(|| "Seen: red cup (sofa)".to_string()),
             valid_actions: vec![
                 "nav(sofa)".into(),
                 "nav(kitchen counter)".into(),

@@ -99,6 +99,7 @@ impl VecEnv for SyntheticEnv {
                 frame: Some(self.frames[(self.step + b) % self.frames.len()].shallow_clone()),
                 feedback: (self.step % 3 == 2).then(|| "yes".to_string()),
                 valid_actions: self.actions.clone(),
+                perception: None,
             })
             .collect())
     }

@@ -9,6 +9,7 @@ pub mod optim;
 pub mod policy;
 pub mod ppo;
 pub mod run;
+pub mod sim_source;
 pub mod tb;
 pub mod tokenizer;
 pub mod toy;

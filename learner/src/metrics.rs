@@ -87,4 +87,36 @@ impl Metrics {
             source,
         })
     }
+
+    /// A held-out evaluation: `eval/success_rate` in TensorBoard and one
+    /// `{"eval": ..}` line in the JSONL log, at env step `global_step`.
+    pub fn record_eval(
+        &mut self,
+        global_step: u64,
+        update: u64,
+        eval: &crate::sim_source::EvalSummary,
+    ) -> Result<(), MetricsError> {
+        self.tb.scalars(
+            global_step as i64,
+            &[
+                ("eval/success_rate", eval.success_rate as f32),
+                ("eval/episodic_length", eval.mean_length as f32),
+            ],
+        )?;
+        self.tb.flush()?;
+        let line = serde_json::json!({
+            "eval": eval,
+            "update": update,
+            "global_step": global_step,
+        });
+        let err = |source| MetricsError::Jsonl {
+            path: self.jsonl_path.clone(),
+            source,
+        };
+        writeln!(self.jsonl, "{line}").map_err(err)?;
+        self.jsonl.flush().map_err(|source| MetricsError::Jsonl {
+            path: self.jsonl_path.clone(),
+            source,
+        })
+    }
 }

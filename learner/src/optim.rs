@@ -13,6 +13,10 @@ pub struct Adam {
     pub step: u64,
     /// (name, param, first moment, second moment), sorted by name.
     pub slots: Vec<AdamSlot>,
+    /// Matrices with at least this many rows (the 151k-row token embedding) are
+    /// updated lazily: only rows with a non-zero gradient move, and only their
+    /// moments decay (TensorFlow's LazyAdam). None = dense Adam everywhere.
+    pub lazy_min_rows: Option<i64>,
 }
 
 #[derive(Debug)]
@@ -49,6 +53,7 @@ impl Adam {
             eps,
             step: 0,
             slots,
+            lazy_min_rows: None,
         }
     }
 
@@ -101,6 +106,28 @@ impl Adam {
             if !g.defined() {
                 continue;
             }
+            let size = g.size();
+            if size.len() == 2 && self.lazy_min_rows.is_some_and(|min| size[0] >= min) {
+                let rows = g
+                    .abs()
+                    .sum_dim_intlist(1, false, tch::Kind::Float)
+                    .gt(0.0)
+                    .nonzero()
+                    .squeeze_dim(1);
+                if rows.size()[0] == 0 {
+                    continue;
+                }
+                let g = g.index_select(0, &rows);
+                let m = slot.exp_avg.index_select(0, &rows) * self.beta1 + &g * (1.0 - self.beta1);
+                let v = slot.exp_avg_sq.index_select(0, &rows) * self.beta2
+                    + &g * &g * (1.0 - self.beta2);
+                let denom = v.sqrt() / bias2.sqrt() + self.eps;
+                let p = slot.param.index_select(0, &rows) - &m / denom * step_size;
+                let _ = slot.exp_avg.index_copy_(0, &rows, &m);
+                let _ = slot.exp_avg_sq.index_copy_(0, &rows, &v);
+                let _ = slot.param.index_copy_(0, &rows, &p);
+                continue;
+            }
             let _ = slot
                 .exp_avg
                 .g_mul_scalar_(self.beta1)
@@ -111,6 +138,49 @@ impl Adam {
                 .g_add_(&(&g * &g * (1.0 - self.beta2)));
             let denom = slot.exp_avg_sq.sqrt() / bias2.sqrt() + self.eps;
             let _ = slot.param.g_sub_(&(&slot.exp_avg / denom * step_size));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Lazy rows: untouched rows (and their moments) stay put, touched rows move
+    /// exactly as dense Adam moves them on the first step.
+    #[test]
+    fn lazy_rows_match_dense_adam_on_touched_rows_only() {
+        let run = |lazy: Option<i64>| {
+            tch::manual_seed(0);
+            let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+            let w = vs.root().randn("w", &[6, 3], 0.0, 1.0);
+            let before = w.detach().copy();
+            let mut adam = Adam::new(&vs, 0.1, 1e-8);
+            adam.lazy_min_rows = lazy;
+            let loss = w
+                .index_select(0, &Tensor::from_slice(&[1i64, 4]))
+                .sum(tch::Kind::Float);
+            loss.backward();
+            adam.step();
+            (before, w.detach().copy())
+        };
+        let (before, dense) = run(None);
+        let (_, lazy) = run(Some(4));
+        for row in 0..6i64 {
+            let moved = (lazy.get(row) - before.get(row))
+                .abs()
+                .max()
+                .double_value(&[]);
+            if row == 1 || row == 4 {
+                assert!(moved > 0.05, "row {row} moved {moved}");
+                let diff = (lazy.get(row) - dense.get(row))
+                    .abs()
+                    .max()
+                    .double_value(&[]);
+                assert!(diff < 1e-6, "row {row}: {diff}");
+            } else {
+                assert_eq!(moved, 0.0, "row {row}");
+            }
         }
     }
 }

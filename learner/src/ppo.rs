@@ -33,6 +33,12 @@ pub struct PpoConfig {
     /// Rows per forward/backward inside a minibatch (gradient accumulation);
     /// 0 = the whole minibatch at once.
     pub micro_batch: usize,
+    /// Update the token embedding lazily (only rows with a gradient; see
+    /// `optim::Adam::lazy_min_rows`). Not in the paper; off by default.
+    pub lazy_embedding: bool,
+    /// Normalise advantages per minibatch (CleanRL's `norm_adv`). The paper's
+    /// table leaves them unnormalised, so off by default.
+    pub norm_adv: bool,
 }
 
 impl Default for PpoConfig {
@@ -51,6 +57,8 @@ impl Default for PpoConfig {
             num_minibatches: 2,
             rollout_len: 24,
             micro_batch: 0,
+            lazy_embedding: false,
+            norm_adv: false,
         }
     }
 }
@@ -174,6 +182,18 @@ pub fn update(
         for (mb_idx, mb) in order.chunks(mb_size).enumerate() {
             adam.zero_grad();
             let mut mb_stats = [0f64; 6];
+            let (adv_mean, adv_scale) = if cfg.norm_adv {
+                let m = mb.len() as f64;
+                let mean = mb.iter().map(|&i| f64::from(advantages[i])).sum::<f64>() / m;
+                let var = mb
+                    .iter()
+                    .map(|&i| (f64::from(advantages[i]) - mean).powi(2))
+                    .sum::<f64>()
+                    / (m - 1.0).max(1.0);
+                (mean as f32, (1.0 / (var.sqrt() + 1e-8)) as f32)
+            } else {
+                (0.0, 1.0)
+            };
             for chunk in mb.chunks(micro) {
                 let weight = chunk.len() as f64 / mb.len() as f64;
                 let records: Vec<&ActionRecord> = chunk.iter().map(|&i| &steps[i].record).collect();
@@ -183,7 +203,7 @@ pub fn update(
                 };
                 let old_logp = pick(&|i| steps[i].record.logprob);
                 let old_value = pick(&|i| steps[i].record.value);
-                let adv = pick(&|i| advantages[i]);
+                let adv = pick(&|i| (advantages[i] - adv_mean) * adv_scale);
                 let ret = pick(&|i| returns[i]);
                 let (new_logp, entropy, new_value) = evaluate(policy, &records)?;
                 let logratio = &new_logp - &old_logp;

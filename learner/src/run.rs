@@ -14,6 +14,7 @@ use tch::{Device, Kind, Tensor};
 use crate::agent::{Agent, Observation};
 use crate::checkpoint;
 use crate::metrics::{Metrics, MetricsError};
+use crate::sim_source::{SimSourceConfig, SimSourceError, SimVecEnv};
 use crate::tokenizer::{Tokenizer, TokenizerLoadError};
 use crate::toy::NavToy;
 use crate::train::{EnvError, StepFeedback, TrainError, Trainer, TrainerConfig, VecEnv};
@@ -36,6 +37,8 @@ pub enum EnvSource {
     Gather(GatherSourceConfig),
     /// The one-step nav toy task, in process.
     Toy { n_envs: usize, seed: u64 },
+    /// Real `sim::Env`s and the wgpu renderer, in process.
+    Sim(SimSourceConfig),
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -87,6 +90,8 @@ pub enum RunError {
     Gather(#[from] actors::gather::GatherError),
     #[error(transparent)]
     ActionSpace(#[from] sim::action_space::ActionSpaceError),
+    #[error(transparent)]
+    Sim(#[from] SimSourceError),
 }
 
 /// Final counters of a run.
@@ -111,7 +116,17 @@ pub fn run(cfg: LearnerConfig) -> Result<RunSummary, RunError> {
     match &cfg.source {
         EnvSource::Toy { n_envs, seed } => {
             let mut env = NavToy::new(*n_envs, *seed);
-            train(&cfg, tokenizer, device, &mut env)
+            train(&cfg, tokenizer, device, &mut env, None)
+        }
+        EnvSource::Sim(s) => {
+            let size = u32::try_from(cfg.trainer.policy.image_size).unwrap_or(64);
+            let mut env = SimVecEnv::train(s, size)?;
+            let eval = if s.eval_every > 0 {
+                Some(SimVecEnv::eval(s, size)?)
+            } else {
+                None
+            };
+            train(&cfg, tokenizer, device, &mut env, eval)
         }
         EnvSource::Gather(g) => {
             // An empty list means the world's fixed vocabulary (the paper's predefined
@@ -130,9 +145,43 @@ pub fn run(cfg: LearnerConfig) -> Result<RunSummary, RunError> {
                 tracing::warn!(path = %ready.display(), "cannot write the ready marker: {e}");
             }
             let mut env = GatherEnv::new(gather, valid_actions, cfg.trainer.policy.image_size)?;
-            train(&cfg, tokenizer, device, &mut env)
+            train(&cfg, tokenizer, device, &mut env, None)
         }
     }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EvalCheckpointError {
+    #[error("evaluation needs `source.kind = \"sim\"` (the in-process world)")]
+    NotSim,
+    #[error(transparent)]
+    Run(#[from] RunError),
+}
+
+/// Greedy success of a checkpoint (file, or directory: the newest) on the sim
+/// source's evaluation split, with the same action space and inputs as training.
+pub fn evaluate_checkpoint(
+    cfg: &LearnerConfig,
+    checkpoint_path: &std::path::Path,
+) -> Result<crate::sim_source::EvalSummary, EvalCheckpointError> {
+    let EnvSource::Sim(s) = &cfg.source else {
+        return Err(EvalCheckpointError::NotSim);
+    };
+    let tokenizer =
+        Arc::new(Tokenizer::load_default(cfg.tokenizer.as_deref()).map_err(RunError::from)?);
+    let size = u32::try_from(cfg.trainer.policy.image_size).unwrap_or(64);
+    let mut env = SimVecEnv::eval(s, size).map_err(RunError::from)?;
+    let mut trainer = Trainer::new(
+        cfg.trainer.clone(),
+        tokenizer.clone(),
+        env.n_envs(),
+        Device::Cpu,
+    )
+    .map_err(RunError::from)?;
+    checkpoint::load(&mut trainer, &latest_checkpoint(checkpoint_path)).map_err(RunError::from)?;
+    let summary = crate::sim_source::evaluate(&trainer.policy, tokenizer, &mut env, true, 0)
+        .map_err(|e| RunError::Train(TrainError::from(e)))?;
+    Ok(summary)
 }
 
 /// `given` may be a checkpoint file or a directory of them (the newest wins).
@@ -163,6 +212,7 @@ fn train(
     tokenizer: Arc<Tokenizer>,
     device: Device,
     env: &mut dyn VecEnv,
+    mut eval_env: Option<SimVecEnv>,
 ) -> Result<RunSummary, RunError> {
     let mut trainer = Trainer::new(cfg.trainer.clone(), tokenizer.clone(), env.n_envs(), device)?;
     if let Some(given) = &cfg.resume {
@@ -199,6 +249,38 @@ fn train(
         tracing::info!(path = %path.display(), "checkpoint written");
         Ok(path)
     };
+    let eval_every = match &cfg.source {
+        EnvSource::Sim(s) => s.eval_every,
+        _ => 0,
+    };
+    let mut evaluate = |trainer: &Trainer, metrics: &mut Metrics| -> Result<(), RunError> {
+        let Some(eval_env) = eval_env.as_mut() else {
+            return Ok(());
+        };
+        let started = std::time::Instant::now();
+        let summary =
+            crate::sim_source::evaluate(&trainer.policy, tokenizer.clone(), eval_env, true, 0)
+                .map_err(TrainError::from)?;
+        tracing::info!(
+            update = trainer.counters.update,
+            steps = trainer.counters.global_step,
+            split = %summary.split,
+            episodes = summary.episodes,
+            success = summary.success_rate,
+            length = summary.mean_length,
+            secs = started.elapsed().as_secs_f64(),
+            "held-out eval"
+        );
+        metrics.record_eval(
+            trainer.counters.global_step,
+            trainer.counters.update,
+            &summary,
+        )?;
+        Ok(())
+    };
+    if eval_every > 0 {
+        evaluate(&trainer, &mut metrics)?;
+    }
     while cfg.total_updates == 0 || trainer.counters.update < cfg.total_updates {
         if stop.load(std::sync::atomic::Ordering::Relaxed) {
             tracing::info!("stop requested: checkpointing");
@@ -240,6 +322,9 @@ fn train(
         );
         if cfg.checkpoint_every > 0 && trainer.counters.update % cfg.checkpoint_every == 0 {
             last_checkpoint = Some(save(&trainer)?);
+        }
+        if eval_every > 0 && trainer.counters.update % eval_every == 0 {
+            evaluate(&trainer, &mut metrics)?;
         }
     }
     if last_checkpoint.is_none()
@@ -337,6 +422,7 @@ impl GatherEnv {
                     None
                 },
                 valid_actions: self.valid_actions.clone(),
+                perception: None,
             });
             feedback.push(StepFeedback {
                 reward: h.reward,
@@ -398,6 +484,7 @@ impl VecEnv for GatherEnv {
                     frame: o.frame.as_ref().map(Tensor::shallow_clone),
                     feedback: o.feedback.clone(),
                     valid_actions: o.valid_actions.clone(),
+                    perception: o.perception.clone(),
                 })
                 .collect()
         });

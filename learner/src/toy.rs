@@ -80,6 +80,7 @@ impl VecEnv for NavToy {
                 instruction: format!("Go to the {}.", RECEPTACLES[t]),
                 frame: None,
                 feedback: None,
+                perception: None,
                 valid_actions: Self::actions(),
             })
             .collect())

@@ -16,6 +16,9 @@ use crate::policy::{Policy, PolicyConfig, PolicyConfigError};
 use crate::ppo::{self, PpoConfig, Transition, UpdateError, UpdateStats};
 use crate::tokenizer::{EncodeError, Tokenizer};
 
+/// Matrices this tall are the token embedding (no other weight comes close).
+const LAZY_MIN_ROWS: i64 = 65_536;
+
 /// What an env reports after one action.
 #[derive(Debug, Clone, Default)]
 pub struct StepFeedback {
@@ -130,7 +133,10 @@ impl Trainer {
         tch::manual_seed(cfg.seed as i64);
         let vs = VarStore::new(device);
         let policy = Policy::build(&vs.root(), &cfg.policy)?;
-        let adam = Adam::new(&vs, cfg.ppo.learning_rate, cfg.ppo.adam_eps);
+        let mut adam = Adam::new(&vs, cfg.ppo.learning_rate, cfg.ppo.adam_eps);
+        if cfg.ppo.lazy_embedding {
+            adam.lazy_min_rows = Some(LAZY_MIN_ROWS);
+        }
         let agent = Agent::new(&policy, tokenizer, n_envs, cfg.agent.clone())?;
         Ok(Self {
             sample_rng: ChaCha8Rng::seed_from_u64(cfg.seed),

@@ -657,6 +657,20 @@ fn doors(r: &ReceptacleView, p: &mut Parts, hx: f32, hy: f32, hz: f32, open: boo
             handle_rgb,
         );
     }
+    if !open {
+        // A dark strip just behind the seam between closed leaves: the seam still shows, the
+        // contents do not (sim's visibility treats a closed cabinet as solid).
+        let (strip_min, strip_max) = if fridge {
+            let split = base + (hz - base) * 2.0 * 0.68;
+            (
+                [hx - 0.03, -hy, split - 0.02],
+                [hx - 0.025, hy, split + 0.02],
+            )
+        } else {
+            ([hx - 0.03, -0.015, base], [hx - 0.025, 0.015, hz])
+        };
+        p.cuboid(strip_min, strip_max, DARK_TRIM);
+    }
 }
 
 /// Chest-of-drawers fronts; when open the top drawer slides out as a box.

@@ -4,15 +4,19 @@
 //!
 //! Method: each case renders the demo scene with per-env cameras and objects moving every
 //! step (so dynamic instances are re-uploaded each frame, as in training). CPU time is the
-//! whole process's user + system time from `/proc/self/stat`, which includes lavapipe's
-//! worker threads; "per core" divides frames by CPU seconds. The readback share is
+//! whole process's, summed over its threads' scheduler run times (see [`process_cpu_s`]), so it
+//! includes lavapipe's worker threads; "per core" divides frames by CPU seconds. The readback share is
 //! `1 − cpu(draw only) / cpu(draw + copy + RGB pack)` for the same frames.
+//!
+//! With `baseline_pack` set (default: `CpuScalar`, the earlier readback path) the same frames
+//! are also rendered by a second renderer using that path, in the same interleaved rounds, and
+//! the report gives the measured path's speed as a ratio against it.
 
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::RenderConfig;
+use crate::config::{RenderConfig, RgbPack};
 use crate::renderer::{rgba_rows_to_rgb, RenderError, Renderer, RendererInitError};
 use crate::scene::SceneView;
 
@@ -27,6 +31,10 @@ pub struct BenchConfig {
     pub frames: u32,
     pub warmup_frames: u32,
     pub hfov_deg: f32,
+    /// The readback path measured (`Auto` resolves per adapter).
+    pub rgb_pack: RgbPack,
+    /// Also measure this path in the same rounds and report the ratio; `None` skips it.
+    pub baseline_pack: Option<RgbPack>,
 }
 
 impl Default for BenchConfig {
@@ -37,6 +45,8 @@ impl Default for BenchConfig {
             frames: 960,
             warmup_frames: 32,
             hfov_deg: 90.0,
+            rgb_pack: RgbPack::Auto,
+            baseline_pack: Some(RgbPack::CpuScalar),
         }
     }
 }
@@ -57,15 +67,32 @@ pub struct CaseReport {
     pub draw_only_cpu_ms_per_frame: f64,
     /// Fraction of CPU time per frame spent on copy 1 + copy 2 (see `renderer`).
     pub readback_share: f64,
+    /// The baseline path on the same frames, when compared.
+    pub baseline: Option<BaselineReport>,
+}
+
+/// The baseline readback path measured in the same rounds as a case.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BaselineReport {
+    pub rgb_pack: RgbPack,
+    pub fps_per_core: f64,
+    pub cpu_ms_per_frame: f64,
+    pub readback_share: f64,
+    /// The case's fps per core over the baseline's (> 1: the case is faster).
+    pub speedup: f64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ResolutionReport {
     pub height: u32,
     pub width: u32,
+    pub rgb_pack: RgbPack,
     pub frame_bytes: usize,
-    /// CPU time of copy 2 alone (RGBA→RGB into the caller's buffer), measured directly.
+    /// Wall time of the CPU path's copy 2 alone (RGBA→RGB into the caller's buffer, SIMD
+    /// where available), measured directly.
     pub pack_rgb_ms_per_frame: f64,
+    /// The same with the portable word loop (`CpuScalar`).
+    pub pack_rgb_scalar_ms_per_frame: f64,
     pub cases: Vec<CaseReport>,
 }
 
@@ -96,8 +123,27 @@ pub enum BenchError {
     Config(String),
 }
 
-/// Process CPU time (user + system, all threads) in seconds, where the OS reports it.
-fn process_cpu_s() -> Option<f64> {
+/// Process CPU time (all threads, lavapipe's included) in seconds, where the OS reports it:
+/// the sum of the threads' scheduler run times (nanoseconds), else `/proc/self/stat`'s
+/// utime + stime (10 ms ticks, too coarse for short rounds).
+pub fn process_cpu_s() -> Option<f64> {
+    threads_run_time_s().or_else(process_ticks_s)
+}
+
+fn threads_run_time_s() -> Option<f64> {
+    let mut total_ns: u64 = 0;
+    for task in std::fs::read_dir("/proc/self/task").ok()? {
+        let path = task.ok()?.path().join("schedstat");
+        // A thread that exits between listing and reading has no file left: skip it.
+        let Ok(text) = std::fs::read_to_string(path) else {
+            continue;
+        };
+        total_ns += text.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(total_ns as f64 * 1e-9)
+}
+
+fn process_ticks_s() -> Option<f64> {
     let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
     let after_name = &stat[stat.rfind(')')? + 1..];
     let fields: Vec<&str> = after_name.split_whitespace().collect();
@@ -153,7 +199,9 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
     let mut report = BenchReport {
         adapter: String::new(),
         cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
-        cpu_time_source: if process_cpu_s().is_some() {
+        cpu_time_source: if threads_run_time_s().is_some() {
+            "/proc/self/task/*/schedstat (all threads)".into()
+        } else if process_ticks_s().is_some() {
             "/proc/self/stat utime+stime (all threads)".into()
         } else {
             "wall clock (no per-process CPU time on this OS)".into()
@@ -164,13 +212,24 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
         let render_cfg = RenderConfig {
             hfov_deg: cfg.hfov_deg,
             max_envs_per_pass: cfg.batch_envs,
+            rgb_pack: cfg.rgb_pack,
             ..RenderConfig::default().with_resolution(height, width)
         };
-        let mut renderer = Renderer::new(&render_cfg).map_err(|source| BenchError::Init {
-            height,
-            width,
-            source,
-        })?;
+        let open = |render_cfg: &RenderConfig| {
+            Renderer::new(render_cfg).map_err(|source| BenchError::Init {
+                height,
+                width,
+                source,
+            })
+        };
+        let mut renderer = open(&render_cfg)?;
+        let mut baseline = match cfg.baseline_pack {
+            Some(pack) => Some(open(&RenderConfig {
+                rgb_pack: pack,
+                ..render_cfg.clone()
+            })?),
+            None => None,
+        };
         report.adapter = renderer.adapter_name().to_string();
         let render_err = |source| BenchError::Render {
             height,
@@ -186,36 +245,57 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
             };
             // Scene building is the caller's work in training; prepare it outside the timing.
             let steps: Vec<Vec<SceneView>> = (0..calls.min(64)).map(scenes_at).collect();
+            let scenes = |step: u32| &steps[step as usize % steps.len()];
             let mut frames = vec![0u8; renderer.frame_bytes() * envs as usize];
             for step in 0..warm_calls {
                 renderer
-                    .render_batch_contiguous(&steps[step as usize % steps.len()], &mut frames)
+                    .render_batch_contiguous(scenes(step), &mut frames)
                     .map_err(render_err)?;
+                if let Some(b) = baseline.as_mut() {
+                    b.render_batch_contiguous(scenes(step), &mut frames)
+                        .map_err(render_err)?;
+                }
             }
-            // Full frames and the draw-only baseline alternate in rounds, so load that other
-            // processes put on the machine hits both alike.
-            let rounds = 4u32;
-            let (mut wall_s, mut cpu_s, mut draw_cpu_s) = (0.0, 0.0, 0.0);
+            // Full frames, the baseline path and the draw-only baseline alternate in rounds,
+            // so load that other processes put on the machine hits all alike.
+            let rounds = 8u32;
+            let (mut wall_s, mut cpu_s, mut draw_cpu_s, mut base_cpu_s) = (0.0, 0.0, 0.0, 0.0);
             for round in 0..rounds {
                 let steps_in_round = (round * calls / rounds)..((round + 1) * calls / rounds);
                 let meter = Meter::start();
                 for step in steps_in_round.clone() {
                     renderer
-                        .render_batch_contiguous(&steps[step as usize % steps.len()], &mut frames)
+                        .render_batch_contiguous(scenes(step), &mut frames)
                         .map_err(render_err)?;
                 }
                 let (wall, cpu) = meter.stop();
                 wall_s += wall;
                 cpu_s += cpu;
+                if let Some(b) = baseline.as_mut() {
+                    let meter = Meter::start();
+                    for step in steps_in_round.clone() {
+                        b.render_batch_contiguous(scenes(step), &mut frames)
+                            .map_err(render_err)?;
+                    }
+                    base_cpu_s += meter.stop().1;
+                }
                 let meter = Meter::start();
                 for step in steps_in_round {
                     renderer
-                        .render_batch_without_readback(&steps[step as usize % steps.len()])
+                        .render_batch_without_readback(scenes(step))
                         .map_err(render_err)?;
                 }
                 draw_cpu_s += meter.stop().1;
             }
             let n = (calls * envs) as f64;
+            let fps_per_core = n / cpu_s;
+            let baseline_report = baseline.as_ref().map(|b| BaselineReport {
+                rgb_pack: b.rgb_pack(),
+                fps_per_core: n / base_cpu_s,
+                cpu_ms_per_frame: base_cpu_s * 1e3 / n,
+                readback_share: (1.0 - draw_cpu_s / base_cpu_s).max(0.0),
+                speedup: base_cpu_s / cpu_s,
+            });
             cases.push(CaseReport {
                 mode: if envs == 1 { "single" } else { "batched" }.into(),
                 envs_per_call: envs,
@@ -223,25 +303,23 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
                 wall_s,
                 cpu_s,
                 fps_wall: n / wall_s,
-                fps_per_core: n / cpu_s,
+                fps_per_core,
                 cpu_ms_per_frame: cpu_s * 1e3 / n,
                 draw_only_cpu_ms_per_frame: draw_cpu_s * 1e3 / n,
                 readback_share: (1.0 - draw_cpu_s / cpu_s).max(0.0),
+                baseline: baseline_report,
             });
-            tracing::info!(
-                height,
-                width,
-                envs,
-                fps_per_core = n / cpu_s,
-                "render bench case"
-            );
+            tracing::info!(height, width, envs, fps_per_core, "render bench case");
         }
-        let pack_rgb_ms_per_frame = time_pack(width, height, cfg.frames.min(200));
+        let pack_rgb_ms_per_frame = time_pack(width, height, cfg.frames.min(200), true);
+        let pack_rgb_scalar_ms_per_frame = time_pack(width, height, cfg.frames.min(200), false);
         report.resolutions.push(ResolutionReport {
             height,
             width,
+            rgb_pack: renderer.rgb_pack(),
             frame_bytes: renderer.frame_bytes(),
             pack_rgb_ms_per_frame,
+            pack_rgb_scalar_ms_per_frame,
             cases,
         });
     }
@@ -249,7 +327,7 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
 }
 
 /// Copy 2 alone, on a buffer shaped like the staging buffer.
-fn time_pack(width: u32, height: u32, frames: u32) -> f64 {
+fn time_pack(width: u32, height: u32, frames: u32, simd: bool) -> f64 {
     let padded = (width * 4).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT)
         * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
     let src: Vec<u8> = (0..padded as usize * height as usize)
@@ -263,6 +341,7 @@ fn time_pack(width: u32, height: u32, frames: u32) -> f64 {
             padded as usize,
             width as usize * 4,
             &mut out,
+            simd,
         );
         std::hint::black_box(&mut out);
     }
@@ -277,8 +356,9 @@ impl BenchReport {
             self.adapter, self.cores, self.cpu_time_source
         );
         s.push_str(&format!(
-            "{:>9} {:>8} {:>5} {:>7} {:>10} {:>11} {:>12} {:>13} {:>10}\n",
+            "{:>9} {:>4} {:>8} {:>5} {:>7} {:>10} {:>9} {:>12} {:>12} {:>9} | {:>17} {:>9} {:>8}\n",
             "HxW",
+            "pack",
             "mode",
             "envs",
             "frames",
@@ -286,13 +366,28 @@ impl BenchReport {
             "fps/core",
             "CPU-ms/frame",
             "draw-only ms",
-            "readback"
+            "readback",
+            "baseline fps/core",
+            "readback",
+            "speedup"
         ));
         for r in &self.resolutions {
+            let name = format!("{}x{}", r.height, r.width);
             for c in &r.cases {
+                let base = match &c.baseline {
+                    Some(b) => format!(
+                        "{:>10} {:>6.0} {:>8.1}% {:>7.2}x",
+                        b.rgb_pack.name(),
+                        b.fps_per_core,
+                        b.readback_share * 100.0,
+                        b.speedup
+                    ),
+                    None => format!("{:>17} {:>9} {:>8}", "-", "-", "-"),
+                };
                 s.push_str(&format!(
-                    "{:>9} {:>8} {:>5} {:>7} {:>10.0} {:>11.0} {:>12.3} {:>13.3} {:>9.1}%\n",
-                    format!("{}x{}", r.height, r.width),
+                    "{:>9} {:>4} {:>8} {:>5} {:>7} {:>10.0} {:>9.0} {:>12.3} {:>12.3} {:>8.1}% | {}\n",
+                    name,
+                    r.rgb_pack.name(),
                     c.mode,
                     c.envs_per_call,
                     c.frames,
@@ -300,15 +395,41 @@ impl BenchReport {
                     c.fps_per_core,
                     c.cpu_ms_per_frame,
                     c.draw_only_cpu_ms_per_frame,
-                    c.readback_share * 100.0
+                    c.readback_share * 100.0,
+                    base
                 ));
             }
             s.push_str(&format!(
-                "{:>9} RGBA->RGB pack alone: {:.3} ms/frame\n",
-                format!("{}x{}", r.height, r.width),
-                r.pack_rgb_ms_per_frame
+                "{:>9} CPU RGBA->RGB pack alone (cpu paths' copy 2): {:.3} ms/frame SIMD, \
+                 {:.3} scalar\n",
+                name, r.pack_rgb_ms_per_frame, r.pack_rgb_scalar_ms_per_frame
             ));
+            if let Some(goal) = goal_fps(r.height, r.width) {
+                let best = r.cases.iter().map(|c| c.fps_per_core).fold(0.0, f64::max);
+                let worst_share = r.cases.iter().map(|c| c.readback_share).fold(0.0, f64::max);
+                s.push_str(&format!(
+                    "{:>9} goals: fps/core >= {goal} (best {best:.0}: {}), readback < 10% \
+                     (worst {:.1}%: {})\n",
+                    name,
+                    if best >= goal as f64 {
+                        "met"
+                    } else {
+                        "not met"
+                    },
+                    worst_share * 100.0,
+                    if worst_share < 0.10 { "met" } else { "not met" },
+                ));
+            }
         }
         s
+    }
+}
+
+/// The issue's lavapipe throughput goals, per core.
+fn goal_fps(height: u32, width: u32) -> Option<u32> {
+    match (height, width) {
+        (224, 224) => Some(1200),
+        (480, 640) => Some(300),
+        _ => None,
     }
 }

@@ -13,6 +13,60 @@ pub enum BackendChoice {
     Gl,
 }
 
+/// Where RGBA render targets become the tight RGB rows callers receive.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RgbPack {
+    /// `Cpu` on a CPU adapter (lavapipe), `Gpu` on a real GPU: on lavapipe the "device" is
+    /// the CPU too, and its compute path measured slower than the SIMD pack.
+    #[default]
+    Auto,
+    /// A compute pass packs RGBA to tight RGB on the device; the CPU does one `memcpy` per
+    /// frame from the mapped buffer into the caller's slice.
+    Gpu,
+    /// The texture is copied to a padded RGBA buffer and the CPU packs it to RGB (SSSE3
+    /// shuffles where available) while copying into the caller's slice.
+    Cpu,
+    /// As `Cpu` with the earlier portable word loop: the bench's baseline.
+    CpuScalar,
+}
+
+impl RgbPack {
+    /// What `Auto` means on an adapter of this type.
+    pub fn resolve(self, device_type: wgpu::DeviceType) -> RgbPack {
+        match (self, device_type) {
+            (RgbPack::Auto, wgpu::DeviceType::Cpu) => RgbPack::Cpu,
+            (RgbPack::Auto, _) => RgbPack::Gpu,
+            (other, _) => other,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            RgbPack::Auto => "auto",
+            RgbPack::Gpu => "gpu",
+            RgbPack::Cpu => "cpu",
+            RgbPack::CpuScalar => "cpu_scalar",
+        }
+    }
+}
+
+impl std::str::FromStr for RgbPack {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<RgbPack, String> {
+        [
+            RgbPack::Auto,
+            RgbPack::Gpu,
+            RgbPack::Cpu,
+            RgbPack::CpuScalar,
+        ]
+        .into_iter()
+        .find(|p| p.name() == text)
+        .ok_or_else(|| format!("unknown rgb_pack {text:?}; choose auto, gpu, cpu or cpu_scalar"))
+    }
+}
+
 /// Named resolutions (height × width, as the paper writes 480 × 640).
 pub const PRESETS: [(&str, u32, u32); 3] = [
     ("128x128", 128, 128),
@@ -34,6 +88,8 @@ pub struct RenderConfig {
     pub max_envs_per_pass: u32,
     /// Draw numbered marks on visible objects (the GPT-4o + SoM baseline). Off for training.
     pub set_of_marks: bool,
+    /// Where RGBA→RGB packing happens (see [`RgbPack`]).
+    pub rgb_pack: RgbPack,
 }
 
 impl Default for RenderConfig {
@@ -48,6 +104,7 @@ impl Default for RenderConfig {
             backend: BackendChoice::Auto,
             max_envs_per_pass: 32,
             set_of_marks: false,
+            rgb_pack: RgbPack::Auto,
         }
     }
 }
@@ -114,6 +171,23 @@ mod tests {
         assert_eq!((paper.height, paper.width), (480, 640));
         let err = RenderConfig::preset("99x99").unwrap_err();
         assert!(err.to_string().contains("99x99"));
+    }
+
+    #[test]
+    fn auto_pack_is_cpu_on_lavapipe_and_gpu_elsewhere() {
+        assert_eq!(RgbPack::Auto.resolve(wgpu::DeviceType::Cpu), RgbPack::Cpu);
+        assert_eq!(
+            RgbPack::Auto.resolve(wgpu::DeviceType::DiscreteGpu),
+            RgbPack::Gpu
+        );
+        assert_eq!(
+            RgbPack::CpuScalar.resolve(wgpu::DeviceType::DiscreteGpu),
+            RgbPack::CpuScalar
+        );
+        assert_eq!("cpu_scalar".parse::<RgbPack>(), Ok(RgbPack::CpuScalar));
+        assert!("simd".parse::<RgbPack>().unwrap_err().contains("simd"));
+        let cfg: RenderConfig = serde_json::from_str(r#"{"rgb_pack": "gpu"}"#).unwrap();
+        assert_eq!(cfg.rgb_pack, RgbPack::Gpu);
     }
 
     #[test]

@@ -15,7 +15,7 @@ pub mod png_out;
 pub mod renderer;
 pub mod scene;
 
-pub use config::{BackendChoice, RenderConfig, UnknownPreset, PRESETS};
+pub use config::{BackendChoice, RenderConfig, RgbPack, UnknownPreset, PRESETS};
 pub use overlay::Mark;
 pub use renderer::{
     count_object_pixels, ObjectPixels, PixelOwner, RenderError, RenderStats, Renderer,

@@ -3,15 +3,28 @@
 //! one command and read back in one map.
 //!
 //! # Copies per frame
-//! 1. GPU: render target → staging buffer (`copy_texture_to_buffer`). Unavoidable: a texture
-//!    cannot be mapped. Rows are padded to 256 bytes (`COPY_BYTES_PER_ROW_ALIGNMENT`): 224 px ×
-//!    4 B = 896 B → 1,024 B; 640 px × 4 B = 2,560 B needs no padding. On lavapipe this copy is a
-//!    driver memcpy on the CPU.
-//! 2. CPU: mapped staging buffer → the caller's `&mut [u8]` (the loaned shared-memory sample),
-//!    packing RGBA to RGB and dropping the row padding in the same pass.
+//! [`RgbPack::Auto`] (the default) picks `Cpu` on lavapipe, where the compute pass measured
+//! slower than the SIMD pack (the device is the CPU as well), and `Gpu` on real GPUs.
+//!
+//! With [`RgbPack::Gpu`]:
+//! 1. GPU: a compute pass reads the RGBA render layer and writes tight RGB (three bytes a
+//!    pixel, no row padding) into a buffer. A texture cannot be mapped, so some device-side
+//!    copy is unavoidable; this one already has the caller's layout. Where the adapter shares
+//!    memory with the CPU (lavapipe, integrated GPUs) that buffer is mapped directly
+//!    (`MAPPABLE_PRIMARY_BUFFERS`); on a discrete GPU it is copied once more, device-side, into
+//!    a mappable staging buffer of the same tight layout (1b).
+//! 2. CPU: one `memcpy` of H·W·3 bytes from the mapped buffer into the caller's `&mut [u8]`
+//!    (the loaned shared-memory sample).
+//!
+//! With [`RgbPack::Cpu`] (and `CpuScalar`, the earlier loop, kept as the bench's baseline):
+//! 1. GPU: render target → padded RGBA staging buffer (`copy_texture_to_buffer`; rows padded
+//!    to 256 bytes, so 224 px × 4 B = 896 B → 1,024 B). On lavapipe a driver memcpy.
+//! 2. CPU: mapped staging → the caller's slice, packing RGBA to RGB and dropping the padding
+//!    in the same pass (one SSSE3 shuffle per four pixels).
 //!
 //! Nothing else copies the frame; batching changes how many maps and submits a frame costs
-//! (one per batch), not the number of copies.
+//! (one per batch), not the number of copies. Set-of-Marks and pixel counting read a second
+//! (tag) layer back the CPU way; training frames never do.
 
 use std::sync::{Arc, Mutex};
 
@@ -21,7 +34,7 @@ use crate::assemble::{
     dynamic_instances, room_of, static_hash, static_instances, DrawRun, Instance, InstanceList,
     INSTANCE_BYTES, TAG_RECEPTACLE_BIT,
 };
-use crate::config::{BackendChoice, RenderConfig};
+use crate::config::{BackendChoice, RenderConfig, RgbPack};
 use crate::math::view_projection;
 use crate::meshes::{MeshLibrary, MeshRange, Vertex, MESH_COUNT};
 use crate::overlay::{self, Mark};
@@ -33,6 +46,8 @@ const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 const CLEAR_RGB: [f64; 3] = [0.78, 0.80, 0.84];
 const CAMERA_UNIFORM_BYTES: u64 = 64;
 const INITIAL_SLOT_INSTANCES: usize = 512;
+/// `pack.wgsl`'s workgroup size: invocations (of four pixels each) per workgroup.
+const PACK_WORKGROUP: u32 = 64;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RendererInitError {
@@ -148,7 +163,10 @@ struct Slot {
     /// Per static cell (see [`crate::assemble::StaticCell`]), its range of `static_runs`.
     cell_runs: Vec<std::ops::Range<usize>>,
     dynamic_runs: Vec<DrawRun>,
-    /// This frame's cells to draw: the camera's room and cell 0, or all outside any room.
+    /// World bounding box (min, max) of each static cell; `None` for an empty cell.
+    cell_bounds: Vec<Option<([f32; 3], [f32; 3])>>,
+    /// This frame's cells to draw: the camera's room and cell 0 (closed walls) or every cell,
+    /// less those wholly outside the view frustum.
     visible_cells: Vec<usize>,
 }
 
@@ -160,7 +178,28 @@ struct Target {
     /// Shared by all layers: each env's pass clears it.
     depth_view: wgpu::TextureView,
     tags: Option<(wgpu::Texture, Vec<wgpu::TextureView>, wgpu::Buffer)>,
-    staging: wgpu::Buffer,
+    /// `RgbPack::Cpu`: padded RGBA rows, `envs` frames.
+    staging: Option<wgpu::Buffer>,
+    /// `RgbPack::Gpu`: the compute pass's output and how it is read.
+    packed: Option<PackedTarget>,
+}
+
+struct PackedTarget {
+    bind_group: wgpu::BindGroup,
+    /// Tight RGB frames at `Renderer::packed_frame_bytes` apart; mapped itself when
+    /// `read_back` is `None`.
+    storage: wgpu::Buffer,
+    /// Discrete GPUs: the mappable copy of `storage` (copy 1b).
+    read_back: Option<wgpu::Buffer>,
+}
+
+/// The RGBA → RGB compute pass, built once per renderer.
+struct Packer {
+    pipeline: wgpu::ComputePipeline,
+    layout: wgpu::BindGroupLayout,
+    params: wgpu::Buffer,
+    /// The storage buffer itself can be mapped (memory shared with the CPU).
+    mappable_storage: bool,
 }
 
 /// Renders [`SceneView`]s into caller-provided RGB buffers. Not `Sync`: one per actor thread.
@@ -184,10 +223,17 @@ pub struct Renderer {
     target: Option<Target>,
     max_envs_per_pass: u32,
     padded_row_bytes: u32,
+    /// `cfg.rgb_pack` with `Auto` resolved for this adapter.
+    rgb_pack: RgbPack,
+    packer: Option<Packer>,
+    /// Distance between frames in the packed buffer: H·W·3 rounded up to 12-byte groups.
+    packed_frame_bytes: u64,
     device_error: Arc<Mutex<Option<String>>>,
     scratch: InstanceList,
     scratch_gpu: Vec<Instance>,
     scratch_rgb: Vec<u8>,
+    /// Map callbacks' results, reused across frames.
+    map_results: Arc<Mutex<Vec<Result<(), wgpu::BufferAsyncError>>>>,
 }
 
 impl std::fmt::Debug for Renderer {
@@ -199,6 +245,11 @@ impl std::fmt::Debug for Renderer {
             .field("slots", &self.slots.len())
             .finish_non_exhaustive()
     }
+}
+
+/// Bytes one frame takes in the packed buffer: whole groups of four pixels (three words).
+fn packed_frame_bytes(width: u32, height: u32) -> u64 {
+    (width as u64 * height as u64).div_ceil(4) * 12
 }
 
 fn padded_row_bytes(width: u32) -> u32 {
@@ -240,6 +291,16 @@ impl Renderer {
         cfg: &RenderConfig,
         backends: wgpu::Backends,
     ) -> Result<Renderer, RendererInitError> {
+        Renderer::open(cfg, backends, false)
+    }
+
+    /// `force_staging`: take the discrete-GPU readback (copy 1b) even where the packed buffer
+    /// could be mapped directly, so tests on lavapipe cover that path too.
+    fn open(
+        cfg: &RenderConfig,
+        backends: wgpu::Backends,
+        force_staging: bool,
+    ) -> Result<Renderer, RendererInitError> {
         cfg.validate().map_err(RendererInitError::InvalidConfig)?;
         let mut instance_desc = wgpu::InstanceDescriptor::new_without_display_handle();
         instance_desc.backends = backends;
@@ -273,14 +334,50 @@ impl Renderer {
         if frame_staging_bytes > limits.max_buffer_size {
             return Err(over("max_buffer_size", limits.max_buffer_size));
         }
-        let max_envs_per_pass = limits
+        let packed_bytes = packed_frame_bytes(cfg.width, cfg.height);
+        let rgb_pack = cfg.rgb_pack.resolve(info.device_type);
+        let gpu_pack = rgb_pack == RgbPack::Gpu;
+        if gpu_pack && packed_bytes > limits.max_storage_buffer_binding_size {
+            return Err(over(
+                "max_storage_buffer_binding_size",
+                limits.max_storage_buffer_binding_size,
+            ));
+        }
+        let frames_per_buffer = |frame_bytes: u64, limit: u64| -> u32 {
+            (limit / frame_bytes.max(1)).min(u32::MAX as u64) as u32
+        };
+        let mut max_envs_per_pass = limits
             .max_texture_array_layers
-            .min((limits.max_buffer_size / frame_staging_bytes).min(u32::MAX as u64) as u32)
-            .min(cfg.max_envs_per_pass.max(1))
-            .max(1);
+            .min(frames_per_buffer(
+                frame_staging_bytes,
+                limits.max_buffer_size,
+            ))
+            .min(cfg.max_envs_per_pass.max(1));
+        if gpu_pack {
+            max_envs_per_pass = max_envs_per_pass
+                .min(frames_per_buffer(
+                    packed_bytes,
+                    limits.max_storage_buffer_binding_size,
+                ))
+                .min(limits.max_compute_workgroups_per_dimension);
+        }
+        let max_envs_per_pass = max_envs_per_pass.max(1);
+        // Map the compute output directly where the device memory is the CPU's; wgpu warns
+        // against it on discrete GPUs, which get a device-side copy into a staging buffer.
+        let mappable_storage = gpu_pack
+            && !force_staging
+            && info.device_type != wgpu::DeviceType::DiscreteGpu
+            && adapter
+                .features()
+                .contains(wgpu::Features::MAPPABLE_PRIMARY_BUFFERS);
+        let required_features = if mappable_storage {
+            wgpu::Features::MAPPABLE_PRIMARY_BUFFERS
+        } else {
+            wgpu::Features::empty()
+        };
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("askact-render"),
-            required_features: wgpu::Features::empty(),
+            required_features,
             required_limits: limits.clone(),
             experimental_features: wgpu::ExperimentalFeatures::disabled(),
             memory_hints: wgpu::MemoryHints::Performance,
@@ -406,6 +503,7 @@ impl Renderer {
             contents: bytemuck::cast_slice(&indices),
             usage: wgpu::BufferUsages::INDEX,
         });
+        let packer = gpu_pack.then(|| build_packer(&device, cfg, mappable_storage));
         let camera_stride = (limits.min_uniform_buffer_offset_alignment as u64)
             .max(CAMERA_UNIFORM_BYTES)
             .next_multiple_of(16);
@@ -439,10 +537,14 @@ impl Renderer {
             target: None,
             max_envs_per_pass,
             padded_row_bytes: padded,
+            rgb_pack,
+            packer,
+            packed_frame_bytes: packed_bytes,
             device_error,
             scratch: InstanceList::default(),
             scratch_gpu: Vec::new(),
             scratch_rgb: Vec::new(),
+            map_results: Arc::new(Mutex::new(Vec::with_capacity(2))),
         })
     }
 
@@ -460,6 +562,11 @@ impl Renderer {
         self.cfg.width as usize * self.cfg.height as usize * 3
     }
 
+    /// The readback path in use (`Auto` resolved for this adapter).
+    pub fn rgb_pack(&self) -> RgbPack {
+        self.rgb_pack
+    }
+
     /// How many envs share one render pass, copy and map in the batched API.
     pub fn max_envs_per_pass(&self) -> u32 {
         self.max_envs_per_pass
@@ -472,6 +579,38 @@ impl Renderer {
         out: &mut [u8],
     ) -> Result<RenderStats, RenderError> {
         let mut stats = self.render_batch(std::slice::from_ref(scene), &mut [out])?;
+        Ok(stats.pop().unwrap_or_default())
+    }
+
+    /// Renders one env into `out` using slot `slot`, so envs that take turns rendering one
+    /// frame each keep their own static geometry uploaded (slot 0 is what
+    /// [`Self::render_into`] uses). Slots are cheap: one instance buffer each.
+    pub fn render_into_slot(
+        &mut self,
+        slot: usize,
+        scene: &SceneView,
+        out: &mut [u8],
+    ) -> Result<RenderStats, RenderError> {
+        let frame_bytes = self.frame_bytes();
+        if out.len() != frame_bytes {
+            return Err(RenderError::OutputSize {
+                env: slot,
+                expected: frame_bytes,
+                got: out.len(),
+            });
+        }
+        let readback = if self.cfg.set_of_marks {
+            Readback::ColourAndTags
+        } else {
+            Readback::Colour
+        };
+        let mut stats = self.render_chunk(
+            std::slice::from_ref(scene),
+            slot,
+            readback,
+            &mut [out],
+            &mut [],
+        )?;
         Ok(stats.pop().unwrap_or_default())
     }
 
@@ -646,7 +785,12 @@ impl Renderer {
                 })
                 .collect()
         };
-        let colour = texture("colour-layers", COLOUR_FORMAT, attachment_copy, size);
+        let colour_usage = if self.packer.is_some() {
+            attachment_copy | wgpu::TextureUsages::TEXTURE_BINDING
+        } else {
+            attachment_copy
+        };
+        let colour = texture("colour-layers", COLOUR_FORMAT, colour_usage, size);
         let depth = texture(
             "depth",
             DEPTH_FORMAT,
@@ -657,11 +801,66 @@ impl Renderer {
             },
         );
         let staging_bytes = self.padded_row_bytes as u64 * (size.height * envs) as u64;
-        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("colour-staging"),
-            size: staging_bytes,
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
+        let staging = self.packer.is_none().then(|| {
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("colour-staging"),
+                size: staging_bytes,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            })
+        });
+        let packed = self.packer.as_ref().map(|packer| {
+            let packed_bytes = self.packed_frame_bytes * envs as u64;
+            let (storage_usage, read_back) = if packer.mappable_storage {
+                (
+                    wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::MAP_READ,
+                    None,
+                )
+            } else {
+                let read_back = self.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("packed-rgb-staging"),
+                    size: packed_bytes,
+                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                });
+                (
+                    wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+                    Some(read_back),
+                )
+            };
+            let storage = self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("packed-rgb"),
+                size: packed_bytes,
+                usage: storage_usage,
+                mapped_at_creation: false,
+            });
+            let layers = colour.create_view(&wgpu::TextureViewDescriptor {
+                dimension: Some(wgpu::TextureViewDimension::D2Array),
+                ..Default::default()
+            });
+            let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("pack-rgb"),
+                layout: &packer.layout,
+                entries: &[
+                    wgpu::BindGroupEntry {
+                        binding: 0,
+                        resource: wgpu::BindingResource::TextureView(&layers),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 1,
+                        resource: storage.as_entire_binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 2,
+                        resource: packer.params.as_entire_binding(),
+                    },
+                ],
+            });
+            PackedTarget {
+                bind_group,
+                storage,
+                read_back,
+            }
         });
         let tags = with_tags.then(|| {
             let tex = texture("tag-layers", TAG_FORMAT, attachment_copy, size);
@@ -682,6 +881,7 @@ impl Renderer {
             depth_view: depth.create_view(&Default::default()),
             tags,
             staging,
+            packed,
         });
     }
 
@@ -698,6 +898,7 @@ impl Renderer {
                 static_runs: Vec::new(),
                 cell_runs: Vec::new(),
                 dynamic_runs: Vec::new(),
+                cell_bounds: Vec::new(),
                 visible_cells: Vec::new(),
             });
         }
@@ -733,6 +934,7 @@ impl Renderer {
             }
             s.static_runs.clear();
             s.cell_runs.clear();
+            s.cell_bounds.clear();
             self.scratch_gpu.clear();
             // Furniture before the room shell: big walls and floors drawn last are mostly
             // rejected by the depth test before shading.
@@ -744,6 +946,7 @@ impl Renderer {
                         .extend(list.instances.iter().map(|(_, i)| *i));
                 }
                 s.cell_runs.push(first_run..s.static_runs.len());
+                s.cell_bounds.push(cell_bounds(cell));
             }
             s.static_count = static_count;
             s.static_hash = Some(hash);
@@ -761,6 +964,16 @@ impl Renderer {
             Some(room) => s.visible_cells.extend([room + 1, 0]),
             None => s.visible_cells.extend(0..s.cell_runs.len()),
         }
+        // Rooms behind the camera or off to the side cost vertex work and clipping for
+        // nothing: skip cells whose bounding box lies outside the frustum.
+        let bounds = &s.cell_bounds;
+        s.visible_cells.retain(|&c| {
+            bounds
+                .get(c)
+                .copied()
+                .flatten()
+                .is_some_and(|(min, max)| frustum.sees_box(min, max))
+        });
         s.dynamic_runs.clear();
         self.scratch
             .sort_into_runs(s.static_count as u32, &mut s.dynamic_runs);
@@ -931,19 +1144,55 @@ impl Renderer {
             bytes_per_row: Some(self.padded_row_bytes),
             rows_per_image: Some(h),
         };
+        let padded_bytes = self.padded_row_bytes as u64 * rows as u64;
+        let packed_bytes = self.packed_frame_bytes * n as u64;
+        // The buffer that holds the colour frames once mapped, and the bytes used of it.
+        let mut colour: Option<(&wgpu::Buffer, u64)> = None;
         if readback != Readback::None {
-            // Copy 1: all layers in one command, layer i lands at i·H rows.
-            encoder.copy_texture_to_buffer(
-                target.colour.as_image_copy(),
-                wgpu::TexelCopyBufferInfo {
-                    buffer: &target.staging,
-                    layout,
-                },
-                copy_size,
-            );
+            match (&target.packed, &self.packer, &target.staging) {
+                (Some(packed), Some(packer), _) => {
+                    // Copy 1: every layer packed to tight RGB in one dispatch.
+                    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                        label: Some("pack-rgb"),
+                        timestamp_writes: None,
+                    });
+                    pass.set_pipeline(&packer.pipeline);
+                    pass.set_bind_group(0, &packed.bind_group, &[]);
+                    let groups = (w * h).div_ceil(4).div_ceil(PACK_WORKGROUP);
+                    pass.dispatch_workgroups(groups, n, 1);
+                    drop(pass);
+                    colour = Some(match &packed.read_back {
+                        Some(read_back) => {
+                            // Copy 1b (discrete GPUs only).
+                            encoder.copy_buffer_to_buffer(
+                                &packed.storage,
+                                0,
+                                read_back,
+                                0,
+                                packed_bytes,
+                            );
+                            (read_back, packed_bytes)
+                        }
+                        None => (&packed.storage, packed_bytes),
+                    });
+                }
+                (_, _, Some(staging)) => {
+                    // Copy 1: all layers in one command, layer i lands at i·H rows.
+                    encoder.copy_texture_to_buffer(
+                        target.colour.as_image_copy(),
+                        wgpu::TexelCopyBufferInfo {
+                            buffer: staging,
+                            layout,
+                        },
+                        copy_size,
+                    );
+                    colour = Some((staging, padded_bytes));
+                }
+                _ => return Err(RenderError::Device("readback buffers missing".into())),
+            }
         }
-        if with_tags {
-            if let Some((tex, _, buf)) = &target.tags {
+        let tag_buffer = match &target.tags {
+            Some((tex, _, buf)) if with_tags => {
                 encoder.copy_texture_to_buffer(
                     tex.as_image_copy(),
                     wgpu::TexelCopyBufferInfo {
@@ -952,117 +1201,124 @@ impl Renderer {
                     },
                     copy_size,
                 );
+                Some(buf)
             }
-        }
-        let used_bytes = self.padded_row_bytes as u64 * rows as u64;
+            _ => None,
+        };
         self.queue.submit(Some(encoder.finish()));
-        if readback == Readback::None {
+        let Some((colour_buffer, colour_bytes)) = colour else {
             self.device.poll(wgpu::PollType::wait_indefinitely())?;
             return self.finish(stats);
-        }
+        };
 
-        let mapped: Arc<Mutex<Vec<Result<(), wgpu::BufferAsyncError>>>> =
-            Arc::new(Mutex::new(Vec::new()));
-        let mut buffers = vec![&target.staging];
-        if with_tags {
-            if let Some((_, _, buf)) = &target.tags {
-                buffers.push(buf);
-            }
+        let buffers: [Option<(&wgpu::Buffer, u64)>; 2] = [
+            Some((colour_buffer, colour_bytes)),
+            tag_buffer.map(|b| (b, padded_bytes)),
+        ];
+        let expected = buffers.iter().flatten().count();
+        if let Ok(mut results) = self.map_results.lock() {
+            results.clear();
         }
-        for buffer in &buffers {
-            let sink = Arc::clone(&mapped);
+        for (buffer, bytes) in buffers.iter().flatten() {
+            let sink = Arc::clone(&self.map_results);
             buffer
-                .slice(..used_bytes)
+                .slice(..*bytes)
                 .map_async(wgpu::MapMode::Read, move |result| {
                     if let Ok(mut v) = sink.lock() {
                         v.push(result);
                     }
                 });
         }
-        self.device.poll(wgpu::PollType::wait_indefinitely())?;
-        let results = mapped
-            .lock()
-            .map(|v| v.clone())
-            .map_err(|_| RenderError::Map("map callback state poisoned".into()))?;
-        if results.len() != buffers.len() {
-            return Err(RenderError::Map(format!(
-                "{} of {} readback buffers mapped after waiting",
-                results.len(),
-                buffers.len()
-            )));
-        }
-        if let Some(Err(e)) = results.into_iter().find(|r| r.is_err()) {
-            for buffer in &buffers {
+        let unmap_all = || {
+            for (buffer, _) in buffers.iter().flatten() {
                 buffer.unmap();
             }
-            return Err(RenderError::Map(e.to_string()));
+        };
+        self.device.poll(wgpu::PollType::wait_indefinitely())?;
+        let map_state = self
+            .map_results
+            .lock()
+            .map(|v| (v.len(), v.iter().find_map(|r| r.as_ref().err().cloned())))
+            .map_err(|_| RenderError::Map("map callback state poisoned".into()));
+        match map_state {
+            Ok((done, None)) if done == expected => {}
+            Ok((done, None)) => {
+                unmap_all();
+                return Err(RenderError::Map(format!(
+                    "{done} of {expected} readback buffers mapped after waiting"
+                )));
+            }
+            Ok((_, Some(e))) => {
+                unmap_all();
+                return Err(RenderError::Map(e.to_string()));
+            }
+            Err(e) => {
+                unmap_all();
+                return Err(e);
+            }
         }
         let padded = self.padded_row_bytes as usize;
         let row_rgba = w as usize * 4;
         let frame_rows = h as usize;
         {
             let _span = tracing::trace_span!("readback_rgb").entered();
-            let view = target
-                .staging
-                .slice(..used_bytes)
-                .get_mapped_range()
-                .map_err(|e| RenderError::Map(e.to_string()));
-            let view = match view {
+            let view = match colour_buffer.slice(..colour_bytes).get_mapped_range() {
                 Ok(v) => v,
                 Err(e) => {
-                    for buffer in &buffers {
-                        buffer.unmap();
-                    }
-                    return Err(e);
+                    unmap_all();
+                    return Err(RenderError::Map(e.to_string()));
                 }
             };
             let src: &[u8] = &view;
-            for (i, out) in outs.iter_mut().enumerate() {
-                let frame = &src[i * frame_rows * padded..(i + 1) * frame_rows * padded];
-                rgba_rows_to_rgb(frame, padded, row_rgba, out);
+            if target.packed.is_some() {
+                // Copy 2: the rows are already tight RGB, one memcpy per frame.
+                let stride = self.packed_frame_bytes as usize;
+                for (i, out) in outs.iter_mut().enumerate() {
+                    let frame_bytes = out.len();
+                    out.copy_from_slice(&src[i * stride..i * stride + frame_bytes]);
+                }
+            } else {
+                let simd = self.rgb_pack != RgbPack::CpuScalar;
+                for (i, out) in outs.iter_mut().enumerate() {
+                    let frame = &src[i * frame_rows * padded..(i + 1) * frame_rows * padded];
+                    rgba_rows_to_rgb(frame, padded, row_rgba, out, simd);
+                }
             }
         }
-        if with_tags {
-            if let Some((_, _, buf)) = &target.tags {
-                let view = buf.slice(..used_bytes).get_mapped_range();
-                match view {
-                    Ok(view) => {
-                        let src: &[u8] = &view;
-                        let mut frame_tags = vec![0u32; w as usize * frame_rows];
-                        for (i, stat) in stats.iter_mut().enumerate() {
-                            let frame =
-                                &src[i * frame_rows * padded..(i + 1) * frame_rows * padded];
-                            let dst: &mut [u32] = match tag_outs.get_mut(i) {
-                                Some(t) => t,
-                                None => &mut frame_tags,
-                            };
-                            for (row, dst_row) in dst.chunks_exact_mut(w as usize).enumerate() {
-                                let src_row = &frame[row * padded..row * padded + row_rgba];
-                                for (d, s) in dst_row.iter_mut().zip(src_row.chunks_exact(4)) {
-                                    *d = u32::from_le_bytes([s[0], s[1], s[2], s[3]]);
-                                }
-                            }
-                            if self.cfg.set_of_marks {
-                                if let Some(out) = outs.get_mut(i) {
-                                    stat.marks = overlay::draw_marks(
-                                        &scenes[i], dst, w as usize, h as usize, out,
-                                    );
-                                }
-                            }
-                        }
+        if let Some(buf) = tag_buffer {
+            let view = match buf.slice(..padded_bytes).get_mapped_range() {
+                Ok(view) => view,
+                Err(e) => {
+                    unmap_all();
+                    return Err(RenderError::Map(e.to_string()));
+                }
+            };
+            let src: &[u8] = &view;
+            let mut frame_tags = Vec::new();
+            for (i, stat) in stats.iter_mut().enumerate() {
+                let frame = &src[i * frame_rows * padded..(i + 1) * frame_rows * padded];
+                let dst: &mut [u32] = match tag_outs.get_mut(i) {
+                    Some(t) => t,
+                    None => {
+                        frame_tags.resize(w as usize * frame_rows, 0u32);
+                        &mut frame_tags
                     }
-                    Err(e) => {
-                        for buffer in &buffers {
-                            buffer.unmap();
-                        }
-                        return Err(RenderError::Map(e.to_string()));
+                };
+                for (row, dst_row) in dst.chunks_exact_mut(w as usize).enumerate() {
+                    let src_row = &frame[row * padded..row * padded + row_rgba];
+                    for (d, s) in dst_row.iter_mut().zip(src_row.chunks_exact(4)) {
+                        *d = u32::from_le_bytes([s[0], s[1], s[2], s[3]]);
+                    }
+                }
+                if self.cfg.set_of_marks {
+                    if let Some(out) = outs.get_mut(i) {
+                        stat.marks =
+                            overlay::draw_marks(&scenes[i], dst, w as usize, h as usize, out);
                     }
                 }
             }
         }
-        for buffer in &buffers {
-            buffer.unmap();
-        }
+        unmap_all();
         self.finish(stats)
     }
 
@@ -1108,6 +1364,24 @@ impl Frustum {
         }
     }
 
+    /// Whether any part of the axis-aligned box may be in view (conservative).
+    fn sees_box(&self, min: [f32; 3], max: [f32; 3]) -> bool {
+        let c = [
+            (min[0] + max[0]) * 0.5 - self.eye[0],
+            (min[1] + max[1]) * 0.5 - self.eye[1],
+            (min[2] + max[2]) * 0.5 - self.eye[2],
+        ];
+        let e = [
+            (max[0] - min[0]) * 0.5,
+            (max[1] - min[1]) * 0.5,
+            (max[2] - min[2]) * 0.5,
+        ];
+        self.normals.iter().all(|n| {
+            let reach = n[0].abs() * e[0] + n[1].abs() * e[1] + n[2].abs() * e[2];
+            n[0] * c[0] + n[1] * c[1] + n[2] * c[2] >= -reach
+        })
+    }
+
     fn sees(&self, centre: [f32; 3], radius: f32) -> bool {
         let d = [
             centre[0] - self.eye[0],
@@ -1118,6 +1392,98 @@ impl Frustum {
             .iter()
             .all(|n| n[0] * d[0] + n[1] * d[1] + n[2] * d[2] >= -radius)
     }
+}
+
+fn build_packer(device: &wgpu::Device, cfg: &RenderConfig, mappable_storage: bool) -> Packer {
+    let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some("askact-pack-rgb"),
+        source: wgpu::ShaderSource::Wgsl(include_str!("pack.wgsl").into()),
+    });
+    let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("pack-rgb"),
+        entries: &[
+            wgpu::BindGroupLayoutEntry {
+                binding: 0,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Texture {
+                    sample_type: wgpu::TextureSampleType::Float { filterable: false },
+                    view_dimension: wgpu::TextureViewDimension::D2Array,
+                    multisampled: false,
+                },
+                count: None,
+            },
+            wgpu::BindGroupLayoutEntry {
+                binding: 1,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Storage { read_only: false },
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
+                count: None,
+            },
+            wgpu::BindGroupLayoutEntry {
+                binding: 2,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: false,
+                    min_binding_size: wgpu::BufferSize::new(16),
+                },
+                count: None,
+            },
+        ],
+    });
+    let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some("pack-rgb"),
+        bind_group_layouts: &[Some(&layout)],
+        immediate_size: 0,
+    });
+    let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some("pack-rgb"),
+        layout: Some(&pipeline_layout),
+        module: &shader,
+        entry_point: Some("pack_rgb"),
+        compilation_options: Default::default(),
+        cache: None,
+    });
+    let pixels = cfg.width * cfg.height;
+    let words_per_frame = (packed_frame_bytes(cfg.width, cfg.height) / 4) as u32;
+    let params: [u32; 4] = [cfg.width, pixels, words_per_frame, 0];
+    let params = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some("pack-rgb-params"),
+        contents: bytemuck::cast_slice(&params),
+        usage: wgpu::BufferUsages::UNIFORM,
+    });
+    Packer {
+        pipeline,
+        layout,
+        params,
+        mappable_storage,
+    }
+}
+
+/// The world bounding box of a static cell. Meshes span [-1, 1]³ (the torus 1.22 across), so
+/// an instance's box has the transform's translation as centre and, with margin, the rows'
+/// absolute sums as half extents.
+fn cell_bounds(cell: &crate::assemble::StaticCell) -> Option<([f32; 3], [f32; 3])> {
+    let mut bounds: Option<([f32; 3], [f32; 3])> = None;
+    for (_, instance) in cell.furniture.instances.iter().chain(&cell.shell.instances) {
+        let (mut lo, mut hi) = ([0.0f32; 3], [0.0f32; 3]);
+        for (axis, row) in instance.rows.iter().enumerate() {
+            let half = 1.25 * (row[0].abs() + row[1].abs() + row[2].abs());
+            lo[axis] = row[3] - half;
+            hi[axis] = row[3] + half;
+        }
+        bounds = Some(match bounds {
+            None => (lo, hi),
+            Some((a, b)) => (
+                [a[0].min(lo[0]), a[1].min(lo[1]), a[2].min(lo[2])],
+                [b[0].max(hi[0]), b[1].max(hi[1]), b[2].max(hi[2])],
+            ),
+        });
+    }
+    bounds
 }
 
 fn create_instance_buffer(device: &wgpu::Device, capacity: usize) -> wgpu::Buffer {
@@ -1156,36 +1522,82 @@ fn make_camera_buffer(
     (buffer, group)
 }
 
-/// Copy 2 of 2: padded RGBA rows of the mapped staging buffer → tight RGB rows in `out`.
-pub(crate) fn rgba_rows_to_rgb(src: &[u8], padded_row: usize, row_rgba: usize, out: &mut [u8]) {
+/// Copy 2 of 2 on the CPU path: padded RGBA rows of the mapped staging buffer → tight RGB
+/// rows in `out`.
+/// `simd: false` keeps the portable word loop (the bench's baseline).
+pub(crate) fn rgba_rows_to_rgb(
+    src: &[u8],
+    padded_row: usize,
+    row_rgba: usize,
+    out: &mut [u8],
+    simd: bool,
+) {
     let row_rgb = row_rgba / 4 * 3;
+    #[cfg(target_arch = "x86_64")]
+    let ssse3 = simd && std::arch::is_x86_feature_detected!("ssse3");
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = simd;
     for (src_row, dst_row) in src
         .chunks_exact(padded_row)
         .zip(out.chunks_exact_mut(row_rgb))
     {
         let src_row = &src_row[..row_rgba];
-        // Four pixels (16 bytes) become three little-endian words (12 bytes): word loads and
-        // stores instead of byte moves, about twice as fast.
-        let mut s4 = src_row.chunks_exact(16);
-        let mut d4 = dst_row.chunks_exact_mut(12);
-        for (s, d) in (&mut s4).zip(&mut d4) {
-            let word = |i: usize| u32::from_le_bytes([s[i], s[i + 1], s[i + 2], s[i + 3]]);
-            let (p0, p1, p2, p3) = (word(0), word(4), word(8), word(12));
-            let w0 = (p0 & 0x00ff_ffff) | (p1 << 24);
-            let w1 = ((p1 >> 8) & 0xffff) | (p2 << 16);
-            let w2 = ((p2 >> 16) & 0xff) | (p3 << 8);
-            d[0..4].copy_from_slice(&w0.to_le_bytes());
-            d[4..8].copy_from_slice(&w1.to_le_bytes());
-            d[8..12].copy_from_slice(&w2.to_le_bytes());
+        #[cfg(target_arch = "x86_64")]
+        if ssse3 {
+            // SAFETY: the CPU supports SSSE3 (checked just above).
+            unsafe { rgba_row_to_rgb_ssse3(src_row, dst_row) };
+            continue;
         }
-        for (s, d) in s4
-            .remainder()
-            .chunks_exact(4)
-            .zip(d4.into_remainder().chunks_exact_mut(3))
-        {
-            d.copy_from_slice(&s[..3]);
-        }
+        rgba_row_to_rgb_words(src_row, dst_row);
     }
+}
+
+/// Four pixels (16 bytes) become three little-endian words (12 bytes): word loads and stores
+/// instead of byte moves. `src` holds `dst.len() / 3` RGBA pixels.
+fn rgba_row_to_rgb_words(src: &[u8], dst: &mut [u8]) {
+    let mut s4 = src.chunks_exact(16);
+    let mut d4 = dst.chunks_exact_mut(12);
+    for (s, d) in (&mut s4).zip(&mut d4) {
+        let word = |i: usize| u32::from_le_bytes([s[i], s[i + 1], s[i + 2], s[i + 3]]);
+        let (p0, p1, p2, p3) = (word(0), word(4), word(8), word(12));
+        let w0 = (p0 & 0x00ff_ffff) | (p1 << 24);
+        let w1 = ((p1 >> 8) & 0xffff) | (p2 << 16);
+        let w2 = ((p2 >> 16) & 0xff) | (p3 << 8);
+        d[0..4].copy_from_slice(&w0.to_le_bytes());
+        d[4..8].copy_from_slice(&w1.to_le_bytes());
+        d[8..12].copy_from_slice(&w2.to_le_bytes());
+    }
+    for (s, d) in s4
+        .remainder()
+        .chunks_exact(4)
+        .zip(d4.into_remainder().chunks_exact_mut(3))
+    {
+        d.copy_from_slice(&s[..3]);
+    }
+}
+
+/// One `pshufb` turns four RGBA pixels into 12 RGB bytes; each 16-byte store overlaps the
+/// next one's first 4 bytes, so the last group (no 4 spare bytes after it) goes the word way.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "ssse3")]
+fn rgba_row_to_rgb_ssse3(src: &[u8], dst: &mut [u8]) {
+    use std::arch::x86_64::{__m128i, _mm_loadu_si128, _mm_setr_epi8, _mm_shuffle_epi8};
+    let pixels = (dst.len() / 3).min(src.len() / 4);
+    let keep_rgb = _mm_setr_epi8(0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1);
+    let mut i = 0;
+    while i + 4 <= pixels && 3 * i + 16 <= dst.len() {
+        let s = &src[4 * i..4 * i + 16];
+        let d = &mut dst[3 * i..3 * i + 16];
+        // SAFETY: `s` and `d` are 16-byte slices (bounds-checked above); unaligned loads and
+        // stores accept any address.
+        unsafe {
+            let v = _mm_loadu_si128(s.as_ptr().cast::<__m128i>());
+            let rgb = _mm_shuffle_epi8(v, keep_rgb);
+            std::arch::x86_64::_mm_storeu_si128(d.as_mut_ptr().cast::<__m128i>(), rgb);
+        }
+        i += 4;
+    }
+    rgba_row_to_rgb_words(&src[4 * i..4 * pixels], &mut dst[3 * i..3 * pixels]);
 }
 
 /// Object pixel counts from a tag buffer, sorted by object id.
@@ -1216,6 +1628,23 @@ mod tests {
     use super::*;
 
     #[test]
+    fn simd_and_word_packing_agree_on_every_row_length() {
+        for w in [1usize, 3, 4, 5, 7, 8, 15, 16, 17, 53, 224] {
+            let src: Vec<u8> = (0..w * 4).map(|i| (i * 37 % 251) as u8).collect();
+            let mut expected = vec![0u8; w * 3];
+            for (d, s) in expected.chunks_exact_mut(3).zip(src.chunks_exact(4)) {
+                d.copy_from_slice(&s[..3]);
+            }
+            let mut words = vec![0u8; w * 3];
+            rgba_row_to_rgb_words(&src, &mut words);
+            assert_eq!(words, expected, "width {w}");
+            let mut fast = vec![0u8; w * 3];
+            rgba_rows_to_rgb(&src, w * 4, w * 4, &mut fast, true);
+            assert_eq!(fast, expected, "width {w}");
+        }
+    }
+
+    #[test]
     fn rgba_to_rgb_drops_alpha_and_padding() {
         let w = 7;
         let padded = 32;
@@ -1227,7 +1656,7 @@ mod tests {
             }
         }
         let mut out = vec![0u8; w * 3 * 2];
-        rgba_rows_to_rgb(&src, padded, w * 4, &mut out);
+        rgba_rows_to_rgb(&src, padded, w * 4, &mut out, true);
         for row in 0..2 {
             for x in 0..w {
                 let p = (row * w + x) * 3;
@@ -1291,6 +1720,87 @@ mod tests {
             }
         }
         assert!(inside > 100 && outside > 100, "{inside} {outside}");
+    }
+
+    #[test]
+    fn box_culling_keeps_every_box_with_a_point_on_screen() {
+        let cfg = RenderConfig::default().with_resolution(480, 640);
+        let camera = crate::scene::CameraView {
+            eye: [1.0, 2.0, 1.41],
+            yaw: -2.3,
+            pitch: -0.5,
+        };
+        let frustum = Frustum::new(&camera, &cfg);
+        let clip = view_projection(
+            camera.eye,
+            camera.yaw,
+            camera.pitch,
+            cfg.hfov_deg.to_radians(),
+            640.0 / 480.0,
+            cfg.near_m,
+            cfg.far_m,
+        );
+        let on_screen = |p: [f32; 3]| {
+            let mut c = [0.0f32; 4];
+            for (r, v) in c.iter_mut().enumerate() {
+                *v = clip[0][r] * p[0] + clip[1][r] * p[1] + clip[2][r] * p[2] + clip[3][r];
+            }
+            c[3] > 0.0 && c[0].abs() <= c[3] && c[1].abs() <= c[3]
+        };
+        let (mut kept, mut culled) = (0, 0);
+        for i in 0..16 {
+            for j in 0..16 {
+                let min = [-6.0 + 0.8 * i as f32, -5.0 + 0.7 * j as f32, 0.0];
+                let max = [min[0] + 0.9, min[1] + 0.4, 0.8 + 0.1 * (i % 5) as f32];
+                let mut shown = false;
+                for a in 0..=4 {
+                    for b in 0..=4 {
+                        for c in 0..=4 {
+                            let t =
+                                |k: usize, v: usize| min[k] + (max[k] - min[k]) * v as f32 / 4.0;
+                            shown |= on_screen([t(0, a), t(1, b), t(2, c)]);
+                        }
+                    }
+                }
+                let sees = frustum.sees_box(min, max);
+                assert!(
+                    !shown || sees,
+                    "box {min:?}..{max:?} is on screen but culled"
+                );
+                if sees {
+                    kept += 1;
+                } else {
+                    culled += 1;
+                }
+            }
+        }
+        assert!(kept > 20 && culled > 20, "{kept} {culled}");
+    }
+
+    #[test]
+    fn gpu_pack_through_a_staging_copy_matches_the_cpu_pack() {
+        let cfg = |rgb_pack| RenderConfig {
+            rgb_pack,
+            ..RenderConfig::default().with_resolution(45, 61)
+        };
+        let mut staged = Renderer::open(&cfg(RgbPack::Gpu), wgpu::Backends::VULKAN, true)
+            .expect("CPU Vulkan adapter");
+        assert!(staged.packer.as_ref().is_some_and(|p| !p.mappable_storage));
+        let mut cpu = Renderer::open(&cfg(RgbPack::Cpu), wgpu::Backends::VULKAN, false)
+            .expect("CPU Vulkan adapter");
+        let scenes: Vec<SceneView> = (0..2)
+            .map(|i| {
+                let mut s = SceneView::demo();
+                s.camera.yaw -= 0.6 * i as f32;
+                s
+            })
+            .collect();
+        let mut a = vec![0u8; staged.frame_bytes() * 2];
+        let mut b = vec![0u8; cpu.frame_bytes() * 2];
+        staged.render_batch_contiguous(&scenes, &mut a).unwrap();
+        cpu.render_batch_contiguous(&scenes, &mut b).unwrap();
+        assert!(a == b);
+        assert!(a.iter().any(|&v| v != a[0]));
     }
 
     #[test]

@@ -2,7 +2,7 @@
 
 use render::{
     CameraView, ObjectView, ReceptacleView, RenderConfig, RenderError, Renderer, RendererInitError,
-    RoomView, SceneView,
+    RgbPack, RoomView, SceneView,
 };
 
 fn renderer(preset: &str) -> Renderer {
@@ -237,6 +237,97 @@ fn batch_matches_single_renders() {
     assert_ne!(
         batch[..r.frame_bytes()],
         batch[r.frame_bytes()..2 * r.frame_bytes()]
+    );
+}
+
+#[test]
+fn gpu_and_cpu_rgb_packing_give_the_same_bytes() {
+    // 37 × 53 has an odd pixel count (the last 4-pixel group is partial) and rows that the
+    // CPU path pads; batches of 3 check the per-layer frame offsets.
+    for (height, width) in [(37, 53), (128, 128)] {
+        let scenes: Vec<SceneView> = (0..3)
+            .map(|i| {
+                let mut s = SceneView::demo();
+                s.camera.yaw += 0.5 * i as f32;
+                s
+            })
+            .collect();
+        let frames = |rgb_pack| {
+            let cfg = RenderConfig {
+                rgb_pack,
+                ..RenderConfig::default().with_resolution(height, width)
+            };
+            let mut r = Renderer::new(&cfg).unwrap();
+            let mut batch = vec![0u8; r.frame_bytes() * scenes.len()];
+            r.render_batch_contiguous(&scenes, &mut batch).unwrap();
+            let single = render(&mut r, &scenes[1]);
+            (batch, single)
+        };
+        let (gpu_batch, gpu_single) = frames(RgbPack::Gpu);
+        let (cpu_batch, cpu_single) = frames(RgbPack::Cpu);
+        assert!(gpu_batch == cpu_batch, "{height}x{width} batch");
+        assert!(gpu_single == cpu_single, "{height}x{width} single");
+        let frame = gpu_single.len();
+        assert!(gpu_single == gpu_batch[frame..2 * frame]);
+        assert!(gpu_single.iter().any(|&b| b != gpu_single[0]));
+    }
+}
+
+#[test]
+fn contents_of_a_closed_cabinet_do_not_show_through_the_door_seam() {
+    let mut r = Renderer::new(&RenderConfig::default().with_resolution(240, 320)).unwrap();
+    let mut scene = room();
+    // Looking down at the seam between the leaves from just in front, as the robot does.
+    scene.camera = CameraView {
+        eye: [2.4, 3.0, 1.41],
+        yaw: 0.0,
+        pitch: -0.52,
+    };
+    scene
+        .receptacles
+        .push(receptacle("cabinet", [3.0, 3.0, 0.45], [0.25, 0.47, 0.45]));
+    scene
+        .objects
+        .push(object(7, "vase", [220, 30, 30], 1.0, [3.0, 3.0, 0.12]));
+    let closed = r.object_pixel_counts(&scene).unwrap();
+    assert!(closed.is_empty(), "{closed:?}");
+    scene.receptacles[0].is_open = true;
+    let open = r.object_pixel_counts(&scene).unwrap();
+    assert!(open.first().is_some_and(|o| o.pixels > 20), "{open:?}");
+}
+
+#[test]
+fn envs_taking_turns_in_their_own_slots_keep_static_uploads() {
+    let mut r = renderer("128x128");
+    let a = SceneView::demo();
+    let mut b = room();
+    b.receptacles
+        .push(receptacle("cabinet", [3.0, 3.0, 0.5], [0.25, 0.5, 0.5]));
+    let mut frame_a = vec![0u8; r.frame_bytes()];
+    let mut frame_b = vec![0u8; r.frame_bytes()];
+    assert!(
+        r.render_into_slot(0, &a, &mut frame_a)
+            .unwrap()
+            .static_uploaded
+    );
+    assert!(
+        r.render_into_slot(1, &b, &mut frame_b)
+            .unwrap()
+            .static_uploaded
+    );
+    for _ in 0..2 {
+        let again_a = r.render_into_slot(0, &a, &mut frame_a).unwrap();
+        let again_b = r.render_into_slot(1, &b, &mut frame_b).unwrap();
+        assert!(!again_a.static_uploaded && !again_b.static_uploaded);
+    }
+    let mut fresh = renderer("128x128");
+    assert!(frame_a == render(&mut fresh, &a));
+    assert!(frame_b == render(&mut fresh, &b));
+    // One slot shared by both scenes re-uploads on every switch.
+    assert!(
+        r.render_into_slot(0, &b, &mut frame_b)
+            .unwrap()
+            .static_uploaded
     );
 }
 

@@ -26,7 +26,8 @@ pub use services::*;
 
 /// Bumped whenever any payload layout changes; a process built against another
 /// layout refuses to talk (see [`services::OpenServiceError::LayoutMismatch`]).
-pub const LAYOUT_VERSION: u32 = 1;
+/// v2: the obs header carries the episode spec identity, K and the reward terms.
+pub const LAYOUT_VERSION: u32 = 2;
 
 /// The iceoryx2 service flavour every askact process uses (inter-process, single-threaded ports).
 pub type Ipc = iceoryx2::service::ipc::Service;

@@ -37,6 +37,38 @@ pub mod obs_flags {
     pub const JUDGE_FALLBACK: u32 = 1 << 6;
     /// Some text or token field did not fit and was cut.
     pub const TEXT_TRUNCATED: u32 = 1 << 7;
+    /// The previous action was `ask(...)` and the judge called the question useful.
+    pub const QUESTION_USEFUL: u32 = 1 << 8;
+}
+
+/// Values of [`ObsHeader::split`]: which task split the episode was drawn from.
+pub mod episode_split {
+    /// The env has no episode spec (the synthetic stand-in).
+    pub const NONE: u32 = 0;
+    pub const TRAIN: u32 = 1;
+    pub const UNSEEN_SCENES: u32 = 2;
+    pub const UNSEEN_TASKS: u32 = 3;
+}
+
+/// The additive reward terms of one step (the sim's `RewardTerms`, signed).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct WireRewardTerms {
+    pub success: f32,
+    pub subgoal: f32,
+    pub useful: f32,
+    pub over_budget: f32,
+    pub step: f32,
+}
+
+const _: () = assert!(std::mem::size_of::<WireRewardTerms>() == 20);
+
+/// FNV-1a (64 bit) of `bytes`: how an episode spec's JSON is identified on the wire
+/// ([`ObsHeader::spec_hash`]), so a log writer that regenerates the spec can check it.
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |hash, &b| {
+        (hash ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
 }
 
 /// Why a fixed-capacity text field could not be read.
@@ -101,8 +133,14 @@ pub fn read_tokens<'a, const N: usize>(
 
 /// Per-env observation header: the sample's user header on the obs service; the sample's
 /// payload is the RGB frame, `height × width × channels` u8, row-major, written in place.
+///
+/// Two kinds of fields: those of the *step that led here* (`reward`, `terms`, the answer,
+/// `judge_latency_us`, the DONE/SUCCESS/… flags) and those of the *episode the frame
+/// shows* (`episode_id`, `episode_seed`, the spec identity, `k`). They differ on the
+/// observation that ends one episode: the actor resets before it renders, so the frame,
+/// ids and spec fields already belong to the next episode.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("askact.ObsHeader.v1")]
+#[type_name("askact.ObsHeader.v2")]
 #[repr(C)]
 pub struct ObsHeader {
     pub layout_version: u32,
@@ -122,6 +160,24 @@ pub struct ObsHeader {
     pub step: u64,
     /// Wall clock (Unix ns) just before send; the receiver computes the latency.
     pub publish_ns: u64,
+    /// [`fnv1a64`] of the episode spec's JSON; 0 when the env has no spec.
+    pub spec_hash: u64,
+    /// The actor's episode pool is `generate_episodes(split, pool_size, pool_seed, ..)`,
+    /// and this episode is its entry `pool_index`.
+    pub pool_seed: u64,
+    pub pool_size: u32,
+    pub pool_index: u32,
+    /// [`episode_split`] value.
+    pub split: u32,
+    /// The episode's K (fewest questions that resolve it) and its question budget.
+    pub k: u32,
+    pub question_budget: u32,
+    /// The episode's step limit.
+    pub max_episode_steps: u32,
+    /// Round trip of the question that led here (request sent to verdict read), µs.
+    pub judge_latency_us: u32,
+    /// Reward terms of the step that led here; they sum to `reward`.
+    pub terms: WireRewardTerms,
     pub episode_step: u32,
     pub height: u32,
     pub width: u32,
@@ -142,6 +198,11 @@ pub struct ObsHeader {
     /// Privileged: the scripted expert's next action (for scripted policies, never the model).
     pub hint_len: u32,
     pub hint: [u8; MAX_TEXT_BYTES],
+    /// The action text the env applied in the step that led here (empty at a reset), so
+    /// a log holds exactly what was simulated without matching the action stream.
+    pub action_len: u32,
+    pub action: [u8; MAX_ACTION_BYTES],
+    pub reserved: u32,
 }
 
 impl Default for ObsHeader {
@@ -157,6 +218,16 @@ impl Default for ObsHeader {
             episode_seed: 0,
             step: 0,
             publish_ns: 0,
+            spec_hash: 0,
+            pool_seed: 0,
+            pool_size: 0,
+            pool_index: 0,
+            split: episode_split::NONE,
+            k: 0,
+            question_budget: 0,
+            max_episode_steps: 0,
+            judge_latency_us: 0,
+            terms: WireRewardTerms::default(),
             episode_step: 0,
             height: 0,
             width: 0,
@@ -175,11 +246,14 @@ impl Default for ObsHeader {
             instruction: [0; MAX_TEXT_BYTES],
             hint_len: 0,
             hint: [0; MAX_TEXT_BYTES],
+            action_len: 0,
+            action: [0; MAX_ACTION_BYTES],
+            reserved: 0,
         }
     }
 }
 
-const _: () = assert!(std::mem::size_of::<ObsHeader>() == 1712);
+const _: () = assert!(std::mem::size_of::<ObsHeader>() == 2040);
 const _: () = assert!(std::mem::align_of::<ObsHeader>() == 8);
 
 impl ObsHeader {
@@ -194,6 +268,9 @@ impl ObsHeader {
     }
     pub fn hint(&self) -> Result<&str, FieldError> {
         read_text(&self.hint, self.hint_len, "hint")
+    }
+    pub fn action(&self) -> Result<&str, FieldError> {
+        read_text(&self.action, self.action_len, "action")
     }
     pub fn proprio(&self) -> Result<&[f32], FieldError> {
         self.proprio
@@ -219,6 +296,7 @@ impl ObsHeader {
         self.answer()?;
         self.instruction()?;
         self.hint()?;
+        self.action()?;
         self.proprio()?;
         self.answer_tokens()?;
         self.instruction_tokens()?;
@@ -236,7 +314,7 @@ pub mod action_flags {
 
 /// One env's action: the generated token ids and the decoded action string.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("askact.ActionMsg.v1")]
+#[type_name("askact.ActionMsg.v2")]
 #[repr(C)]
 pub struct ActionMsg {
     pub layout_version: u32,
@@ -297,7 +375,7 @@ pub mod announce_kind {
 
 /// An actor's announcement of itself: who it is, how many envs, which frame layout.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("askact.Announce.v1")]
+#[type_name("askact.Announce.v2")]
 #[repr(C)]
 pub struct Announce {
     pub layout_version: u32,
@@ -381,6 +459,13 @@ mod tests {
         assert!(header.validate_fields().is_err());
         header.n_proprio = 3;
         header.validate_fields().unwrap();
+    }
+
+    #[test]
+    fn fnv1a64_matches_the_reference_vectors() {
+        assert_eq!(fnv1a64(b""), 0xcbf2_9ce4_8422_2325);
+        assert_eq!(fnv1a64(b"a"), 0xaf63_dc4c_8601_ec8c);
+        assert_eq!(fnv1a64(b"foobar"), 0x8594_4171_f739_67e8);
     }
 
     #[test]

@@ -74,6 +74,40 @@ pub struct SimConfig {
     pub max_view_distance_m: f32,
     /// Physics steps used to settle objects once at scene build.
     pub settle_steps: u32,
+    /// Restrictions on what the task generator draws (small curricula).
+    pub generation: GenerationConfig,
+}
+
+/// Limits on generated episodes; the defaults draw everything the paper has.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct GenerationConfig {
+    /// Task types to cycle through (empty = all seven).
+    pub task_types: Vec<crate::episode::TaskType>,
+    /// Highest K kept (the paper's range ends at 7).
+    pub max_k: u32,
+    /// Targets per fetch task (1 turns multi-object fetches off).
+    pub max_targets: u32,
+    /// Objects start on open surfaces only (nothing to open first).
+    pub open_surfaces_only: bool,
+    /// Most distractor objects per episode (the generator draws 4..=9).
+    pub max_distractors: u32,
+    /// Task objects and destinations use receptacles of the first this many rooms
+    /// of each scene only (0 = every room); see `generate::task_receptacle`.
+    pub max_rooms: u32,
+}
+
+impl Default for GenerationConfig {
+    fn default() -> Self {
+        GenerationConfig {
+            task_types: Vec::new(),
+            max_k: crate::generate::MAX_K,
+            max_targets: 2,
+            open_surfaces_only: false,
+            max_distractors: 9,
+            max_rooms: 0,
+        }
+    }
 }
 
 impl Default for SimConfig {
@@ -91,6 +125,7 @@ impl Default for SimConfig {
             aspect_h_over_w: 0.75,
             max_view_distance_m: 6.0,
             settle_steps: 20,
+            generation: GenerationConfig::default(),
         }
     }
 }

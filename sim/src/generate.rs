@@ -10,7 +10,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::catalog::{Group, Size, CATEGORIES};
-use crate::config::SimConfig;
+use crate::config::{GenerationConfig, SimConfig};
 use crate::env::Env;
 use crate::episode::{EpisodeSpec, Goal, ObjectSpec, PreferenceSpec, Split, TaskType};
 use crate::oracle::preposition;
@@ -44,6 +44,18 @@ pub fn scene_seeds(split: Split, cfg: &SimConfig) -> Vec<u64> {
             .map(|i| base + cfg.train_scenes as u64 + i)
             .collect(),
     }
+}
+
+/// Whether a receptacle in room `room` may hold task objects under `gen.max_rooms`.
+pub fn task_receptacle(room: usize, gen: &GenerationConfig) -> bool {
+    gen.max_rooms == 0 || room < gen.max_rooms as usize
+}
+
+/// The scene as drafting sees it: only the receptacles `task_receptacle` allows.
+fn drafting_scene(scene: &Scene, gen: &GenerationConfig) -> Scene {
+    let mut s = scene.clone();
+    s.receptacles.retain(|r| task_receptacle(r.room, gen));
+    s
 }
 
 struct Draft {
@@ -81,9 +93,9 @@ fn large_surfaces(scene: &Scene) -> Vec<&str> {
         .collect()
 }
 
-fn any_receptacle<'a>(scene: &'a Scene, rng: &mut ChaCha8Rng) -> &'a str {
+fn any_receptacle<'a>(scene: &'a Scene, rng: &mut ChaCha8Rng, surfaces_only: bool) -> &'a str {
     // Mostly open surfaces, sometimes inside something that must be opened.
-    if rng.random_bool(0.25) {
+    if rng.random_bool(0.25) && !surfaces_only {
         let inside: Vec<&str> = scene
             .receptacles
             .iter()
@@ -120,13 +132,21 @@ fn colours_of(cat: &str) -> &'static [&'static str] {
     crate::catalog::category(cat).map_or(&[], |c| c.colours)
 }
 
-fn destination<'a>(scene: &'a Scene, rng: &mut ChaCha8Rng, avoid: &[&str]) -> &'a str {
-    loop {
-        let r = any_receptacle(scene, rng);
+fn destination<'a>(
+    scene: &'a Scene,
+    rng: &mut ChaCha8Rng,
+    avoid: &[&str],
+    surfaces_only: bool,
+) -> &'a str {
+    // Bounded: a one-room drafting scene may have no other surface.
+    let mut r = any_receptacle(scene, rng, surfaces_only);
+    for _ in 0..1000 {
         if !avoid.contains(&r) {
-            return r;
+            break;
         }
+        r = any_receptacle(scene, rng, surfaces_only);
     }
+    r
 }
 
 fn random_size(rng: &mut ChaCha8Rng) -> Size {
@@ -145,6 +165,7 @@ fn fetch_target(
     hard: bool,
     cat: &'static str,
     objects: &mut Vec<ObjectSpec>,
+    gen: &GenerationConfig,
 ) -> (Vec<usize>, String) {
     let colours = colours_of(cat);
     let mut cols = colours.to_vec();
@@ -152,7 +173,7 @@ fn fetch_target(
     let size = random_size(rng);
     let mut spots: Vec<&str> = surface_receptacles(scene);
     spots.shuffle(rng);
-    let home = any_receptacle(scene, rng);
+    let home = any_receptacle(scene, rng, gen.open_surfaces_only);
     let first = objects.len();
     // (objects, description words in the instruction)
     let described = match kind {
@@ -233,8 +254,14 @@ fn fetch_target(
     (cands, described)
 }
 
-fn fetch_draft(scene: &Scene, rng: &mut ChaCha8Rng, kind: TaskType, hard: bool) -> Draft {
-    let multi = rng.random_bool(if hard { 0.5 } else { 0.3 });
+fn fetch_draft(
+    scene: &Scene,
+    rng: &mut ChaCha8Rng,
+    kind: TaskType,
+    hard: bool,
+    gen: &GenerationConfig,
+) -> Draft {
+    let multi = rng.random_bool(if hard { 0.5 } else { 0.3 }) && gen.max_targets >= 2;
     let n_targets = if multi { 2 } else { 1 };
     let min_colours = if kind == TaskType::Attribute || kind == TaskType::Compositional {
         3
@@ -247,7 +274,7 @@ fn fetch_draft(scene: &Scene, rng: &mut ChaCha8Rng, kind: TaskType, hard: bool) 
     let mut preferences = Vec::new();
     let mut parts = Vec::new();
     for cat in &cats {
-        let (cands, described) = fetch_target(scene, rng, kind, hard, cat, &mut objects);
+        let (cands, described) = fetch_target(scene, rng, kind, hard, cat, &mut objects, gen);
         let target = *cands.choose(rng).unwrap_or(&cands[0]);
         let homes: Vec<&str> = cands
             .iter()
@@ -255,7 +282,7 @@ fn fetch_draft(scene: &Scene, rng: &mut ChaCha8Rng, kind: TaskType, hard: bool) 
             .collect();
         // Novel composition in unseen tasks: the destination is a hidden preference.
         let hidden = hard && kind == TaskType::Compositional && rng.random_bool(0.5);
-        let dest = destination(scene, rng, &homes).to_string();
+        let dest = destination(scene, rng, &homes, gen.open_surfaces_only).to_string();
         if hidden {
             let mut options: Vec<String> = surface_receptacles(scene)
                 .into_iter()
@@ -289,7 +316,7 @@ fn fetch_draft(scene: &Scene, rng: &mut ChaCha8Rng, kind: TaskType, hard: bool) 
     if let Some(first) = instruction.get(..1) {
         instruction = format!("{}{}.", first.to_uppercase(), &instruction[1..]);
     }
-    add_distractors(scene, rng, &mut objects, &cats, None);
+    add_distractors(scene, rng, &mut objects, &cats, None, gen);
     Draft {
         task_type: kind,
         instruction,
@@ -305,20 +332,22 @@ fn add_distractors(
     objects: &mut Vec<ObjectSpec>,
     exclude: &[&str],
     avoid_receptacle: Option<&str>,
+    gen: &GenerationConfig,
 ) {
-    let n = rng.random_range(4..=9);
+    let n = rng.random_range(4..=9).min(gen.max_distractors as usize);
     let cats = pick_categories(rng, n, exclude, 1);
+    let only = gen.open_surfaces_only;
     for cat in cats {
         let colour = *colours_of(cat).choose(rng).unwrap_or(&"white");
-        let mut r = any_receptacle(scene, rng);
+        let mut r = any_receptacle(scene, rng, only);
         while Some(r) == avoid_receptacle {
-            r = any_receptacle(scene, rng);
+            r = any_receptacle(scene, rng, only);
         }
         objects.push(obj(cat, colour, random_size(rng), r));
     }
 }
 
-fn clutter_draft(scene: &Scene, rng: &mut ChaCha8Rng, hard: bool) -> Draft {
+fn clutter_draft(scene: &Scene, rng: &mut ChaCha8Rng, hard: bool, gen: &GenerationConfig) -> Draft {
     let source = *large_surfaces(scene)
         .choose(rng)
         .unwrap_or(&"kitchen counter");
@@ -347,7 +376,7 @@ fn clutter_draft(scene: &Scene, rng: &mut ChaCha8Rng, hard: bool) -> Draft {
     let given = rng.random_bool(0.4);
     let mut preferences = Vec::new();
     let destination = if given {
-        Some(destination(scene, rng, &[source]).to_string())
+        Some(destination(scene, rng, &[source], gen.open_surfaces_only).to_string())
     } else {
         for cat in &cats {
             let mut options: Vec<String> = scene
@@ -374,7 +403,7 @@ fn clutter_draft(scene: &Scene, rng: &mut ChaCha8Rng, hard: bool) -> Draft {
         ),
         None => format!("Clear the clutter off the {source}."),
     };
-    add_distractors(scene, rng, &mut objects, &cats, Some(source));
+    add_distractors(scene, rng, &mut objects, &cats, Some(source), gen);
     Draft {
         task_type: TaskType::CleanClutter,
         instruction,
@@ -388,7 +417,12 @@ fn clutter_draft(scene: &Scene, rng: &mut ChaCha8Rng, hard: bool) -> Draft {
     }
 }
 
-fn preference_draft(scene: &Scene, rng: &mut ChaCha8Rng, hard: bool) -> Draft {
+fn preference_draft(
+    scene: &Scene,
+    rng: &mut ChaCha8Rng,
+    hard: bool,
+    gen: &GenerationConfig,
+) -> Draft {
     let group = *Group::ALL.choose(rng).unwrap_or(&Group::Kitchenware);
     let group_cats: Vec<&'static str> = CATEGORIES
         .iter()
@@ -452,7 +486,7 @@ fn preference_draft(scene: &Scene, rng: &mut ChaCha8Rng, hard: bool) -> Draft {
         format!("all the {}", plurals.join(" and "))
     };
     let instruction = format!("Move {listed} to the {room_name}.");
-    add_distractors(scene, rng, &mut objects, &group_cats, None);
+    add_distractors(scene, rng, &mut objects, &group_cats, None, gen);
     // A group name covers the group's categories present in the scene: exactly `cats`.
     Draft {
         task_type: TaskType::Preference,
@@ -465,11 +499,17 @@ fn preference_draft(scene: &Scene, rng: &mut ChaCha8Rng, hard: bool) -> Draft {
     }
 }
 
-fn draft(scene: &Scene, rng: &mut ChaCha8Rng, kind: TaskType, hard: bool) -> Draft {
+fn draft(
+    scene: &Scene,
+    rng: &mut ChaCha8Rng,
+    kind: TaskType,
+    hard: bool,
+    gen: &GenerationConfig,
+) -> Draft {
     match kind {
-        TaskType::CleanClutter => clutter_draft(scene, rng, hard),
-        TaskType::Preference => preference_draft(scene, rng, hard),
-        _ => fetch_draft(scene, rng, kind, hard),
+        TaskType::CleanClutter => clutter_draft(scene, rng, hard, gen),
+        TaskType::Preference => preference_draft(scene, rng, hard, gen),
+        _ => fetch_draft(scene, rng, kind, hard, gen),
     }
 }
 
@@ -507,9 +547,16 @@ pub fn generate_episodes(
     let hard = split == Split::UnseenTasks;
     let mut probe_cfg = cfg.clone();
     probe_cfg.max_steps = u32::MAX;
+    let gen = &cfg.generation;
+    let types: &[TaskType] = if gen.task_types.is_empty() {
+        &TaskType::ALL
+    } else {
+        &gen.task_types
+    };
+    let max_k = gen.max_k.min(MAX_K);
     let mut out = Vec::with_capacity(n);
     for index in 0..n {
-        let task_type = TaskType::ALL[index % TaskType::ALL.len()];
+        let task_type = types[index % types.len()];
         let mut rng =
             ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ index as u64);
         let tries = 60;
@@ -523,7 +570,24 @@ pub fn generate_episodes(
                 slot.insert((scene, occ));
             }
             let (scene, occ) = &scenes[&scene_seed];
-            let d = draft(scene, &mut rng, task_type, hard);
+            let d = if gen.max_rooms == 0 {
+                draft(scene, &mut rng, task_type, hard, gen)
+            } else {
+                draft(&drafting_scene(scene, gen), &mut rng, task_type, hard, gen)
+            };
+            // A fetch whose destination is a candidate's home is no task (only a
+            // drafting scene limited by `max_rooms` can run out of other surfaces).
+            let trivial = d.goals.iter().any(|g| match g {
+                Goal::Fetch {
+                    candidates,
+                    destination: Some(dest),
+                    ..
+                } => candidates.iter().any(|&c| d.objects[c].receptacle == *dest),
+                _ => false,
+            });
+            if trivial {
+                continue;
+            }
             let spec = EpisodeSpec {
                 episode_id: format!("{}-{seed}-{index:06}", split.as_str()),
                 // Below 2^53 so the seed survives JSON readers that use doubles.
@@ -544,7 +608,7 @@ pub fn generate_episodes(
             let k_ok = if task_type == TaskType::NoAmbiguity {
                 k == 0
             } else {
-                (1..=MAX_K).contains(&k)
+                (1..=max_k).contains(&k)
             };
             // The user's real intent is a worst case: the optimal strategy needs all K
             // questions for it, so K is also what this episode takes.
@@ -567,4 +631,43 @@ pub fn generate_episodes(
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn generation_limits_restrict_types_k_targets_and_storage() {
+        let gen = GenerationConfig {
+            task_types: vec![TaskType::NoAmbiguity, TaskType::Attribute],
+            max_k: 1,
+            max_targets: 1,
+            open_surfaces_only: true,
+            max_distractors: 2,
+            max_rooms: 2,
+        };
+        let cfg = SimConfig {
+            generation: gen,
+            ..SimConfig::default()
+        };
+        let eps = generate_episodes(Split::UnseenScenes, 12, 3, &cfg).unwrap();
+        for (i, e) in eps.iter().enumerate() {
+            let want = [TaskType::NoAmbiguity, TaskType::Attribute][i % 2];
+            assert_eq!(e.task_type, want);
+            assert!(e.k.unwrap() <= 1, "{e:?}");
+            assert_eq!(e.goals.len(), 1);
+            let scene = generate_scene(e.scene_seed).unwrap();
+            for o in &e.objects {
+                let r = scene.receptacle(&o.receptacle).unwrap();
+                assert_eq!(r.storage, Storage::Top, "{}", o.receptacle);
+                assert!(r.room < 2, "{}", o.receptacle);
+            }
+            // One or two candidates plus at most two distractors.
+            assert!(e.objects.len() <= 2 + 2, "{}", e.objects.len());
+        }
+        // The defaults still cycle through every task type.
+        let a = generate_episodes(Split::Train, 14, 5, &SimConfig::default()).unwrap();
+        assert!(a.iter().any(|e| e.task_type == TaskType::Preference));
+    }
 }

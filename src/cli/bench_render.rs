@@ -1,5 +1,6 @@
 //! `askact bench-render`: renderer frames/s per core and CPU-ms per frame, single and batched,
-//! with the readback share measured against a draw-only baseline in the same run.
+//! with the readback share measured against a draw-only baseline in the same run, and the
+//! readback path's speed against a baseline path (the earlier scalar CPU pack by default).
 
 use anyhow::Context;
 
@@ -17,6 +18,12 @@ pub struct Args {
     /// Horizontal field of view, degrees.
     #[arg(long, default_value_t = 90.0)]
     pub hfov_deg: f32,
+    /// Readback path to measure: auto, gpu, cpu or cpu_scalar.
+    #[arg(long, default_value = "auto")]
+    pub rgb_pack: render::RgbPack,
+    /// Path measured alongside in the same rounds, reported as a ratio ("none" skips it).
+    #[arg(long, default_value = "cpu_scalar")]
+    pub baseline: String,
     /// Also write the report as JSON to this file.
     #[arg(long)]
     pub json: Option<std::path::PathBuf>,
@@ -43,11 +50,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .iter()
         .map(|r| parse_resolution(r))
         .collect::<anyhow::Result<Vec<_>>>()?;
+    let baseline_pack = match args.baseline.as_str() {
+        "none" => None,
+        other => Some(
+            other
+                .parse::<render::RgbPack>()
+                .map_err(anyhow::Error::msg)
+                .context("--baseline")?,
+        ),
+    };
     let cfg = render::bench::BenchConfig {
         resolutions,
         batch_envs: args.batch,
         frames: args.frames,
         hfov_deg: args.hfov_deg,
+        rgb_pack: args.rgb_pack,
+        baseline_pack,
         ..Default::default()
     };
     let report = render::bench::run(&cfg).context("render benchmark")?;

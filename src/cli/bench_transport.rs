@@ -61,35 +61,37 @@ pub enum Role {
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
-struct PathResult {
-    frames: u64,
-    lost: u64,
-    fps: f64,
-    learner_cpu_us_per_frame: f64,
-    source_cpu_us_per_frame: f64,
-    p50_us: f64,
-    p99_us: f64,
+pub struct PathResult {
+    pub frames: u64,
+    pub lost: u64,
+    pub fps: f64,
+    pub learner_cpu_us_per_frame: f64,
+    pub source_cpu_us_per_frame: f64,
+    pub p50_us: f64,
+    pub p99_us: f64,
 }
 
-#[derive(Debug, Serialize)]
-struct SizeResult {
-    shape: [usize; 3],
-    frame_bytes: usize,
-    iceoryx2: PathResult,
-    socket: PathResult,
-    pickle: Option<PathResult>,
-    ratio_vs_socket: f64,
-    ratio_vs_pickle: Option<f64>,
-    lost: u64,
+#[derive(Debug, Clone, Serialize)]
+pub struct SizeResult {
+    pub shape: [usize; 3],
+    pub frame_bytes: usize,
+    pub iceoryx2: PathResult,
+    pub socket: PathResult,
+    pub pickle: Option<PathResult>,
+    pub ratio_vs_socket: f64,
+    pub ratio_vs_pickle: Option<f64>,
+    pub lost: u64,
 }
 
-#[derive(Debug, Serialize)]
-struct Report {
-    method: &'static str,
-    actors: usize,
-    frames_per_source: u64,
-    paced_rate_hz: u64,
-    sizes: Vec<SizeResult>,
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    pub method: &'static str,
+    pub actors: usize,
+    pub frames_per_source: u64,
+    pub paced_rate_hz: u64,
+    /// Why the pickle baseline did not run, when it did not.
+    pub pickle_skipped: Option<String>,
+    pub sizes: Vec<SizeResult>,
 }
 
 /// CPU time of this process in ns: the sum over its threads of the scheduler's
@@ -477,7 +479,7 @@ fn run_pickle(
     shape: [usize; 3],
     frames: u64,
     rate_hz: f64,
-) -> anyhow::Result<Option<PathResult>> {
+) -> anyhow::Result<Result<PathResult, String>> {
     let out = Command::new(&args.python)
         .arg(script_path())
         .args([
@@ -496,20 +498,13 @@ fn run_pickle(
         .output();
     let out = match out {
         Ok(out) => out,
-        Err(err) => {
-            println!(
-                "pickle baseline skipped: cannot run {} ({err})",
-                args.python
-            );
-            return Ok(None);
-        }
+        Err(err) => return Ok(Err(format!("cannot run {} ({err})", args.python))),
     };
     if out.status.code() == Some(3) {
-        println!(
-            "pickle baseline skipped: numpy is not installed for {} (pip install numpy)",
+        return Ok(Err(format!(
+            "numpy is not installed for {} (pip install numpy)",
             args.python
-        );
-        return Ok(None);
+        )));
     }
     if !out.status.success() {
         bail!(
@@ -520,7 +515,7 @@ fn run_pickle(
     let v: serde_json::Value =
         serde_json::from_slice(&out.stdout).context("pickle baseline output")?;
     let f = |k: &str| v[k].as_f64().unwrap_or(0.0);
-    Ok(Some(PathResult {
+    Ok(Ok(PathResult {
         frames: v["frames"].as_u64().unwrap_or(0),
         lost: v["lost"].as_u64().unwrap_or(0),
         fps: f("fps"),
@@ -559,35 +554,58 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some(Role::SocketSource) => return socket_source(&args),
         None => {}
     }
+    let report = measure(&args, &mut std::io::stdout())?;
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_vec_pretty(&report)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// Runs every path at every shape with `args.actors` sources, writing progress lines
+/// to `log`. Sources are children of this same binary (`bench-transport --role ..`).
+pub fn measure(args: &Args, log: &mut dyn Write) -> anyhow::Result<Report> {
     if args.actors == 0 || args.frames == 0 {
         bail!("--actors and --frames must be at least 1");
     }
     let per_source_hz = args.paced_rate_hz as f64 / args.actors as f64;
     let mut sizes = Vec::new();
+    let mut pickle_skipped = None;
     for shape in &args.shapes {
         let shape = parse_shape(shape)?;
         let frame_bytes = shape[0] * shape[1] * shape[2];
         // Small frames go fast: send more of them so each phase lasts long enough.
         let frames = args.frames * (921_600 / frame_bytes).clamp(1, 10) as u64;
-        println!(
+        writeln!(
+            log,
             "{}x{}x3 ({frame_bytes} bytes), {} sources x {frames} frames",
             shape[0], shape[1], args.actors
-        );
+        )?;
         let shm = merge(
-            run_shm(&args, frame_bytes, frames, 0.0)?,
-            run_shm(&args, frame_bytes, args.paced_frames, per_source_hz)?,
+            run_shm(args, frame_bytes, frames, 0.0)?,
+            run_shm(args, frame_bytes, args.paced_frames, per_source_hz)?,
         );
         let socket = merge(
-            run_socket(&args, frame_bytes, frames, 0.0)?,
-            run_socket(&args, frame_bytes, args.paced_frames, per_source_hz)?,
+            run_socket(args, frame_bytes, frames, 0.0)?,
+            run_socket(args, frame_bytes, args.paced_frames, per_source_hz)?,
         );
         let pickle_frames = (frames / 4).max(1);
-        let pickle = match run_pickle(&args, shape, pickle_frames, 0.0)? {
-            Some(t) => {
-                run_pickle(&args, shape, args.paced_frames, per_source_hz)?.map(|p| merge(t, p))
+        let pickle = match run_pickle(args, shape, pickle_frames, 0.0)? {
+            Ok(t) => match run_pickle(args, shape, args.paced_frames, per_source_hz)? {
+                Ok(p) => Some(merge(t, p)),
+                Err(why) => {
+                    pickle_skipped = Some(why);
+                    None
+                }
+            },
+            Err(why) => {
+                pickle_skipped = Some(why);
+                None
             }
-            None => None,
         };
+        if let Some(why) = &pickle_skipped {
+            writeln!(log, "  pickle baseline skipped: {why}")?;
+        }
         let ratio_vs_socket = shm.fps / socket.fps.max(1e-9);
         let ratio_vs_pickle = pickle.as_ref().map(|p| shm.fps / p.fps.max(1e-9));
         for (name, r) in [
@@ -596,15 +614,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             ("pickle pipe", pickle.as_ref()),
         ] {
             if let Some(r) = r {
-                println!(
+                writeln!(
+                    log,
                     "  {name:<12} {:>10.0} frames/s  learner {:>7.2} CPU-us/frame  source {:>7.2} CPU-us/frame  p50 {:>8.1} us  p99 {:>8.1} us  lost {}",
                     r.fps, r.learner_cpu_us_per_frame, r.source_cpu_us_per_frame, r.p50_us, r.p99_us, r.lost
-                );
+                )?;
             }
         }
         match ratio_vs_pickle {
-            Some(p) => println!("  ratio vs socket {ratio_vs_socket:.1}x, vs pickle {p:.1}x"),
-            None => println!("  ratio vs socket {ratio_vs_socket:.1}x"),
+            Some(p) => writeln!(
+                log,
+                "  ratio vs socket {ratio_vs_socket:.1}x, vs pickle {p:.1}x"
+            )?,
+            None => writeln!(log, "  ratio vs socket {ratio_vs_socket:.1}x")?,
         }
         sizes.push(SizeResult {
             shape,
@@ -617,16 +639,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             ratio_vs_pickle,
         });
     }
-    let report = Report {
+    Ok(Report {
         method: "streaming, N source processes -> 1 learner process, lossless backpressure; throughput from an unpaced phase, p50/p99 latency (send->receive wall clock) from a phase paced at paced_rate_hz in total; CPU from /proc (100 Hz ticks)",
         actors: args.actors,
         frames_per_source: args.frames,
         paced_rate_hz: args.paced_rate_hz,
+        pickle_skipped,
         sizes,
-    };
-    if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_vec_pretty(&report)?)
-            .with_context(|| format!("writing {}", path.display()))?;
-    }
-    Ok(())
+    })
 }

@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use ::broker::judge::JudgeMode;
+use ::broker::mcap_log::FrameFormat;
 use ::broker::BrokerConfig;
 use anyhow::Context;
 
@@ -31,9 +32,21 @@ pub struct Args {
     /// No MCAP logging (the broker then subscribes to nothing).
     #[arg(long)]
     pub no_mcap: bool,
+    /// How frames are logged: raw (foxglove.RawImage) or png (foxglove.CompressedImage).
+    #[arg(long, value_parser = parse_frame_format)]
+    pub frame_format: Option<FrameFormat>,
+    /// Leave wall-clock fields (judge latencies) out of the logs, so identical runs log
+    /// identical bytes.
+    #[arg(long)]
+    pub no_wall_clock: bool,
     /// Write the broker's counters as JSON here.
     #[arg(long)]
     pub stats: Option<PathBuf>,
+}
+
+fn parse_frame_format(text: &str) -> Result<FrameFormat, String> {
+    serde_json::from_value(serde_json::Value::String(text.to_string()))
+        .map_err(|_| format!("unknown frame format {text:?} (raw, png)"))
 }
 
 fn parse_mode(text: &str) -> Result<JudgeMode, String> {
@@ -71,6 +84,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if args.no_mcap {
         cfg.mcap.enabled = false;
+    }
+    if let Some(format) = args.frame_format {
+        cfg.mcap.frame_format = format;
+    }
+    if args.no_wall_clock {
+        cfg.mcap.wall_clock_fields = false;
     }
     if let Some(stats) = args.stats {
         cfg.stats_path = Some(stats);

@@ -1,5 +1,6 @@
-//! `askact learner`: the learner process role (PPO on the actors' envs, or the
-//! toy task with `--toy`).
+//! `askact learner`: the learner process role (PPO on the actors' envs, the
+//! in-process sim world, or the toy task with `--toy`), and `--eval-checkpoint`
+//! for held-out success of a trained checkpoint on the sim world.
 
 use std::path::PathBuf;
 
@@ -25,6 +26,13 @@ pub struct Args {
     /// Stay on the CPU even when CUDA is present.
     #[arg(long)]
     pub cpu: bool,
+    /// Do not train: evaluate this checkpoint (file or directory) greedily on the
+    /// sim source's evaluation split and print the summary as JSON.
+    #[arg(long)]
+    pub eval_checkpoint: Option<PathBuf>,
+    /// With --eval-checkpoint: this many episodes (default: the config's eval_episodes).
+    #[arg(long)]
+    pub eval_episodes: Option<usize>,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -53,6 +61,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if args.cpu {
         cfg.cuda = false;
+    }
+    if let Some(path) = &args.eval_checkpoint {
+        if let (Some(n), learner::run::EnvSource::Sim(s)) = (args.eval_episodes, &mut cfg.source) {
+            s.eval_episodes = n;
+        }
+        let summary = learner::run::evaluate_checkpoint(&cfg, path)
+            .with_context(|| format!("evaluating {}", path.display()))?;
+        println!("{}", serde_json::to_string(&summary)?);
+        return Ok(());
     }
     let summary = learner::run(cfg).context("learner")?;
     println!("{}", serde_json::to_string(&summary)?);

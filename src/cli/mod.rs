@@ -3,10 +3,13 @@
 use clap::{Parser, Subcommand};
 
 mod actor;
+mod bench;
 mod bench_broker;
+mod bench_e2e;
 mod bench_env;
 mod bench_learner;
 mod bench_render;
+mod bench_report;
 mod bench_transport;
 mod broker;
 mod dataset;
@@ -43,6 +46,8 @@ pub enum Command {
     Train(train::Args),
     /// The reward broker: judges the actors' questions (oracle or OpenAI-compatible servers) and logs episodes to MCAP.
     Broker(broker::Args),
+    /// Benchmarks with same-run baselines: one report (Markdown, JSON, SVG plot) for one target or all.
+    Bench(bench::Args),
     /// Benchmark the reward broker against judge-serve servers (direct-HTTP baseline in the same run).
     BenchBroker(bench_broker::Args),
     /// Serve an OpenAI-compatible judge answered by the exact oracle (tests, benches, no-GPU runs).
@@ -86,6 +91,7 @@ pub enum Command {
 pub fn dispatch(command: Command) -> anyhow::Result<()> {
     match command {
         Command::Train(args) => train::run(args),
+        Command::Bench(args) => bench::run(args),
         Command::BenchBroker(args) => bench_broker::run(args),
         Command::Broker(args) => broker::run(args),
         Command::JudgeServe(args) => judge_serve::run(args),

@@ -84,7 +84,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&interrupted))
         .context("installing the SIGTERM handler")?;
 
-    let mut progress = Progress::new(cfg.train.total_steps, layout.metrics_path());
+    let mut progress = Progress::new(
+        cfg.train.total_steps,
+        layout.metrics_path(),
+        layout.logs.join("broker_stats.json"),
+    );
     let outcome = loop {
         if interrupted.load(Ordering::Relaxed) {
             break Outcome::Interrupted;
@@ -205,10 +209,13 @@ struct Progress {
     last_plain: Instant,
     restarts: u32,
     total: u64,
+    /// The broker's periodic stats file (judge requests and latency).
+    broker_stats_path: PathBuf,
+    judge: Option<(u64, f64)>,
 }
 
 impl Progress {
-    fn new(total: u64, metrics_path: PathBuf) -> Self {
+    fn new(total: u64, metrics_path: PathBuf, broker_stats_path: PathBuf) -> Self {
         let bar = std::io::IsTerminal::is_terminal(&std::io::stderr()).then(|| {
             let bar = indicatif::ProgressBar::new(total);
             bar.set_style(
@@ -228,6 +235,8 @@ impl Progress {
             last_plain: Instant::now(),
             restarts: 0,
             total,
+            broker_stats_path,
+            judge: None,
         }
     }
 
@@ -263,6 +272,9 @@ impl Progress {
                     }
                 }
             }
+        }
+        if let Some(judge) = read_judge_stats(&self.broker_stats_path) {
+            self.judge = Some(judge);
         }
         let summary = self.summary();
         let step = self.step();
@@ -306,8 +318,16 @@ impl Progress {
                 parts.push(format!("SR {:.2}", ok / n));
             }
         }
+        for (key, label) in [("ars", "ARS"), ("qr", "QR")] {
+            if let Some(v) = self.field("rollout", key) {
+                parts.push(format!("{label} {v:.2}"));
+            }
+        }
         if let Some(ret) = self.field("rollout", "mean_return") {
             parts.push(format!("return {ret:.2}"));
+        }
+        if let Some((asked, latency_ms)) = self.judge {
+            parts.push(format!("judged {asked} ({latency_ms:.1} ms)"));
         }
         parts.push(format!("restarts {}", self.restarts));
         parts.join(" | ")
@@ -318,6 +338,20 @@ impl Progress {
             bar.finish_and_clear();
         }
     }
+}
+
+/// Questions answered so far and their mean judge latency (ms), from the broker's stats
+/// file; `None` until the broker has written one.
+fn read_judge_stats(path: &Path) -> Option<(u64, f64)> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let stats: broker::BrokerSummary = serde_json::from_str(&text).ok()?;
+    let answered = stats.judge.answered;
+    let mean_ms = if answered == 0 {
+        0.0
+    } else {
+        stats.judge.latency_us_total as f64 / answered as f64 / 1000.0
+    };
+    Some((answered, mean_ms))
 }
 
 /// The table a run ends with: the trained checkpoint on both evaluation splits.

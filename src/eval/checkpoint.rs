@@ -135,6 +135,7 @@ impl CheckpointPolicy {
                 frame: Some(frame),
                 feedback: feedback.take(),
                 valid_actions: env.valid_actions(),
+                perception: None,
             };
             reset = false;
             let records = self

@@ -4,10 +4,13 @@
 //! few messages so that a crashed writer leaves a file readable up to its last full chunk.
 //!
 //! One file per episode. Log times are simulated time (step × step period), not wall
-//! clock, so the same episode logs to the same bytes.
+//! clock, so the same episode logs to the same bytes (judge latencies are the one
+//! wall-clock field; [`McapLogConfig::wall_clock_fields`] turns them off).
 
+pub mod gif;
 pub mod png;
 pub mod proto;
+pub mod replay;
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
@@ -74,6 +77,8 @@ pub struct McapLogConfig {
     pub max_queued_frame_bytes: usize,
     /// zlib level of PNG frames (0-9).
     pub png_level: u32,
+    /// Log judge latencies (wall clock). Off, two identical runs log identical bytes.
+    pub wall_clock_fields: bool,
 }
 
 impl Default for McapLogConfig {
@@ -90,6 +95,7 @@ impl Default for McapLogConfig {
             step_period_ns: 100_000_000,
             max_queued_frame_bytes: 64 << 20,
             png_level: 1,
+            wall_clock_fields: true,
         }
     }
 }
@@ -108,50 +114,84 @@ impl McapLogConfig {
     }
 }
 
-/// Everything needed to re-simulate an episode.
-#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+/// Version of what [`EpisodeMeta`] and [`StepRecord`] hold (2: spec, K, reward terms).
+pub const LOG_FORMAT_VERSION: u32 = 2;
+
+/// Everything needed to re-simulate an episode: `sim::Env::new(episode_spec,
+/// sim_config)`, drawn at `image_width × image_height`, stepped with the logged actions.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, Default)]
+#[serde(default)]
 pub struct EpisodeMeta {
+    pub format_version: u32,
     pub run_id: String,
     pub episode_id: u64,
     pub actor_id: u32,
     pub env_id: u32,
+    /// The episode seed the actor drew (it picks pool entry `seed % pool_size`).
     pub seed: u64,
+    /// `train`, `unseen_scenes`, `unseen_tasks`, or empty for an env without a spec.
     pub split: String,
     pub eval: bool,
-    /// The episode's `sim::EpisodeSpec` as JSON.
+    /// The actor's pool: `generate_episodes(split, pool_size, pool_seed, sim_config)`.
+    pub pool_seed: u64,
+    pub pool_size: u32,
+    pub pool_index: u32,
+    /// FNV-1a 64 of the spec's JSON as the actor sent it (hex).
+    pub spec_hash: String,
+    /// How `episode_spec` was obtained: "regenerated" (hash checked), or why it is null.
+    pub spec_status: String,
+    /// The episode's `sim::EpisodeSpec` as JSON (null when it could not be rebuilt).
     pub episode_spec: Value,
+    /// The `sim::SimConfig` the episode runs under.
+    pub sim_config: Value,
+    pub k: u32,
+    pub question_budget: u32,
+    pub max_episode_steps: u32,
     /// Hash of the resolved run config (the launcher computes it).
     pub config_hash: String,
     pub image_width: u32,
     pub image_height: u32,
+    /// Log time of episode step `s` is `s × step_period_ns`.
+    pub step_period_ns: u64,
+    pub frame_format: FrameFormat,
 }
 
 /// The judge's part of a step record.
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
 pub struct JudgeRecord {
+    /// The verdict the env was given (replay answers the question with it again).
     pub verdict: Verdict,
     pub source: VerdictSource,
     pub fallback: bool,
+    /// Time the broker spent judging (0 when the actor judged in-process).
     pub latency_us: u64,
+    /// The actor's round trip, question sent to verdict read.
+    #[serde(default)]
+    pub round_trip_us: u64,
 }
 
-/// One step of an episode, as logged.
+/// One step of an episode, as logged: the action and what it led to.
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq, Default)]
+#[serde(default)]
 pub struct StepRecord {
     pub episode_id: u64,
+    /// Steps taken so far in the episode, this one included (1 for the first action).
     pub step: u64,
     pub action: String,
     pub valid: bool,
+    /// The user's answer as the actor sent it (cut at 256 bytes; see `text_truncated`).
     pub answer: Option<String>,
     pub reward: f32,
-    /// The reward terms (`sim::RewardTerms` as JSON).
-    pub terms: Value,
+    /// The additive parts of `reward`.
+    pub terms: Option<sim::RewardTerms>,
     pub judge: Option<JudgeRecord>,
     /// Questions the task needs (the episode's K).
     pub k: Option<u32>,
     pub done: bool,
     pub truncated: bool,
     pub success: bool,
+    /// Some text field of the observation did not fit and was cut.
+    pub text_truncated: bool,
 }
 
 const STEP_SCHEMA: &str = r#"{
@@ -165,17 +205,25 @@ const STEP_SCHEMA: &str = r#"{
     "valid": {"type": "boolean"},
     "answer": {"type": ["string", "null"]},
     "reward": {"type": "number"},
-    "terms": {"type": ["object", "null"]},
+    "terms": {"type": ["object", "null"], "properties": {
+      "success": {"type": "number"},
+      "subgoal": {"type": "number"},
+      "useful": {"type": "number"},
+      "over_budget": {"type": "number"},
+      "step": {"type": "number"}
+    }},
     "judge": {"type": ["object", "null"], "properties": {
       "verdict": {"type": "object", "properties": {"answer": {"type": "string"}, "useful": {"type": "boolean"}}},
       "source": {"type": "string"},
       "fallback": {"type": "boolean"},
-      "latency_us": {"type": "integer"}
+      "latency_us": {"type": "integer"},
+      "round_trip_us": {"type": "integer"}
     }},
     "k": {"type": ["integer", "null"]},
     "done": {"type": "boolean"},
     "truncated": {"type": "boolean"},
-    "success": {"type": "boolean"}
+    "success": {"type": "boolean"},
+    "text_truncated": {"type": "boolean"}
   }
 }"#;
 
@@ -290,6 +338,13 @@ impl EpisodeWriter {
         let final_channel = writer
             .add_channel(object_schema, FINAL_TOPIC, "json", &no_metadata)
             .map_err(mcap_err)?;
+        // What the file's own settings say about how to read it back.
+        let meta = &EpisodeMeta {
+            format_version: LOG_FORMAT_VERSION,
+            step_period_ns: cfg.step_period_ns,
+            frame_format: cfg.frame_format,
+            ..meta.clone()
+        };
         // Serialising plain data into JSON cannot fail.
         let meta_json = serde_json::to_string(meta).unwrap_or_default();
         let mut fields = BTreeMap::new();
@@ -297,6 +352,9 @@ impl EpisodeWriter {
         fields.insert("episode_id".to_string(), meta.episode_id.to_string());
         fields.insert("seed".to_string(), meta.seed.to_string());
         fields.insert("split".to_string(), meta.split.clone());
+        fields.insert("pool_index".to_string(), meta.pool_index.to_string());
+        fields.insert("spec_hash".to_string(), meta.spec_hash.clone());
+        fields.insert("k".to_string(), meta.k.to_string());
         fields.insert("config_hash".to_string(), meta.config_hash.clone());
         fields.insert("episode".to_string(), meta_json.clone());
         writer
@@ -425,7 +483,13 @@ pub type EpisodeKey = (u32, u32, u64);
 
 /// Work for the logging thread.
 pub enum LogEvent {
-    Begin(Box<EpisodeMeta>),
+    /// A new episode; the writer fills the spec from the pool identity in `meta` and
+    /// checks it against `spec_hash`. `split` is a `shm_schema::episode_split` value.
+    Begin {
+        meta: Box<EpisodeMeta>,
+        split: u32,
+        spec_hash: u64,
+    },
     Frame {
         key: EpisodeKey,
         step: u64,
@@ -505,7 +569,12 @@ pub struct EpisodeLogger {
 }
 
 impl EpisodeLogger {
-    pub fn spawn(cfg: McapLogConfig) -> Result<EpisodeLogger, LoggerStartError> {
+    /// Starts the writer thread. `sim` must be the actors' world config: episode specs
+    /// are regenerated from it (on the thread) and checked against the actors' hashes.
+    pub fn spawn(
+        cfg: McapLogConfig,
+        sim: sim::SimConfig,
+    ) -> Result<EpisodeLogger, LoggerStartError> {
         std::fs::create_dir_all(&cfg.dir).map_err(|source| LoggerStartError::Dir {
             path: cfg.dir.clone(),
             source,
@@ -516,7 +585,7 @@ impl EpisodeLogger {
         let thread_counters = Arc::clone(&counters);
         let thread = std::thread::Builder::new()
             .name("mcap-writer".to_string())
-            .spawn(move || writer_loop(&cfg, &rx, &thread_counters))
+            .spawn(move || writer_loop(&cfg, SpecSource::new(sim), &rx, &thread_counters))
             .map_err(LoggerStartError::Thread)?;
         Ok(EpisodeLogger {
             tx: Some(tx),
@@ -573,7 +642,72 @@ impl Drop for EpisodeLogger {
     }
 }
 
-fn writer_loop(cfg: &McapLogConfig, rx: &mpsc::Receiver<LogEvent>, counters: &LoggerCounters) {
+/// Pools the actors generated, rebuilt on demand to find an episode's spec.
+pub struct SpecSource {
+    sim: sim::SimConfig,
+    pools: HashMap<(u32, u64, u32), Result<Vec<sim::EpisodeSpec>, String>>,
+}
+
+/// Pools kept at once (actors of one run share a few seeds).
+const POOLS_KEPT: usize = 16;
+
+impl SpecSource {
+    pub fn new(sim: sim::SimConfig) -> SpecSource {
+        SpecSource {
+            sim,
+            pools: HashMap::new(),
+        }
+    }
+
+    /// Fills `meta`'s spec, sim config and status from its pool identity.
+    pub fn fill(&mut self, meta: &mut EpisodeMeta, split_code: u32, spec_hash: u64) {
+        meta.sim_config = serde_json::to_value(&self.sim).unwrap_or(Value::Null);
+        let Some(split) = actors::env_source::split_of_code(split_code) else {
+            meta.spec_status = "the env has no episode spec".into();
+            return;
+        };
+        let key = (split_code, meta.pool_seed, meta.pool_size);
+        if !self.pools.contains_key(&key) && self.pools.len() >= POOLS_KEPT {
+            self.pools.clear();
+        }
+        let sim = &self.sim;
+        let pool = self.pools.entry(key).or_insert_with(|| {
+            sim::generate_episodes(split, meta.pool_size as usize, meta.pool_seed, sim)
+                .map_err(|e| e.to_string())
+        });
+        let spec = match pool {
+            Ok(pool) => pool.get(meta.pool_index as usize),
+            Err(err) => {
+                meta.spec_status = format!("regenerating the pool failed: {err}");
+                return;
+            }
+        };
+        let Some(spec) = spec else {
+            meta.spec_status = format!(
+                "pool index {} is outside the regenerated pool of {}",
+                meta.pool_index, meta.pool_size
+            );
+            return;
+        };
+        let ours = actors::env_source::spec_hash(spec);
+        if ours != spec_hash {
+            meta.spec_status = format!(
+                "the regenerated spec hashes to {ours:016x}, the actor's to {spec_hash:016x} \
+                 (the broker's [sim] config differs from the actor's)"
+            );
+            return;
+        }
+        meta.episode_spec = serde_json::to_value(spec).unwrap_or(Value::Null);
+        meta.spec_status = "regenerated".into();
+    }
+}
+
+fn writer_loop(
+    cfg: &McapLogConfig,
+    mut specs: SpecSource,
+    rx: &mpsc::Receiver<LogEvent>,
+    counters: &LoggerCounters,
+) {
     let mut open: HashMap<EpisodeKey, EpisodeWriter> = HashMap::new();
     let bump = |c: &AtomicU64| {
         c.fetch_add(1, Ordering::Relaxed);
@@ -584,7 +718,12 @@ fn writer_loop(cfg: &McapLogConfig, rx: &mpsc::Receiver<LogEvent>, counters: &Lo
     };
     while let Ok(event) = rx.recv() {
         match event {
-            LogEvent::Begin(meta) => {
+            LogEvent::Begin {
+                mut meta,
+                split,
+                spec_hash,
+            } => {
+                specs.fill(&mut meta, split, spec_hash);
                 let key = (meta.actor_id, meta.env_id, meta.episode_id);
                 let path = cfg.dir.join(episode_file_name(&meta));
                 match EpisodeWriter::create(&path, cfg, &meta) {
@@ -616,7 +755,13 @@ fn writer_loop(cfg: &McapLogConfig, rx: &mpsc::Receiver<LogEvent>, counters: &Lo
                     Err(err) => report(err),
                 }
             }
-            LogEvent::Step { key, record } => {
+            LogEvent::Step { key, mut record } => {
+                if !cfg.wall_clock_fields {
+                    if let Some(judge) = &mut record.judge {
+                        judge.latency_us = 0;
+                        judge.round_trip_us = 0;
+                    }
+                }
                 let Some(writer) = open.get_mut(&key) else {
                     bump(&counters.events_without_episode);
                     continue;

@@ -338,6 +338,42 @@ pub fn decode_raw_image(buf: &[u8]) -> Option<RawImageView<'_>> {
     Some(view)
 }
 
+/// The fields of a `foxglove.CompressedImage` that replay needs.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CompressedImageView<'a> {
+    pub log_time_ns: u64,
+    pub frame_id: &'a str,
+    pub format: &'a str,
+    pub data: &'a [u8],
+}
+
+pub fn decode_compressed_image(buf: &[u8]) -> Option<CompressedImageView<'_>> {
+    let mut view = CompressedImageView {
+        log_time_ns: 0,
+        frame_id: "",
+        format: "",
+        data: &[],
+    };
+    for (number, value) in decode_fields(buf)? {
+        match (number, value) {
+            (1, ProtoValue::Bytes(t)) => {
+                for (n, v) in decode_fields(t)? {
+                    match (n, v) {
+                        (1, ProtoValue::Varint(s)) => view.log_time_ns += s * 1_000_000_000,
+                        (2, ProtoValue::Varint(ns)) => view.log_time_ns += ns,
+                        _ => {}
+                    }
+                }
+            }
+            (2, ProtoValue::Bytes(d)) => view.data = d,
+            (3, ProtoValue::Bytes(s)) => view.format = std::str::from_utf8(s).ok()?,
+            (4, ProtoValue::Bytes(s)) => view.frame_id = std::str::from_utf8(s).ok()?,
+            _ => {}
+        }
+    }
+    Some(view)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

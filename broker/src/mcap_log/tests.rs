@@ -13,6 +13,15 @@ fn meta(episode_id: u64) -> EpisodeMeta {
         config_hash: "abc123".into(),
         image_width: 4,
         image_height: 3,
+        ..EpisodeMeta::default()
+    }
+}
+
+fn begin(meta: EpisodeMeta) -> LogEvent {
+    LogEvent::Begin {
+        meta: Box::new(meta),
+        split: shm_schema::episode_split::NONE,
+        spec_hash: 0,
     }
 }
 
@@ -30,7 +39,10 @@ fn step(step: u64) -> StepRecord {
         valid: true,
         answer: Some("Yes.".into()),
         reward: 0.5,
-        terms: serde_json::json!({"useful_question": 0.5}),
+        terms: Some(sim::RewardTerms {
+            useful: 0.5,
+            ..sim::RewardTerms::default()
+        }),
         judge: Some(JudgeRecord {
             verdict: Verdict {
                 answer: "Yes.".into(),
@@ -39,6 +51,7 @@ fn step(step: u64) -> StepRecord {
             source: VerdictSource::Oracle,
             fallback: false,
             latency_us: 12,
+            round_trip_us: 15,
         }),
         k: Some(2),
         ..StepRecord::default()
@@ -126,7 +139,13 @@ fn episode_reads_back_with_the_mcap_crate() {
     assert_eq!(episode["seed"], "42");
     assert_eq!(episode["config_hash"], "abc123");
     let back: EpisodeMeta = serde_json::from_str(&episode["episode"]).unwrap();
-    assert_eq!(back, meta(7));
+    // The writer adds how to read the file back.
+    let expected = EpisodeMeta {
+        format_version: LOG_FORMAT_VERSION,
+        step_period_ns: cfg.step_period_ns,
+        ..meta(7)
+    };
+    assert_eq!(back, expected);
     let info = summary.to_string();
     assert!(info.contains("complete"), "{info}");
     assert!(
@@ -247,9 +266,9 @@ fn logger_thread_writes_and_closes_open_episodes() {
         dir: dir.path().to_path_buf(),
         ..McapLogConfig::default()
     };
-    let logger = EpisodeLogger::spawn(cfg).unwrap();
+    let logger = EpisodeLogger::spawn(cfg, sim::SimConfig::default()).unwrap();
     let key = (1, 2, 7);
-    assert!(logger.send(LogEvent::Begin(Box::new(meta(7)))));
+    assert!(logger.send(begin(meta(7))));
     for s in 0..3 {
         assert!(logger.send(LogEvent::Frame {
             key,
@@ -269,7 +288,7 @@ fn logger_thread_writes_and_closes_open_episodes() {
     });
     let mut open = meta(8);
     open.episode_id = 8;
-    logger.send(LogEvent::Begin(Box::new(open.clone())));
+    logger.send(begin(open.clone()));
     logger.send(LogEvent::Step {
         key: (9, 9, 9),
         record: Box::new(step(0)),
@@ -294,7 +313,7 @@ fn logger_drops_frames_beyond_its_queue_budget() {
         max_queued_frame_bytes: 10,
         ..McapLogConfig::default()
     };
-    let logger = EpisodeLogger::spawn(cfg).unwrap();
+    let logger = EpisodeLogger::spawn(cfg, sim::SimConfig::default()).unwrap();
     let dropped = !logger.send(LogEvent::Frame {
         key: (0, 0, 0),
         step: 0,
@@ -304,4 +323,80 @@ fn logger_drops_frames_beyond_its_queue_budget() {
     });
     assert!(dropped);
     assert_eq!(logger.close().frames_dropped, 1);
+}
+
+#[test]
+fn spec_source_regenerates_and_checks_the_actors_hash() {
+    let sim_cfg = sim::SimConfig::default();
+    let pool = sim::generate_episodes(sim::Split::Train, 3, 11, &sim_cfg).unwrap();
+    let hash = actors::env_source::spec_hash(&pool[2]);
+    let mut specs = SpecSource::new(sim_cfg.clone());
+    let identity = EpisodeMeta {
+        pool_seed: 11,
+        pool_size: 3,
+        pool_index: 2,
+        ..EpisodeMeta::default()
+    };
+    let train = shm_schema::episode_split::TRAIN;
+
+    let mut meta = identity.clone();
+    specs.fill(&mut meta, train, hash);
+    assert_eq!(meta.spec_status, "regenerated");
+    assert_eq!(meta.episode_spec, serde_json::to_value(&pool[2]).unwrap());
+    assert_eq!(meta.sim_config, serde_json::to_value(&sim_cfg).unwrap());
+
+    // An actor whose world config differs sends another hash: no spec, and why.
+    let mut meta = identity.clone();
+    specs.fill(&mut meta, train, hash ^ 1);
+    assert!(meta.episode_spec.is_null());
+    assert!(
+        meta.spec_status.contains("[sim] config differs"),
+        "{}",
+        meta.spec_status
+    );
+
+    let mut meta = EpisodeMeta {
+        pool_index: 7,
+        ..identity.clone()
+    };
+    specs.fill(&mut meta, train, hash);
+    assert!(meta.spec_status.contains("outside"), "{}", meta.spec_status);
+
+    let mut meta = identity;
+    specs.fill(&mut meta, shm_schema::episode_split::NONE, 0);
+    assert!(meta.episode_spec.is_null());
+    assert!(meta.spec_status.contains("no episode spec"));
+}
+
+#[test]
+fn replay_reads_timeline_and_refuses_to_verify_without_a_spec() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = McapLogConfig::default();
+    let path = write_episode(dir.path(), &cfg, 3);
+    let log = replay::read_episode(&path).unwrap();
+    assert_eq!(log.steps, (0..3).map(step).collect::<Vec<_>>());
+    assert_eq!(log.frames.len(), 3);
+    assert_eq!(log.frames[1].rgb, frame(1));
+    assert_eq!(log.frames[1].step, 1);
+    assert!(log.torn.is_none());
+    let timeline = replay::timeline(&log);
+    assert!(timeline.contains("useful +0.5"), "{timeline}");
+    assert!(timeline.contains("useful (oracle"), "{timeline}");
+    // This log's spec is a stand-in, not a `sim::EpisodeSpec`.
+    let err = replay::verify(&log).unwrap_err();
+    assert!(
+        err.to_string().contains("episode spec does not parse"),
+        "{err}"
+    );
+    let mut bare = log.clone();
+    bare.meta.episode_spec = Value::Null;
+    bare.meta.spec_status = "the env has no episode spec".into();
+    let err = replay::verify(&bare).unwrap_err();
+    assert!(err.to_string().contains("no episode spec"), "{err}");
+
+    let gif = dir.path().join("e.gif");
+    replay::export_gif(&log, &gif).unwrap();
+    assert!(std::fs::read(&gif).unwrap().starts_with(b"GIF89a"));
+    let pngs = replay::export_frames(&log, &dir.path().join("frames")).unwrap();
+    assert_eq!(pngs.len(), 3);
 }

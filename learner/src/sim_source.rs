@@ -1,0 +1,565 @@
+//! The real world in process: a vector of `sim::Env`s drawn by one wgpu renderer,
+//! with each episode's own valid actions for the grammar, and greedy evaluation of
+//! a policy on held-out episodes.
+
+use std::sync::Arc;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::Tensor;
+
+use crate::agent::{Agent, AgentConfig, Observation};
+use crate::policy::Policy;
+use crate::tokenizer::Tokenizer;
+use crate::train::{EnvError, StepFeedback, VecEnv};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimSourceConfig {
+    pub n_envs: usize,
+    /// Seeds the training pool and the episode draws.
+    pub seed: u64,
+    /// Training episodes generated up front; resets draw from them at random.
+    pub pool_size: usize,
+    pub sim: sim::SimConfig,
+    /// Keep only valid actions starting with one of these (empty = all of them),
+    /// e.g. `["nav(", "pick(", "place("]` for a world with nothing to open.
+    pub action_prefixes: Vec<String>,
+    /// Evaluate greedily every this many updates (0 = never during training).
+    pub eval_every: u64,
+    pub eval_episodes: usize,
+    pub eval_split: sim::Split,
+    pub eval_seed: u64,
+    /// Also show the policy, as text after each frame, the objects it has seen so
+    /// far and where (the sim's own visibility from the camera: a perfect object
+    /// detector, not the privileged scene list). Not in the paper.
+    pub perception_text: bool,
+}
+
+impl Default for SimSourceConfig {
+    fn default() -> Self {
+        Self {
+            n_envs: 8,
+            seed: 0,
+            pool_size: 512,
+            sim: sim::SimConfig::default(),
+            action_prefixes: Vec::new(),
+            eval_every: 0,
+            eval_episodes: 50,
+            eval_split: sim::Split::UnseenScenes,
+            eval_seed: 1,
+            perception_text: false,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SimSourceError {
+    #[error("generating {split:?} episodes: {reason}")]
+    Generate { split: sim::Split, reason: String },
+    #[error("the {split:?} episode pool is empty (pool_size or eval_episodes is 0)")]
+    EmptyPool { split: sim::Split },
+    #[error("building episode {episode_id}: {reason}")]
+    Build { episode_id: String, reason: String },
+    #[error("starting the renderer: {0}")]
+    Renderer(String),
+    #[error("n_envs is 0")]
+    NoEnvs,
+}
+
+/// Where each env's next episode comes from.
+enum Draw {
+    /// Uniformly from the pool (training).
+    Random(Box<ChaCha8Rng>),
+    /// Env i plays pool[i] once (evaluation); later resets replay it, uncounted.
+    Fixed,
+}
+
+pub struct SimVecEnv {
+    pool: Vec<sim::EpisodeSpec>,
+    cfg: sim::SimConfig,
+    prefixes: Vec<String>,
+    perception_text: bool,
+    envs: Vec<sim::Env>,
+    /// The episode each env plays (pool index).
+    playing: Vec<usize>,
+    renderer: render::Renderer,
+    image_size: u32,
+    frame: Vec<u8>,
+    draw: Draw,
+    fresh: Vec<bool>,
+    answers: Vec<Option<String>>,
+    current: Option<Vec<Observation>>,
+    finals: Vec<Option<Observation>>,
+}
+
+impl std::fmt::Debug for SimVecEnv {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimVecEnv")
+            .field("envs", &self.envs.len())
+            .field("pool", &self.pool.len())
+            .finish()
+    }
+}
+
+fn build(spec: &sim::EpisodeSpec, cfg: &sim::SimConfig) -> Result<sim::Env, SimSourceError> {
+    sim::Env::new(spec, cfg).map_err(|e| SimSourceError::Build {
+        episode_id: spec.episode_id.clone(),
+        reason: e.to_string(),
+    })
+}
+
+fn generate(
+    split: sim::Split,
+    n: usize,
+    seed: u64,
+    cfg: &sim::SimConfig,
+) -> Result<Vec<sim::EpisodeSpec>, SimSourceError> {
+    let pool =
+        sim::generate_episodes(split, n, seed, cfg).map_err(|e| SimSourceError::Generate {
+            split,
+            reason: e.to_string(),
+        })?;
+    if pool.is_empty() {
+        return Err(SimSourceError::EmptyPool { split });
+    }
+    Ok(pool)
+}
+
+/// "Seen: red cup (sofa), blue cup (sofa)": the objects seen so far, where they
+/// lie now (held ones leave the list).
+fn perception(env: &sim::Env) -> String {
+    let world = env.world();
+    let seen: Vec<String> = world
+        .objects
+        .iter()
+        .enumerate()
+        .filter(|(i, o)| env.seen(*i) && !o.held)
+        .map(|(_, o)| format!("{} ({})", o.name, world.receptacles[o.receptacle].name))
+        .collect();
+    if seen.is_empty() {
+        "Seen: nothing".to_owned()
+    } else {
+        format!("Seen: {}", seen.join(", "))
+    }
+}
+
+impl SimVecEnv {
+    /// Training envs over a pool of `cfg.pool_size` train episodes.
+    pub fn train(cfg: &SimSourceConfig, image_size: u32) -> Result<Self, SimSourceError> {
+        let pool = generate(sim::Split::Train, cfg.pool_size, cfg.seed, &cfg.sim)?;
+        let rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xd0a5_eed5);
+        Self::new(
+            pool,
+            cfg,
+            image_size,
+            cfg.n_envs,
+            Draw::Random(Box::new(rng)),
+        )
+    }
+
+    /// One env per held-out episode, each played once from its start.
+    pub fn eval(cfg: &SimSourceConfig, image_size: u32) -> Result<Self, SimSourceError> {
+        let pool = generate(cfg.eval_split, cfg.eval_episodes, cfg.eval_seed, &cfg.sim)?;
+        let n = pool.len();
+        Self::new(pool, cfg, image_size, n, Draw::Fixed)
+    }
+
+    fn new(
+        pool: Vec<sim::EpisodeSpec>,
+        cfg: &SimSourceConfig,
+        image_size: u32,
+        n_envs: usize,
+        mut draw: Draw,
+    ) -> Result<Self, SimSourceError> {
+        if n_envs == 0 {
+            return Err(SimSourceError::NoEnvs);
+        }
+        let render_cfg = render::RenderConfig {
+            height: image_size,
+            width: image_size,
+            hfov_deg: cfg.sim.hfov_deg,
+            ..render::RenderConfig::default()
+        };
+        let renderer = render::Renderer::new(&render_cfg)
+            .map_err(|e| SimSourceError::Renderer(e.to_string()))?;
+        let mut envs = Vec::with_capacity(n_envs);
+        let mut playing = Vec::with_capacity(n_envs);
+        for i in 0..n_envs {
+            let idx = match &mut draw {
+                Draw::Random(rng) => rng.random_range(0..pool.len()),
+                Draw::Fixed => i % pool.len(),
+            };
+            envs.push(build(&pool[idx], &cfg.sim)?);
+            playing.push(idx);
+        }
+        Ok(Self {
+            pool,
+            cfg: cfg.sim.clone(),
+            prefixes: cfg.action_prefixes.clone(),
+            perception_text: cfg.perception_text,
+            fresh: vec![true; n_envs],
+            answers: vec![None; n_envs],
+            finals: (0..n_envs).map(|_| None).collect(),
+            envs,
+            playing,
+            renderer,
+            image_size,
+            frame: vec![0; (image_size * image_size * 3) as usize],
+            draw,
+            current: None,
+        })
+    }
+
+    /// The episode env `b` plays now.
+    pub fn spec(&self, b: usize) -> &sim::EpisodeSpec {
+        &self.pool[self.playing[b]]
+    }
+
+    /// The action space of env `b` now: its valid actions over the receptacles
+    /// the generator may use, with the configured skills.
+    pub fn actions(&self, b: usize) -> Vec<String> {
+        let env = &self.envs[b];
+        let gen = &self.cfg.generation;
+        let receptacles = &env.world().receptacles;
+        let (inside, outside): (Vec<&str>, Vec<&str>) = (
+            receptacles
+                .iter()
+                .filter(|r| sim::generate::task_receptacle(r.room, gen))
+                .map(|r| r.name.as_str())
+                .collect(),
+            receptacles
+                .iter()
+                .filter(|r| !sim::generate::task_receptacle(r.room, gen))
+                .map(|r| r.name.as_str())
+                .collect(),
+        );
+        let names_other_room = |action: &str| {
+            outside.iter().any(|o| {
+                action.contains(o) && !inside.iter().any(|i| i.contains(o) && action.contains(i))
+            })
+        };
+        env.valid_actions()
+            .into_iter()
+            .filter(|a| self.prefixes.is_empty() || self.prefixes.iter().any(|p| a.starts_with(p)))
+            .filter(|a| !names_other_room(a))
+            .collect()
+    }
+
+    fn observation(&mut self, b: usize, reset: bool) -> Result<Observation, EnvError> {
+        let view = actors::scene_view::scene_view(self.envs[b].world());
+        self.renderer
+            .render_into(&view, &mut self.frame)
+            .map_err(|e| EnvError(format!("render failed: {e}")))?;
+        let s = i64::from(self.image_size);
+        let pixels = Tensor::from_slice(&self.frame)
+            .view([s, s, 3])
+            .permute([2, 0, 1])
+            .contiguous();
+        Ok(Observation {
+            reset,
+            instruction: self.envs[b].instruction().to_owned(),
+            frame: Some(pixels),
+            feedback: if reset { None } else { self.answers[b].clone() },
+            valid_actions: self.actions(b),
+            perception: self.perception_text.then(|| perception(&self.envs[b])),
+        })
+    }
+
+    fn reset_env(&mut self, b: usize) -> Result<(), EnvError> {
+        let idx = match &mut self.draw {
+            Draw::Random(rng) => rng.random_range(0..self.pool.len()),
+            Draw::Fixed => self.playing[b],
+        };
+        self.envs[b] = build(&self.pool[idx], &self.cfg).map_err(|e| EnvError(e.to_string()))?;
+        self.playing[b] = idx;
+        self.fresh[b] = true;
+        self.answers[b] = None;
+        Ok(())
+    }
+}
+
+impl VecEnv for SimVecEnv {
+    fn n_envs(&self) -> usize {
+        self.envs.len()
+    }
+
+    fn observe(&mut self) -> Result<Vec<Observation>, EnvError> {
+        if self.current.is_none() {
+            let mut obs = Vec::with_capacity(self.envs.len());
+            for b in 0..self.envs.len() {
+                obs.push(self.observation(b, self.fresh[b])?);
+            }
+            self.current = Some(obs);
+        }
+        let held = self.current.as_ref().map(|obs| {
+            obs.iter()
+                .map(|o| Observation {
+                    reset: o.reset,
+                    instruction: o.instruction.clone(),
+                    frame: o.frame.as_ref().map(Tensor::shallow_clone),
+                    feedback: o.feedback.clone(),
+                    valid_actions: o.valid_actions.clone(),
+                    perception: o.perception.clone(),
+                })
+                .collect()
+        });
+        held.ok_or_else(|| EnvError("no observation".into()))
+    }
+
+    fn final_observations(&mut self) -> Vec<Option<Observation>> {
+        std::mem::take(&mut self.finals)
+    }
+
+    fn step(&mut self, actions: &[String]) -> Result<Vec<StepFeedback>, EnvError> {
+        if actions.len() != self.envs.len() {
+            return Err(EnvError(format!(
+                "{} actions for {} envs",
+                actions.len(),
+                self.envs.len()
+            )));
+        }
+        self.current = None;
+        self.finals = (0..self.envs.len()).map(|_| None).collect();
+        let mut out = Vec::with_capacity(actions.len());
+        for (b, action) in actions.iter().enumerate() {
+            let o = self.envs[b].step_with_oracle(action);
+            self.fresh[b] = false;
+            self.answers[b] = o.answer.clone();
+            if o.truncated {
+                self.finals[b] = Some(self.observation(b, false)?);
+            }
+            if o.done {
+                self.reset_env(b)?;
+            }
+            out.push(StepFeedback {
+                reward: o.reward,
+                done: o.done,
+                truncated: o.truncated,
+                success: o.success,
+            });
+        }
+        Ok(out)
+    }
+}
+
+/// Held-out success of a policy: one greedy (or sampled) episode per env.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct EvalSummary {
+    pub split: String,
+    pub episodes: usize,
+    pub successes: usize,
+    pub success_rate: f64,
+    pub mean_length: f64,
+    /// (task type, episodes, successes)
+    pub by_task: Vec<(String, usize, usize)>,
+}
+
+/// Plays every episode of `env` (built by `SimVecEnv::eval`) once.
+pub fn evaluate(
+    policy: &Policy,
+    tokenizer: Arc<Tokenizer>,
+    env: &mut SimVecEnv,
+    greedy: bool,
+    seed: u64,
+) -> Result<EvalSummary, EnvError> {
+    let n = env.n_envs();
+    let mut agent = Agent::new(
+        policy,
+        tokenizer,
+        n,
+        AgentConfig {
+            free_question_prefix: None,
+            greedy,
+        },
+    )
+    .map_err(|e| EnvError(e.to_string()))?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut result: Vec<Option<(bool, u32)>> = vec![None; n];
+    let mut lengths = vec![0u32; n];
+    // Every episode ends by the sim's step limit at the latest.
+    for _ in 0..=env.cfg.max_steps {
+        if result.iter().all(Option::is_some) {
+            break;
+        }
+        let obs = env.observe()?;
+        let actions: Vec<String> = agent
+            .act(policy, &obs, &mut rng)
+            .map_err(|e| EnvError(e.to_string()))?
+            .into_iter()
+            .map(|r| r.text)
+            .collect();
+        let feedback = env.step(&actions)?;
+        for (b, fb) in feedback.iter().enumerate() {
+            if result[b].is_some() {
+                continue;
+            }
+            tracing::debug!(env = b, action = %actions[b], reward = fb.reward, "eval step");
+            lengths[b] += 1;
+            if fb.done {
+                result[b] = Some((fb.success, lengths[b]));
+            }
+        }
+    }
+    let mut by_task: Vec<(String, usize, usize)> = Vec::new();
+    let mut successes = 0;
+    let mut total_len = 0u64;
+    for (b, r) in result.iter().enumerate() {
+        let (ok, len) = r.unwrap_or((false, lengths[b]));
+        successes += usize::from(ok);
+        total_len += u64::from(len);
+        let t = env.pool[b % env.pool.len()].task_type.as_str().to_owned();
+        match by_task.iter_mut().find(|e| e.0 == t) {
+            Some(e) => {
+                e.1 += 1;
+                e.2 += usize::from(ok);
+            }
+            None => by_task.push((t, 1, usize::from(ok))),
+        }
+    }
+    Ok(EvalSummary {
+        split: env
+            .pool
+            .first()
+            .map(|s| s.split.as_str().to_owned())
+            .unwrap_or_default(),
+        episodes: n,
+        successes,
+        success_rate: successes as f64 / n.max(1) as f64,
+        mean_length: total_len as f64 / n.max(1) as f64,
+        by_task,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The small world of `configs/small.toml`, with tiny frames.
+    fn small() -> SimSourceConfig {
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../configs/small.toml"
+        ))
+        .unwrap();
+        let cfg: crate::LearnerConfig = toml::from_str(&text).unwrap();
+        match cfg.source {
+            crate::run::EnvSource::Sim(mut s) => {
+                s.n_envs = 3;
+                s.pool_size = 12;
+                s.eval_episodes = 4;
+                s
+            }
+            other => panic!("configs/small.toml has source {other:?}"),
+        }
+    }
+
+    /// The expert's plan stays inside the restricted action space, frames are
+    /// real renders, answers come back as feedback, and a solved episode resets.
+    #[test]
+    fn expert_plays_the_small_world_through_the_vec_env() {
+        tch::set_num_threads(1);
+        let cfg = small();
+        let mut env = SimVecEnv::train(&cfg, 32).unwrap();
+        let mut solved = [false; 3];
+        let first_attribute = (0..3).any(|b| env.spec(b).task_type == sim::TaskType::Attribute);
+        let mut asked = false;
+        let mut ended = [true; 3];
+        for _ in 0..cfg.sim.max_steps {
+            let obs = env.observe().unwrap();
+            let mut actions = Vec::new();
+            for (b, o) in obs.iter().enumerate() {
+                // A new episode starts exactly after one ended, without stale answers.
+                assert_eq!(o.reset, ended[b], "env {b}");
+                assert!(!o.reset || o.feedback.is_none());
+                let frame = o.frame.as_ref().unwrap();
+                assert_eq!(frame.size(), [3, 32, 32]);
+                assert!(frame.to_kind(tch::Kind::Float).std(true).double_value(&[]) > 1.0);
+                for a in &o.valid_actions {
+                    assert!(
+                        cfg.action_prefixes
+                            .iter()
+                            .any(|p| a.starts_with(p.as_str())),
+                        "{a}"
+                    );
+                }
+                let expert = env.envs[b].expert_action();
+                assert!(
+                    solved[b] || o.valid_actions.contains(&expert),
+                    "expert {expert:?} not in {:?}",
+                    o.valid_actions
+                );
+                if o.feedback.is_some() {
+                    asked = true;
+                }
+                actions.push(expert);
+            }
+            for (b, fb) in env.step(&actions).unwrap().iter().enumerate() {
+                ended[b] = fb.done;
+                if fb.done && !solved[b] {
+                    assert!(fb.success, "env {b} ended without success");
+                    solved[b] = true;
+                }
+            }
+            if solved.iter().all(|&s| s) {
+                break;
+            }
+        }
+        assert!(solved.iter().all(|&s| s), "{solved:?}");
+        // The expert asks in attribute tasks; the answer comes back as feedback.
+        assert!(!first_attribute || asked);
+    }
+
+    #[test]
+    fn evaluation_counts_every_held_out_episode_once() {
+        tch::set_num_threads(1);
+        let cfg = small();
+        let mut policy_cfg = crate::policy::PolicyConfig::tiny();
+        policy_cfg.image_size = 32;
+        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+        let policy = Policy::build(&vs.root(), &policy_cfg).unwrap();
+        let tok = Arc::new(Tokenizer::load_default(None).unwrap());
+        let mut env = SimVecEnv::eval(&cfg, 32).unwrap();
+        assert!(env.pool.iter().all(|s| s.split == sim::Split::UnseenScenes));
+        let out = evaluate(&policy, tok, &mut env, true, 0).unwrap();
+        assert_eq!(out.episodes, 4);
+        assert_eq!(out.by_task.iter().map(|t| t.1).sum::<usize>(), 4);
+        assert!(out.successes <= 4);
+        assert!(out.mean_length >= 1.0 && out.mean_length <= f64::from(cfg.sim.max_steps));
+        assert_eq!(out.split, "unseen_scenes");
+    }
+
+    /// The random baseline of the learning curve: uniformly random valid actions
+    /// on the training pool. `cargo test -p learner --lib random_baseline -- --ignored --nocapture`
+    #[test]
+    #[ignore = "a measurement (about 10 s); prints the random policy's success rate"]
+    fn random_baseline_of_the_small_world() {
+        let mut cfg = small();
+        cfg.n_envs = 16;
+        cfg.pool_size = 512;
+        let mut env = SimVecEnv::train(&cfg, 16).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let (mut episodes, mut successes, mut ret) = (0usize, 0usize, 0f64);
+        for _ in 0..400 {
+            let obs = env.observe().unwrap();
+            let actions: Vec<String> = obs
+                .iter()
+                .map(|o| o.valid_actions[rng.random_range(0..o.valid_actions.len())].clone())
+                .collect();
+            for fb in env.step(&actions).unwrap() {
+                ret += f64::from(fb.reward);
+                if fb.done {
+                    episodes += 1;
+                    successes += usize::from(fb.success);
+                }
+            }
+        }
+        let rate = successes as f64 / episodes as f64;
+        eprintln!(
+            "random policy: {successes}/{episodes} successes ({rate:.3}), return per episode {:.2}",
+            ret / episodes as f64
+        );
+        assert!(rate < 0.2, "the small world is not trivial: {rate}");
+    }
+}

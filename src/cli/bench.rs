@@ -1,0 +1,605 @@
+//! `askact bench [transport|env|render|learner|broker|e2e|all]`: runs the benchmarks in
+//! this process (transport and broker spawn children of this binary), puts every figure
+//! beside its same-run baseline with the ratio and goal, and writes one report:
+//! Markdown (also printed), JSON, and an SVG of transport throughput against actors.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::Context;
+use serde::Serialize;
+
+use super::bench_e2e::{self, E2eSettings};
+use super::bench_report::{svg_plot, Cmp, Goal, Report, Row, Section, Series};
+use super::bench_transport;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Target {
+    Transport,
+    Env,
+    Render,
+    Learner,
+    Broker,
+    E2e,
+    All,
+}
+
+impl Target {
+    fn name(self) -> &'static str {
+        match self {
+            Target::Transport => "transport",
+            Target::Env => "env",
+            Target::Render => "render",
+            Target::Learner => "learner",
+            Target::Broker => "broker",
+            Target::E2e => "e2e",
+            Target::All => "all",
+        }
+    }
+}
+
+/// File name of the transport plot inside `--out`.
+pub const PLOT_FILE: &str = "transport-actors.svg";
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// What to measure.
+    #[arg(value_enum, default_value = "all")]
+    pub target: Target,
+    /// Also write the report's JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Directory for bench-<target>.md, bench-<target>.json and the transport plot.
+    #[arg(long, default_value = "runs/bench")]
+    pub out: PathBuf,
+    /// Tiny settings everywhere (a smoke test of the harness; the numbers mean little).
+    #[arg(long)]
+    pub quick: bool,
+    /// Transport: actor-process counts of the sweep, one full transport bench each
+    /// (default 1,2,4; 1,2 with --quick).
+    #[arg(long, value_delimiter = ',')]
+    pub actors: Option<Vec<usize>>,
+    /// Transport: frames each source sends (921,600-byte frames; small ones send more).
+    #[arg(long)]
+    pub transport_frames: Option<u64>,
+    /// Transport: frame shapes HxW.
+    #[arg(long, value_delimiter = ',')]
+    pub shapes: Option<Vec<String>>,
+    /// Python interpreter for the pickle-pipe baseline.
+    #[arg(long, default_value = "python3")]
+    pub python: String,
+    /// Learner: run on CUDA when available.
+    #[arg(long)]
+    pub cuda: bool,
+    /// e2e: the run config (the embedded configs/default.toml when omitted).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// e2e: override a config key, as for `askact train` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// e2e: PPO iterations of the pipeline and of the learner alone; the first is
+    /// warm-up (default 6, 3 with --quick).
+    #[arg(long)]
+    pub e2e_updates: Option<u64>,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let targets: Vec<Target> = match args.target {
+        Target::All => vec![
+            Target::Env,
+            Target::Render,
+            Target::Transport,
+            Target::Learner,
+            Target::Broker,
+            Target::E2e,
+        ],
+        t => vec![t],
+    };
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let mut report = Report::new(
+        utc_now(),
+        targets.iter().map(|t| t.name().to_string()).collect(),
+    );
+    let mut failed = Vec::new();
+    for &t in &targets {
+        eprintln!("== bench {}", t.name());
+        let section = match t {
+            Target::Transport => transport(&args).map(|(s, sweep)| {
+                report.transport_sweep = sweep;
+                s
+            }),
+            Target::Env => env(&args),
+            Target::Render => render(&args),
+            Target::Learner => learner(&args),
+            Target::Broker => broker(&args),
+            Target::E2e => e2e(&args),
+            Target::All => unreachable_all(),
+        };
+        match section {
+            Ok(s) => report.push(s),
+            Err(err) => {
+                // One broken target must not cost the others' numbers.
+                eprintln!("bench {} failed: {err:#}", t.name());
+                failed.push(t.name());
+                report.push(Section {
+                    target: t.name().into(),
+                    method: "not measured".into(),
+                    rows: vec![],
+                    notes: vec![format!("failed: {err:#}")],
+                    raw: serde_json::Value::Null,
+                });
+            }
+        }
+    }
+    let stem = format!("bench-{}", args.target.name());
+    let plot = (!report.transport_sweep.is_empty()).then_some(PLOT_FILE);
+    if plot.is_some() {
+        let svg = svg_plot(
+            "transport throughput against actor processes",
+            &report.transport_sweep,
+        );
+        write(&args.out.join(PLOT_FILE), svg.as_bytes())?;
+    }
+    let md = report.markdown(plot);
+    let json = serde_json::to_vec_pretty(&report)?;
+    write(&args.out.join(format!("{stem}.md")), md.as_bytes())?;
+    write(&args.out.join(format!("{stem}.json")), &json)?;
+    if let Some(path) = &args.json {
+        write(path, &json)?;
+    }
+    print!("{md}");
+    eprintln!(
+        "report: {} (and .json{})",
+        args.out.join(format!("{stem}.md")).display(),
+        if plot.is_some() { ", the plot" } else { "" }
+    );
+    if !failed.is_empty() {
+        anyhow::bail!("bench target(s) failed: {}", failed.join(", "));
+    }
+    Ok(())
+}
+
+/// `all` is expanded before the loop.
+fn unreachable_all() -> anyhow::Result<Section> {
+    anyhow::bail!("internal: `all` reached a single-target runner")
+}
+
+fn write(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
+    std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
+}
+
+fn raw<T: Serialize>(value: &T) -> serde_json::Value {
+    serde_json::to_value(value).unwrap_or(serde_json::Value::Null)
+}
+
+fn transport(args: &Args) -> anyhow::Result<(Section, Vec<Series>)> {
+    let (frames, shapes, paced, sweep) = if args.quick {
+        (40, vec!["64x64".to_string()], 40, vec![1, 2])
+    } else {
+        (
+            1000,
+            vec!["480x640".to_string(), "128x128".to_string()],
+            500,
+            vec![1, 2, 4],
+        )
+    };
+    let sweep = args.actors.clone().unwrap_or(sweep);
+    if sweep.is_empty() || sweep.contains(&0) {
+        anyhow::bail!("--actors {sweep:?}: every actor count must be at least 1");
+    }
+    let shapes = args.shapes.clone().unwrap_or(shapes);
+    let frames = args.transport_frames.unwrap_or(frames);
+    let mut rows = Vec::new();
+    let mut runs = Vec::new();
+    let mut series: Vec<Series> = Vec::new();
+    let mut point =
+        |name: String, actors: usize, fps: f64| match series.iter_mut().find(|s| s.name == name) {
+            Some(s) => s.points.push((actors, fps)),
+            None => series.push(Series {
+                name,
+                points: vec![(actors, fps)],
+            }),
+        };
+    let mut notes = Vec::new();
+    for &actors in &sweep {
+        let targs = bench_transport::Args {
+            actors,
+            frames,
+            shapes: shapes.clone(),
+            paced_rate_hz: 1000,
+            paced_frames: paced,
+            python: args.python.clone(),
+            json: None,
+            role: None,
+            prefix: String::new(),
+            source_id: 0,
+            frame_bytes: 0,
+            rate_hz: 0.0,
+            socket: String::new(),
+        };
+        let r = bench_transport::measure(&targs, &mut std::io::stderr())
+            .with_context(|| format!("transport bench with {actors} actor(s)"))?;
+        if let Some(why) = &r.pickle_skipped {
+            let note = format!("pickle baseline skipped: {why}");
+            if !notes.contains(&note) {
+                notes.push(note);
+            }
+        }
+        for s in &r.sizes {
+            let big = s.frame_bytes >= 921_600;
+            let at = format!(
+                "{actors} actor(s), {} B",
+                super::bench_report::num(s.frame_bytes as f64)
+            );
+            let mut row = Row::new(
+                format!("iceoryx2 frames/s, {at}"),
+                "frames/s",
+                s.iceoryx2.fps,
+            )
+            .vs("Unix socket (copies)", s.socket.fps);
+            if big {
+                row = row.goal(Goal::ratio(Cmp::AtLeast, 10.0));
+            }
+            rows.push(row);
+            if let Some(p) = &s.pickle {
+                let mut row = Row::new(
+                    format!("iceoryx2 frames/s, {at}"),
+                    "frames/s",
+                    s.iceoryx2.fps,
+                )
+                .vs("pickle pipe (habitat VectorEnv)", p.fps);
+                if big {
+                    row = row.goal(Goal::ratio(Cmp::AtLeast, 20.0));
+                }
+                rows.push(row);
+            }
+            rows.push(
+                Row::new(
+                    format!("frames lost, {at}"),
+                    "frames",
+                    s.iceoryx2.lost as f64,
+                )
+                .vs("Unix socket", s.socket.lost as f64)
+                .goal(Goal::value(Cmp::AtMost, 0.0)),
+            );
+            let mut row = Row::new(
+                format!(
+                    "p99 latency at {} frames/s, {at}",
+                    super::bench_report::num(targs.paced_rate_hz as f64)
+                ),
+                "µs",
+                s.iceoryx2.p99_us,
+            )
+            .vs_cost("Unix socket", s.socket.p99_us);
+            if big {
+                row = row.goal(Goal::value(Cmp::Below, 100.0));
+            }
+            rows.push(row);
+            rows.push(
+                Row::new(
+                    format!("learner CPU per frame, {at}"),
+                    "µs",
+                    s.iceoryx2.learner_cpu_us_per_frame,
+                )
+                .vs_cost("Unix socket", s.socket.learner_cpu_us_per_frame),
+            );
+            let size = format!("{}x{}", s.shape[0], s.shape[1]);
+            point(format!("iceoryx2 {size}"), actors, s.iceoryx2.fps);
+            point(format!("socket {size}"), actors, s.socket.fps);
+            if let Some(p) = &s.pickle {
+                point(format!("pickle {size}"), actors, p.fps);
+            }
+        }
+        runs.push(r);
+    }
+    notes.push(
+        "cost rows (latency, CPU): ratio = baseline ÷ figure, so > 1 means iceoryx2 is cheaper"
+            .into(),
+    );
+    Ok((
+        Section {
+            target: "transport".into(),
+            method: format!(
+                "N actor processes stream frames into this process over iceoryx2 (zero-copy), a Unix \
+                 socket (copy) and pickled numpy over multiprocessing pipes, for N in {sweep:?}, \
+                 {frames} frames per source at 921,600 B (more for small frames). Throughput from an \
+                 unpaced phase; p50/p99 send→receive latency from a phase paced at 1,000 frames/s \
+                 in total. Goals apply at 921,600 B."
+            ),
+            rows,
+            notes,
+            raw: raw(&runs),
+        },
+        series,
+    ))
+}
+
+fn env(args: &Args) -> anyhow::Result<Section> {
+    let (episodes, rounds) = if args.quick { (10, 1) } else { (200, 3) };
+    let cfg = sim::SimConfig::default();
+    let r =
+        sim::bench::bench_env(sim::Split::Train, episodes, rounds, 0, &cfg).context("env bench")?;
+    Ok(Section {
+        target: "env".into(),
+        method: format!(
+            "Env logic only (no rendering), one thread: the expert's actions of {episodes} train \
+             episodes replayed {rounds} time(s) through Env::step_with_oracle; env builds timed \
+             apart. {} steps.",
+            r.steps
+        ),
+        rows: vec![
+            Row::new("logic steps/s", "steps/s", r.steps_per_second)
+                .vs("steps/s with env resets", r.steps_per_second_with_resets)
+                .goal(Goal::value(Cmp::AtLeast, 20_000.0)),
+            Row::new("warm env builds/s", "builds/s", r.builds_per_second)
+                .vs("cold builds/s (physics settle)", r.cold_builds_per_second),
+        ],
+        notes: vec![],
+        raw: raw(&r),
+    })
+}
+
+fn render(args: &Args) -> anyhow::Result<Section> {
+    let cfg = if args.quick {
+        render::bench::BenchConfig {
+            resolutions: vec![(64, 64)],
+            batch_envs: 2,
+            frames: 8,
+            warmup_frames: 2,
+            ..Default::default()
+        }
+    } else {
+        render::bench::BenchConfig {
+            frames: 480,
+            ..Default::default()
+        }
+    };
+    let r = render::bench::run(&cfg).context("render bench")?;
+    let mut rows = Vec::new();
+    for res in &r.resolutions {
+        let at = format!("{}x{}", res.height, res.width);
+        let goal = match (res.height, res.width) {
+            (224, 224) => Some(1200.0),
+            (480, 640) => Some(300.0),
+            _ => None,
+        };
+        let single = res.cases.iter().find(|c| c.mode == "single");
+        for c in &res.cases {
+            let draw_fps = 1000.0 / c.draw_only_cpu_ms_per_frame.max(1e-9);
+            let mut row = Row::new(
+                format!(
+                    "{} fps per core, {at} ({} env/call)",
+                    c.mode, c.envs_per_call
+                ),
+                "frames/s",
+                c.fps_per_core,
+            );
+            row = match (c.mode.as_str(), single) {
+                ("batched", Some(s)) => row.vs("single env per call", s.fps_per_core),
+                _ => row.vs("draw only (no readback)", draw_fps),
+            };
+            if let Some(g) = goal {
+                row = row.goal(Goal::value(Cmp::AtLeast, g));
+            }
+            rows.push(row);
+            if let Some(b) = &c.baseline {
+                rows.push(
+                    Row::new(
+                        format!("{} fps per core, {at}, {:?} readback", c.mode, res.rgb_pack),
+                        "frames/s",
+                        c.fps_per_core,
+                    )
+                    .vs(format!("{:?} readback", b.rgb_pack), b.fps_per_core),
+                );
+            }
+            rows.push(
+                Row::new(
+                    format!("readback share of frame CPU, {at} {}", c.mode),
+                    "",
+                    c.readback_share,
+                )
+                .goal(Goal::value(Cmp::Below, 0.10)),
+            );
+        }
+    }
+    Ok(Section {
+        target: "render".into(),
+        method: format!(
+            "Renderer on {} ({} cores): {} frames per case, single env per call and batched; CPU \
+             time from {}; readback share = 1 − draw-only CPU ÷ full CPU, measured in alternating \
+             rounds.",
+            r.adapter, r.cores, cfg.frames, r.cpu_time_source
+        ),
+        rows,
+        notes: vec![],
+        raw: raw(&r),
+    })
+}
+
+fn learner(args: &Args) -> anyhow::Result<Section> {
+    let (batches, rollout_len) = if args.quick {
+        (vec![2], 4)
+    } else {
+        (vec![8, 24], 24)
+    };
+    let device = if args.cuda {
+        tch::Device::cuda_if_available()
+    } else {
+        tch::Device::Cpu
+    };
+    let policy = learner::policy::PolicyConfig::tiny();
+    let tokenizer = Arc::new(learner::tokenizer::Tokenizer::load_default(None)?);
+    let r = learner::bench::run(&policy, tokenizer, &batches, rollout_len, device)
+        .context("learner bench")?;
+    let mut rows = Vec::new();
+    for b in &r.batches {
+        rows.push(Row::new(
+            format!("inference steps/s, batch {}", b.batch),
+            "steps/s",
+            b.inference_steps_per_s,
+        ));
+        rows.push(Row::new(
+            format!("PPO update, batch {} × {rollout_len} steps", b.batch),
+            "s",
+            b.ppo_update_s,
+        ));
+    }
+    for l in &r.logits {
+        rows.push(
+            Row::new(
+                format!(
+                    "trie-gathered logits per token, batch {} ({} of {} tokens)",
+                    l.batch, l.allowed_tokens, l.vocab
+                ),
+                "µs",
+                l.gathered_us_per_token,
+            )
+            .vs_cost("full-vocabulary logits", l.full_vocab_us_per_token)
+            .goal(Goal::ratio(Cmp::AtLeast, 10.0)),
+        );
+    }
+    Ok(Section {
+        target: "learner".into(),
+        method: format!(
+            "Policy `{}` on {}, {} torch thread(s), synthetic env: one warm-up rollout, then one \
+             timed rollout of {rollout_len} steps and one PPO update per batch size. Logits: \
+             ratio = full-vocabulary cost ÷ trie-gathered cost per decoded token.",
+            r.config, r.device, r.threads
+        ),
+        rows,
+        notes: vec![],
+        raw: raw(&r),
+    })
+}
+
+fn broker(args: &Args) -> anyhow::Result<Section> {
+    let mut cfg = broker::bench::BrokerBenchConfig {
+        exe: std::env::current_exe().context("locating the askact binary")?,
+        ..Default::default()
+    };
+    if args.quick {
+        cfg.servers = 1;
+        cfg.latency_ms = 2;
+        cfg.concurrency = 2;
+        cfg.warmup_s = 0.2;
+        cfg.measure_s = 0.5;
+    } else {
+        cfg.warmup_s = 1.0;
+        cfg.measure_s = 3.0;
+    }
+    let r = broker::bench::run(cfg).context("broker bench")?;
+    let c = &r.config;
+    Ok(Section {
+        target: "broker".into(),
+        method: format!(
+            "{} judge-serve servers × concurrency {} at {} ms (capacity {:.0} req/s); closed-loop \
+             clients; {:.1} s warm-up and {:.1} s measured per phase; baseline = plain HTTP to the \
+             same servers in the same run.",
+            c.servers, c.concurrency, c.latency_ms, r.capacity_req_per_s, c.warmup_s, c.measure_s
+        ),
+        rows: vec![
+            Row::new("broker requests/s", "req/s", r.broker.req_per_s)
+                .vs("server capacity", r.capacity_req_per_s)
+                .goal(Goal::ratio(Cmp::AtLeast, 0.95)),
+            Row::new("broker requests/s", "req/s", r.broker.req_per_s)
+                .vs("direct HTTP", r.direct.req_per_s),
+            Row::new("broker p99 latency", "ms", r.broker.p99_ms)
+                .vs("direct HTTP p99", r.direct.p99_ms),
+            Row::new("added p99 latency (broker − direct)", "ms", r.added_p99_ms)
+                .goal(Goal::value(Cmp::AtMost, 2.0)),
+            Row::new("failed requests", "req", r.broker.failures as f64)
+                .vs("direct HTTP", r.direct.failures as f64),
+        ],
+        notes: vec![],
+        raw: raw(&r),
+    })
+}
+
+fn e2e(args: &Args) -> anyhow::Result<Section> {
+    let mut sets = Vec::new();
+    if args.quick {
+        sets.extend(
+            [
+                "train.actors=1",
+                "actor.n_envs=2",
+                "actor.height=32",
+                "actor.width=32",
+                "learner.trainer.ppo.rollout_len=4",
+            ]
+            .map(String::from),
+        );
+    }
+    sets.extend(args.sets.iter().cloned());
+    let settings = E2eSettings {
+        config: args.config.clone(),
+        sets,
+        updates: args.e2e_updates.unwrap_or(if args.quick { 3 } else { 6 }),
+        episode_steps: 6,
+        env_min_seconds: if args.quick { 0.5 } else { 3.0 },
+        work_dir: args.out.join("e2e-work"),
+    };
+    let r = bench_e2e::run(&settings)?;
+    Ok(Section {
+        target: "e2e".into(),
+        method: format!(
+            "{} actor(s) × {} envs at {}x{}, policy `{}`, rollout {}, judge {}, {}. {}.",
+            r.actors, r.envs_per_actor, r.height, r.width, r.policy, r.rollout_len, r.judge, r.device, r.method
+        ),
+        rows: vec![
+            Row::new("pipeline SPS (askact train)", "steps/s", r.pipeline.sps)
+                .vs(format!("slowest stage alone ({})", r.bound_by), r.bound_sps)
+                .goal(Goal::ratio(Cmp::AtLeast, 0.90)),
+            Row::new("learner alone SPS", "steps/s", r.learner_alone.sps)
+                .vs("env alone SPS", r.env_alone.sps),
+            Row::new("pipeline SPS (askact train)", "steps/s", r.pipeline.sps)
+                .vs("serial bound 1/(1/env + 1/learner)", r.serial_sps),
+        ],
+        notes: vec![
+            format!(
+                "bounded by the {} stage; the learner runs rollout and PPO update one after the \
+                 other, so while it updates the actors wait",
+                r.bound_by
+            ),
+            format!(
+                "timed: pipeline {} steps in {:.2} s, learner alone {} steps in {:.2} s, env alone {} steps in {:.2} s",
+                r.pipeline.env_steps, r.pipeline.seconds, r.learner_alone.env_steps, r.learner_alone.seconds, r.env_alone.env_steps, r.env_alone.seconds
+            ),
+        ],
+        raw: raw(&r),
+    })
+}
+
+/// Now as `YYYY-MM-DD HH:MM:SS` (UTC), without a date crate.
+fn utc_now() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let (days, rem) = (secs / 86_400, secs % 86_400);
+    // Civil from days (H. Hinnant's algorithm).
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}-{m:02}-{d:02} {:02}:{:02}:{:02}",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn utc_format_is_plausible() {
+        let t = super::utc_now();
+        assert_eq!(t.len(), 19, "{t}");
+        assert!(t.starts_with("20"), "{t}");
+    }
+}

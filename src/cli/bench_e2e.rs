@@ -1,0 +1,501 @@
+//! `askact bench e2e`: the whole pipeline's env steps per second (the real `askact train`
+//! processes) against each stage measured alone in the same run, to show which stage
+//! bounds it and how close the pipeline gets to that bound.
+//!
+//! - **learner-bound**: this process runs the learner's own `Trainer::iterate` (policy
+//!   inference for every env, then the PPO update) on a synthetic batch of the run's
+//!   shape (envs, rollout length, policy input size, the world's action vocabulary);
+//!   no IPC, no frame resize.
+//! - **env-bound**: the broker and the actors as `askact train` starts them, into a
+//!   gather in this process that answers with a model-free random policy; no learner.
+//! - **pipeline**: `askact train` itself (broker + learner + actors, checkpoint only at
+//!   the end, no final eval); SPS is taken between the learner's first and last
+//!   iteration records, timed by polling its metrics file, so start-up is excluded.
+
+use std::io::BufRead;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use serde::Serialize;
+use tch::{Device, Kind, Tensor};
+
+use crate::run_config::{self, RunConfig};
+use crate::supervise::{ChildSpec, RestartPolicy, Supervisor};
+
+/// What e2e needs from the command line.
+#[derive(Debug, Clone)]
+pub struct E2eSettings {
+    /// The run config; the embedded default when None.
+    pub config: Option<PathBuf>,
+    pub sets: Vec<String>,
+    /// PPO iterations the pipeline and the learner-alone stage run (the first is warm-up).
+    pub updates: u64,
+    /// Steps per synthetic episode in the learner-alone stage.
+    pub episode_steps: usize,
+    /// The env-alone stage runs at least this long (it is fast; short runs are noisy).
+    pub env_min_seconds: f64,
+    /// Run directories and logs of the env-alone and pipeline stages (emptied first).
+    pub work_dir: PathBuf,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct StageResult {
+    pub env_steps: u64,
+    pub seconds: f64,
+    pub sps: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct E2eReport {
+    pub method: &'static str,
+    pub actors: u32,
+    pub envs_per_actor: u32,
+    pub total_envs: u64,
+    pub height: u32,
+    pub width: u32,
+    pub policy: String,
+    pub rollout_len: usize,
+    pub judge: String,
+    pub device: String,
+    pub learner_alone: StageResult,
+    pub env_alone: StageResult,
+    pub pipeline: StageResult,
+    /// "learner" or "env": the slower stage alone.
+    pub bound_by: String,
+    pub bound_sps: f64,
+    /// pipeline ÷ slower stage alone (goal ≥ 0.90).
+    pub ratio_vs_bound: f64,
+    /// 1 / (1/env + 1/learner): what the pipeline would reach if the stages never overlapped.
+    pub serial_sps: f64,
+    pub ratio_vs_serial: f64,
+}
+
+pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
+    if s.updates < 2 {
+        bail!("e2e needs at least 2 PPO iterations (the first is warm-up)");
+    }
+    let cfg: RunConfig = crate::config::load(s.config.as_deref(), &s.sets)?;
+    if !matches!(cfg.learner.source, learner::run::EnvSource::Gather(_)) {
+        bail!("e2e measures the multi-process pipeline: learner.source.kind must be \"gather\"");
+    }
+    let total_envs = u64::from(cfg.train.actors.max(1)) * u64::from(cfg.actor.n_envs.max(1));
+    let rollout_len = cfg.learner.trainer.ppo.rollout_len.max(1);
+    let device = if cfg.learner.cuda {
+        Device::cuda_if_available()
+    } else {
+        Device::Cpu
+    };
+    let work = &s.work_dir;
+    if work.exists() {
+        std::fs::remove_dir_all(work).with_context(|| format!("emptying {}", work.display()))?;
+    }
+
+    eprintln!("e2e: learner alone ({total_envs} envs, rollout {rollout_len}, {device:?})");
+    let learner_alone = learner_alone(&cfg, total_envs as usize, s, device)?;
+    eprintln!("e2e: learner alone {:.1} SPS", learner_alone.sps);
+
+    eprintln!(
+        "e2e: env alone (broker + {} actors + gather, random policy)",
+        cfg.train.actors
+    );
+    let env_steps = rollout_len as u64 * (s.updates - 1);
+    let env_alone = env_alone(&cfg, &work.join("env"), env_steps, s.env_min_seconds)?;
+    eprintln!("e2e: env alone {:.1} SPS", env_alone.sps);
+
+    eprintln!("e2e: pipeline (askact train, {} iterations)", s.updates);
+    let pipeline = pipeline(s, &work.join("pipeline"), total_envs, rollout_len)?;
+    eprintln!("e2e: pipeline {:.1} SPS", pipeline.sps);
+
+    let (bound_by, bound_sps) = if learner_alone.sps <= env_alone.sps {
+        ("learner", learner_alone.sps)
+    } else {
+        ("env", env_alone.sps)
+    };
+    let serial_sps = 1.0 / (1.0 / learner_alone.sps.max(1e-9) + 1.0 / env_alone.sps.max(1e-9));
+    Ok(E2eReport {
+        method: "learner alone = Trainer::iterate in this process on a synthetic batch of the run's \
+                 shape (no IPC, no frame resize); env alone = broker + actors as `askact train` starts \
+                 them, into an in-process gather with a random policy (no learner); pipeline = \
+                 `askact train` itself (checkpoint only at the end, no eval), SPS between the first \
+                 and last learner iteration records (metrics file polled every 10 ms)",
+        actors: cfg.train.actors,
+        envs_per_actor: cfg.actor.n_envs,
+        total_envs,
+        height: cfg.actor.height,
+        width: cfg.actor.width,
+        policy: cfg.learner.trainer.policy.name.clone(),
+        rollout_len,
+        judge: format!("{:?}", cfg.broker.judge.mode).to_lowercase(),
+        device: format!("{device:?}"),
+        bound_by: bound_by.into(),
+        bound_sps,
+        ratio_vs_bound: pipeline.sps / bound_sps.max(1e-9),
+        serial_sps,
+        ratio_vs_serial: pipeline.sps / serial_sps.max(1e-9),
+        learner_alone,
+        env_alone,
+        pipeline,
+    })
+}
+
+/// A stand-in for the gathered batch: frames already at the policy's input size,
+/// the world's action vocabulary, fixed-length episodes, an answer every third step.
+struct SyntheticBatch {
+    n: usize,
+    step: usize,
+    episode_steps: usize,
+    actions: Vec<String>,
+    frames: Vec<Tensor>,
+}
+
+impl SyntheticBatch {
+    fn new(n: usize, image_size: i64, episode_steps: usize, actions: Vec<String>) -> Self {
+        tch::manual_seed(0);
+        let frames = (0..8)
+            .map(|_| Tensor::randint(256, [3, image_size, image_size], (Kind::Uint8, Device::Cpu)))
+            .collect();
+        Self {
+            n,
+            step: 0,
+            episode_steps: episode_steps.max(1),
+            actions,
+            frames,
+        }
+    }
+}
+
+impl learner::train::VecEnv for SyntheticBatch {
+    fn n_envs(&self) -> usize {
+        self.n
+    }
+
+    fn observe(&mut self) -> Result<Vec<learner::agent::Observation>, learner::train::EnvError> {
+        Ok((0..self.n)
+            .map(|b| learner::agent::Observation {
+                reset: self.step.is_multiple_of(self.episode_steps),
+                instruction: "Bring the cup to the coffee table.".into(),
+                frame: Some(self.frames[(self.step + b) % self.frames.len()].shallow_clone()),
+                feedback: (self.step % 3 == 2).then(|| "yes".to_string()),
+                valid_actions: self.actions.clone(),
+                perception: None,
+            })
+            .collect())
+    }
+
+    fn step(
+        &mut self,
+        _actions: &[String],
+    ) -> Result<Vec<learner::train::StepFeedback>, learner::train::EnvError> {
+        self.step += 1;
+        let done = self.step.is_multiple_of(self.episode_steps);
+        Ok((0..self.n)
+            .map(|b| learner::train::StepFeedback {
+                reward: ((self.step + b) % 5) as f32 * 0.1,
+                done,
+                truncated: false,
+                success: false,
+            })
+            .collect())
+    }
+}
+
+fn learner_alone(
+    cfg: &RunConfig,
+    n_envs: usize,
+    s: &E2eSettings,
+    device: Device,
+) -> anyhow::Result<StageResult> {
+    let tokenizer = Arc::new(learner::tokenizer::Tokenizer::load_default(
+        cfg.learner.tokenizer.as_deref(),
+    )?);
+    let actions = match &cfg.learner.source {
+        learner::run::EnvSource::Gather(g) if !g.valid_actions.is_empty() => {
+            g.valid_actions.clone()
+        }
+        _ => sim::action_space::global_actions(&cfg.sim).context("the world's action list")?,
+    };
+    let trainer_cfg = cfg.learner.trainer.clone();
+    let image_size = trainer_cfg.policy.image_size;
+    let mut trainer = learner::train::Trainer::new(trainer_cfg, tokenizer, n_envs, device)
+        .context("building the learner")?;
+    let mut env = SyntheticBatch::new(n_envs, image_size, s.episode_steps, actions);
+    trainer.iterate(&mut env).context("warm-up iteration")?;
+    let start = Instant::now();
+    let mut steps = 0u64;
+    for _ in 1..s.updates {
+        let it = trainer.iterate(&mut env).context("learner iteration")?;
+        steps += it.rollout.steps as u64;
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    Ok(StageResult {
+        env_steps: steps,
+        seconds,
+        sps: steps as f64 / seconds.max(1e-9),
+    })
+}
+
+fn spawn_role(
+    sup: &mut Supervisor,
+    name: &str,
+    role: &str,
+    config: &Path,
+    extra: &[String],
+    logs: &Path,
+) -> anyhow::Result<()> {
+    let mut args: Vec<std::ffi::OsString> = vec![
+        role.into(),
+        "--config".into(),
+        config.as_os_str().to_owned(),
+    ];
+    args.extend(extra.iter().map(Into::into));
+    sup.spawn(ChildSpec {
+        name: name.into(),
+        args,
+        env: vec![],
+        policy: RestartPolicy::Essential,
+        log_path: logs.join(format!("{name}.log")),
+    })
+    .with_context(|| format!("starting the {name}"))
+}
+
+fn env_alone(
+    cfg: &RunConfig,
+    dir: &Path,
+    min_steps: u64,
+    min_seconds: f64,
+) -> anyhow::Result<StageResult> {
+    let layout = run_config::RunLayout::create(dir)?;
+    let run_id = run_config::fresh_run_id();
+    let prefix = run_id.to_lowercase();
+    shm_schema::sweep_run_resources(&prefix).context("cleaning stale shared memory")?;
+    let roles = run_config::write_role_configs(cfg, &layout, &run_id, &prefix, false)?;
+    let learner::run::EnvSource::Gather(source) = &cfg.learner.source else {
+        bail!("e2e measures the multi-process pipeline: learner.source.kind must be \"gather\"");
+    };
+    let mut gather_cfg = source.gather.clone();
+    let mut transport = cfg.transport.clone();
+    transport.run_id = run_id.clone();
+    transport.prefix = prefix.clone();
+    transport.max_actors = transport.max_actors.max(cfg.train.actors as usize);
+    gather_cfg.transport = transport;
+    gather_cfg.step_timeout_s = Some(120);
+
+    let exe = std::env::current_exe().context("locating the askact binary")?;
+    let mut sup = Supervisor::new(exe);
+    let result = (|| -> anyhow::Result<StageResult> {
+        spawn_role(
+            &mut sup,
+            "broker",
+            "broker",
+            &roles.broker,
+            &[],
+            &layout.logs,
+        )?;
+        // Subscribe before the actors start: frames sent earlier are not replayed.
+        let mut gather = actors::gather::Gather::new(gather_cfg).context("starting the gather")?;
+        for id in 0..cfg.train.actors {
+            let extra = ["--actor-id".to_string(), id.to_string()];
+            spawn_role(
+                &mut sup,
+                &format!("actor-{id}"),
+                "actor",
+                &roles.actor,
+                &extra,
+                &layout.logs,
+            )?;
+        }
+        let mut policy = actors::policy::RandomPolicy::new(cfg.run.seed);
+        let joined_by = Instant::now() + Duration::from_secs(120);
+        while gather.layout().len() < cfg.train.actors as usize {
+            gather
+                .step_with(&mut policy)
+                .context("gather step (actors joining)")?;
+            if Instant::now() > joined_by {
+                bail!(
+                    "only {} of {} actors joined within 120 s; see {}",
+                    gather.layout().len(),
+                    cfg.train.actors,
+                    layout.logs.display()
+                );
+            }
+        }
+        // A few steps so every env is past its first reset.
+        for _ in 0..5 {
+            gather
+                .step_with(&mut policy)
+                .context("gather warm-up step")?;
+        }
+        let start = Instant::now();
+        let (mut env_steps, mut batches) = (0u64, 0u64);
+        while batches < min_steps || start.elapsed().as_secs_f64() < min_seconds {
+            env_steps += gather.step_with(&mut policy).context("gather step")? as u64;
+            batches += 1;
+        }
+        let seconds = start.elapsed().as_secs_f64();
+        let stats = gather.close();
+        if stats.actors_died > 0 {
+            bail!(
+                "{} actor(s) died during the env-alone stage; see {}",
+                stats.actors_died,
+                layout.logs.display()
+            );
+        }
+        Ok(StageResult {
+            env_steps,
+            seconds,
+            sps: env_steps as f64 / seconds.max(1e-9),
+        })
+    })();
+    sup.stop(&["actor", "broker"], libc::SIGINT, Duration::from_secs(10));
+    let _ = shm_schema::sweep_run_resources(&prefix);
+    result
+}
+
+fn pipeline(
+    s: &E2eSettings,
+    dir: &Path,
+    total_envs: u64,
+    rollout_len: usize,
+) -> anyhow::Result<StageResult> {
+    let exe = std::env::current_exe().context("locating the askact binary")?;
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let run_dir = dir.join("run");
+    let total_steps = total_envs * rollout_len as u64 * s.updates;
+    let mut cmd = Command::new(exe);
+    cmd.arg("train").arg("--no-eval");
+    if let Some(c) = &s.config {
+        cmd.arg("--config").arg(c);
+    }
+    for set in &s.sets {
+        cmd.arg("--set").arg(set);
+    }
+    cmd.arg("--set")
+        .arg(format!("run.dir={}", run_dir.display()))
+        .arg("--set")
+        .arg(format!("train.total_steps={total_steps}"))
+        .arg("--set")
+        .arg("learner.checkpoint_every=0");
+    let log_path = dir.join("train.log");
+    let log = std::fs::File::create(&log_path)
+        .with_context(|| format!("creating {}", log_path.display()))?;
+    let mut child = cmd
+        .stdin(Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .spawn()
+        .context("starting askact train")?;
+    let metrics = run_config::RunLayout::at(&run_dir).metrics_path();
+    let mut reader = None;
+    let mut marks: Vec<(u64, Instant)> = Vec::new();
+    let mut pending = String::new();
+    let status = loop {
+        let exited = child.try_wait()?;
+        if reader.is_none() {
+            reader = std::fs::File::open(&metrics)
+                .ok()
+                .map(std::io::BufReader::new);
+        }
+        if let Some(r) = reader.as_mut() {
+            loop {
+                let mut line = String::new();
+                match r.read_line(&mut line) {
+                    Ok(0) | Err(_) => break,
+                    Ok(_) => {
+                        pending.push_str(&line);
+                        if !pending.ends_with('\n') {
+                            continue;
+                        }
+                        let now = Instant::now();
+                        if let Ok(v) = serde_json::from_str::<serde_json::Value>(&pending) {
+                            if let Some(step) = v["counters"]["global_step"].as_u64() {
+                                marks.push((step, now));
+                            }
+                        }
+                        pending.clear();
+                    }
+                }
+            }
+        }
+        if let Some(status) = exited {
+            break status;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    if !status.success() {
+        let text = std::fs::read_to_string(&log_path).unwrap_or_default();
+        let tail: Vec<&str> = text.lines().rev().take(15).collect();
+        let tail: Vec<&str> = tail.into_iter().rev().collect();
+        bail!("askact train failed ({status}):\n{}", tail.join("\n"));
+    }
+    let (Some(first), Some(last)) = (marks.first(), marks.last()) else {
+        bail!(
+            "the pipeline wrote no iteration records to {}",
+            metrics.display()
+        );
+    };
+    if marks.len() < 2 {
+        bail!("the pipeline wrote only one iteration record; raise --e2e-updates");
+    }
+    let env_steps = last.0 - first.0;
+    let seconds = (last.1 - first.1).as_secs_f64();
+    // Logs stay for inspection; the checkpoint (large for big policies) does not.
+    let _ = std::fs::remove_dir_all(run_config::RunLayout::at(&run_dir).checkpoints);
+    Ok(StageResult {
+        env_steps,
+        seconds,
+        sps: env_steps as f64 / seconds.max(1e-9),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use crate::run_config::RunConfig;
+
+    fn load(path: &str) -> RunConfig {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(path);
+        crate::config::load(Some(&path), &[]).unwrap_or_else(|e| panic!("{path:?}: {e}"))
+    }
+
+    #[test]
+    fn default_config_parses_as_train_reads_it() {
+        let cfg = load("configs/default.toml");
+        assert_eq!(cfg.learner.trainer.policy.name, "tiny");
+        assert_eq!(cfg.actor.height, 128);
+    }
+
+    #[test]
+    fn paper_config_is_the_papers_setup() {
+        let cfg = load("configs/paper.toml");
+        let envs = cfg.train.actors * cfg.actor.n_envs;
+        assert_eq!(envs, 24, "24 envs per GPU");
+        assert_eq!((cfg.actor.height, cfg.actor.width), (480, 640));
+        let policy = &cfg.learner.trainer.policy;
+        assert_eq!(policy, &learner::policy::PolicyConfig::llava_ov_0_5b());
+        policy.validate().unwrap();
+        assert_eq!(cfg.broker.judge.mode, broker::judge::JudgeMode::OpenAi);
+        assert!(cfg.broker.judge.openai.servers.len() >= 2);
+        let ppo = &cfg.learner.trainer.ppo;
+        assert_eq!(ppo.rollout_len, 24);
+        assert_eq!((ppo.update_epochs, ppo.num_minibatches), (2, 2));
+        assert_eq!(ppo.learning_rate, 2.5e-4);
+        assert_eq!(ppo.adam_eps, 1e-5);
+        assert_eq!(ppo.clip_coef, 0.2);
+        assert_eq!((ppo.gamma, ppo.gae_lambda), (0.99, 0.95));
+        assert_eq!((ppo.vf_coef, ppo.max_grad_norm), (0.5, 0.2));
+        assert!(matches!(
+            cfg.learner.source,
+            learner::run::EnvSource::Gather(_)
+        ));
+        // The embedded default is the file on disk.
+        let embedded: RunConfig = crate::config::load(None, &[]).unwrap();
+        assert_eq!(
+            toml::to_string(&embedded).unwrap(),
+            toml::to_string(&load("configs/default.toml")).unwrap()
+        );
+    }
+}
