@@ -49,6 +49,10 @@ pub fn scalars(s: &IterationStats) -> Vec<(&'static str, f32)> {
             r.successes as f32 / r.episodes as f32,
         ));
     }
+    if let (Some(ars), Some(qr)) = (r.ars, r.qr) {
+        v.push(("charts/ARS", ars as f32));
+        v.push(("charts/QR", qr as f32));
+    }
     v
 }
 

@@ -17,7 +17,9 @@ use crate::metrics::{Metrics, MetricsError};
 use crate::sim_source::{SimSourceConfig, SimSourceError, SimVecEnv};
 use crate::tokenizer::{Tokenizer, TokenizerLoadError};
 use crate::toy::NavToy;
-use crate::train::{EnvError, StepFeedback, TrainError, Trainer, TrainerConfig, VecEnv};
+use crate::train::{
+    EnvError, EpisodeScore, StepFeedback, TrainError, Trainer, TrainerConfig, VecEnv,
+};
 use crate::weights::SaveWeightsError;
 
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -353,6 +355,17 @@ pub struct GatherEnv {
     instructions: HashMap<(u32, u32), String>,
     current: Option<Vec<Observation>>,
     feedback: Vec<StepFeedback>,
+    /// Questions of each env's running episode, for ARS/QR.
+    tallies: HashMap<(u32, u32), QuestionTally>,
+    scores: Vec<Option<EpisodeScore>>,
+}
+
+/// K of an env's running episode (from its first observation) and its questions so far.
+#[derive(Debug, Clone, Copy, Default)]
+struct QuestionTally {
+    k: u32,
+    asked: u32,
+    useful: u32,
 }
 
 impl std::fmt::Debug for GatherEnv {
@@ -378,6 +391,8 @@ impl GatherEnv {
             instructions: HashMap::new(),
             current: None,
             feedback: Vec::new(),
+            tallies: HashMap::new(),
+            scores: Vec::new(),
         };
         env.keys = env
             .gather
@@ -403,10 +418,27 @@ impl GatherEnv {
         }
         let mut obs = Vec::with_capacity(batch.len());
         let mut feedback = Vec::with_capacity(batch.len());
+        let mut scores = Vec::with_capacity(batch.len());
         for entry in &batch {
             let h = entry.header;
             let key = (entry.actor_id, entry.env_id);
             let has = |flag: u32| h.flags & flag != 0;
+            // The action, flags and answer are the step that led here; K is the episode
+            // the frame shows, which is already the next one on an episode's last obs.
+            let tally = self.tallies.entry(key).or_default();
+            if h.action().is_ok_and(|a| a.starts_with("ask(")) {
+                tally.asked += 1;
+                tally.useful += u32::from(has(obs_flags::QUESTION_USEFUL));
+            }
+            scores.push(has(obs_flags::DONE).then(|| {
+                EpisodeScore::new(has(obs_flags::SUCCESS), tally.k, tally.asked, tally.useful)
+            }));
+            if has(obs_flags::EPISODE_START) {
+                *tally = QuestionTally {
+                    k: h.k,
+                    ..QuestionTally::default()
+                };
+            }
             if has(obs_flags::EPISODE_START) {
                 let text = h.instruction().map_err(|e| EnvError(e.to_string()))?;
                 self.instructions.insert(key, text.to_owned());
@@ -433,6 +465,7 @@ impl GatherEnv {
         }
         self.current = Some(obs);
         self.feedback = feedback;
+        self.scores = scores;
         Ok(())
     }
 }
@@ -512,6 +545,10 @@ impl VecEnv for GatherEnv {
             .map_err(|e| EnvError(e.to_string()))?;
         self.read_batch()?;
         Ok(std::mem::take(&mut self.feedback))
+    }
+
+    fn episode_scores(&mut self) -> Vec<Option<EpisodeScore>> {
+        std::mem::take(&mut self.scores)
     }
 }
 

@@ -46,6 +46,31 @@ pub trait VecEnv {
         (0..self.n_envs()).map(|_| None).collect()
     }
     fn step(&mut self, actions: &[String]) -> Result<Vec<StepFeedback>, EnvError>;
+    /// The paper's question metrics of each env whose episode the last `step` ended,
+    /// where the env knows K and which questions were useful; empty where it cannot say.
+    fn episode_scores(&mut self) -> Vec<Option<EpisodeScore>> {
+        Vec::new()
+    }
+}
+
+/// ARS and QR of one finished episode (paper §5 metrics).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpisodeScore {
+    pub ars: f64,
+    pub qr: f64,
+}
+
+impl EpisodeScore {
+    /// ARS = success / (1 + |q_relevant − K| + q_irrelevant); QR = asked / max(K, 1).
+    pub fn new(success: bool, k: u32, asked: u32, useful: u32) -> Self {
+        let useful = useful.min(asked);
+        let irrelevant = f64::from(asked - useful);
+        let off = (f64::from(useful) - f64::from(k)).abs();
+        Self {
+            ars: f64::from(u8::from(success)) / (1.0 + off + irrelevant),
+            qr: f64::from(asked) / f64::from(k.max(1)),
+        }
+    }
 }
 
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -89,6 +114,9 @@ pub struct RolloutStats {
     pub mean_length: f64,
     pub steps: usize,
     pub sps: f64,
+    /// Means over the finished episodes whose env reports [`EpisodeScore`]s.
+    pub ars: Option<f64>,
+    pub qr: Option<f64>,
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
@@ -176,11 +204,13 @@ impl Trainer {
         let mut stats = RolloutStats::default();
         let mut returns = Vec::new();
         let mut lengths = Vec::new();
+        let mut scores = Vec::new();
         for _ in 0..self.cfg.ppo.rollout_len {
             let obs = env.observe()?;
             let records = self.agent.act(&self.policy, &obs, &mut self.sample_rng)?;
             let actions: Vec<String> = records.iter().map(|r| r.text.clone()).collect();
             let feedback = env.step(&actions)?;
+            scores.extend(env.episode_scores().into_iter().flatten());
             let finals = if feedback.iter().any(|f| f.truncated) {
                 env.final_observations()
             } else {
@@ -222,6 +252,11 @@ impl Trainer {
         };
         stats.mean_return = mean(&returns);
         stats.mean_length = mean(&lengths);
+        if !scores.is_empty() {
+            let n_scores = scores.len() as f64;
+            stats.ars = Some(scores.iter().map(|s| s.ars).sum::<f64>() / n_scores);
+            stats.qr = Some(scores.iter().map(|s| s.qr).sum::<f64>() / n_scores);
+        }
         stats.steps = out.len();
         stats.sps = out.len() as f64 / start.elapsed().as_secs_f64().max(1e-9);
         Ok((out, next_values, stats))
@@ -306,6 +341,20 @@ mod tests {
     }
 
     /// PPO correctness: chance (1/6) to ≥ 95% success on the one-step nav task.
+    #[test]
+    fn episode_score_follows_the_paper() {
+        // K = 1, one useful question: perfect.
+        assert_eq!(EpisodeScore::new(true, 1, 1, 1).ars, 1.0);
+        // One useful and one irrelevant question: 1 / (1 + 0 + 1).
+        assert_eq!(EpisodeScore::new(true, 1, 2, 1).ars, 0.5);
+        // No question where one was needed: 1 / (1 + 1).
+        let s = EpisodeScore::new(true, 1, 0, 0);
+        assert_eq!((s.ars, s.qr), (0.5, 0.0));
+        // Failure scores 0 whatever was asked; QR counts questions over max(K, 1).
+        let s = EpisodeScore::new(false, 0, 3, 0);
+        assert_eq!((s.ars, s.qr), (0.0, 3.0));
+    }
+
     #[test]
     fn ppo_learns_the_nav_toy_task() {
         tch::set_num_threads(1);
