@@ -223,6 +223,11 @@ pub fn write_role_configs(
             anyhow::bail!("{section} differs from [sim]; set the world under [sim] only");
         }
     }
+    if let learner::run::EnvSource::Gather(source) = &cfg.learner.source {
+        if source.sim != sim::SimConfig::default() && source.sim != cfg.sim {
+            anyhow::bail!("learner.source.sim differs from [sim]; set the world under [sim] only");
+        }
+    }
     let mut actor = cfg.actor.clone();
     actor.transport = transport.clone();
     actor.seed = actor.seed.wrapping_add(cfg.run.seed);
@@ -239,6 +244,7 @@ pub fn write_role_configs(
     learner.run_dir = layout.root.clone();
     if let learner::run::EnvSource::Gather(source) = &mut learner.source {
         source.gather.transport = transport;
+        source.sim = cfg.sim.clone();
     }
     let envs = u64::from(cfg.train.actors.max(1)) * u64::from(actor.n_envs.max(1));
     let steps_per_update = envs * (learner.trainer.ppo.rollout_len as u64).max(1);

@@ -22,14 +22,31 @@ use crate::train::{
 };
 use crate::weights::SaveWeightsError;
 
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GatherSourceConfig {
     pub gather: actors::gather::GatherConfig,
-    /// The action strings the grammar allows. The observation header does not
-    /// carry each episode's valid actions yet, so one list serves every env
-    /// (actions invalid in a scene are counted no-ops, as the sim defines).
+    /// The action strings the grammar allows where an env's own are unknown (empty =
+    /// the world's whole vocabulary, `sim::action_space`); actions invalid in a scene
+    /// are counted no-ops, as the sim defines.
     pub valid_actions: Vec<String>,
+    /// Give each env its own episode's valid actions: the learner rebuilds the actor's
+    /// episode from the header's pool identity and replays the header's actions on a
+    /// shadow `sim::Env` (the world is deterministic, answers do not change it).
+    pub per_episode_actions: bool,
+    /// The actors' world (`askact train` copies `[sim]` here).
+    pub sim: sim::SimConfig,
+}
+
+impl Default for GatherSourceConfig {
+    fn default() -> Self {
+        Self {
+            gather: actors::gather::GatherConfig::default(),
+            valid_actions: Vec::new(),
+            per_episode_actions: true,
+            sim: sim::SimConfig::default(),
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -132,9 +149,10 @@ pub fn run(cfg: LearnerConfig) -> Result<RunSummary, RunError> {
         }
         EnvSource::Gather(g) => {
             // An empty list means the world's fixed vocabulary (the paper's predefined
-            // skills plus templated questions); per-episode lists are not on the wire.
+            // skills plus templated questions): the fallback for envs whose own
+            // episode the learner cannot rebuild.
             let valid_actions = if g.valid_actions.is_empty() {
-                sim::action_space::global_actions(&sim::SimConfig::default())?
+                sim::action_space::global_actions(&g.sim)?
             } else {
                 g.valid_actions.clone()
             };
@@ -146,7 +164,13 @@ pub fn run(cfg: LearnerConfig) -> Result<RunSummary, RunError> {
             if let Err(e) = std::fs::write(&ready, b"ready\n") {
                 tracing::warn!(path = %ready.display(), "cannot write the ready marker: {e}");
             }
-            let mut env = GatherEnv::new(gather, valid_actions, cfg.trainer.policy.image_size)?;
+            let shadow_sim = g.per_episode_actions.then(|| g.sim.clone());
+            let mut env = GatherEnv::new(
+                gather,
+                valid_actions,
+                shadow_sim,
+                cfg.trainer.policy.image_size,
+            )?;
             train(&cfg, tokenizer, device, &mut env, None)
         }
     }
@@ -358,6 +382,69 @@ pub struct GatherEnv {
     /// Questions of each env's running episode, for ARS/QR.
     tallies: HashMap<(u32, u32), QuestionTally>,
     scores: Vec<Option<EpisodeScore>>,
+    shadows: Option<Shadows>,
+}
+
+/// The learner's copies of the actors' episodes, kept only to know each env's valid
+/// actions. An env whose episode cannot be rebuilt falls back to the global list.
+struct Shadows {
+    sim: sim::SimConfig,
+    /// (split code, pool seed, pool size) → the pool, as the actor generated it.
+    pools: HashMap<(u32, u64, u32), Vec<sim::EpisodeSpec>>,
+    envs: HashMap<(u32, u32), sim::Env>,
+    /// Why the last rebuild failed, reported once per distinct reason.
+    reported: std::collections::HashSet<String>,
+}
+
+impl Shadows {
+    /// Follows env `key` to the observation `h` and returns its valid actions.
+    fn follow(&mut self, key: (u32, u32), h: &shm_schema::ObsHeader) -> Option<Vec<String>> {
+        if h.flags & obs_flags::EPISODE_START != 0 {
+            self.envs.remove(&key);
+            match self.rebuild(h) {
+                Ok(env) => {
+                    self.envs.insert(key, env);
+                }
+                Err(reason) => {
+                    if self.reported.insert(reason.clone()) {
+                        tracing::warn!(%reason, "no per-episode actions; using the global list");
+                    }
+                    return None;
+                }
+            }
+        } else if let Some(env) = self.envs.get_mut(&key) {
+            let action = h.action().ok()?;
+            if let sim::StepResult::NeedsJudge(_) = env.step(action) {
+                let verdict = sim::Verdict {
+                    answer: h.answer().unwrap_or_default().to_owned(),
+                    useful: h.flags & obs_flags::QUESTION_USEFUL != 0,
+                };
+                env.complete_ask(&verdict);
+            }
+        }
+        let actions = self.envs.get(&key)?.valid_actions();
+        (!actions.is_empty()).then_some(actions)
+    }
+
+    fn rebuild(&mut self, h: &shm_schema::ObsHeader) -> Result<sim::Env, String> {
+        let split = actors::env_source::split_of_code(h.split)
+            .ok_or_else(|| format!("env without an episode spec (split code {})", h.split))?;
+        let pool_key = (h.split, h.pool_seed, h.pool_size);
+        if !self.pools.contains_key(&pool_key) {
+            let pool = sim::generate_episodes(split, h.pool_size as usize, h.pool_seed, &self.sim)
+                .map_err(|e| format!("regenerating the actor's pool: {e}"))?;
+            self.pools.insert(pool_key, pool);
+        }
+        let spec = self
+            .pools
+            .get(&pool_key)
+            .and_then(|pool| pool.get(h.pool_index as usize))
+            .ok_or_else(|| format!("pool entry {} of {}", h.pool_index, h.pool_size))?;
+        if actors::env_source::spec_hash(spec) != h.spec_hash {
+            return Err("the rebuilt episode differs from the actor's (is [sim] the same?)".into());
+        }
+        sim::Env::new(spec, &self.sim).map_err(|e| format!("building the episode: {e}"))
+    }
 }
 
 /// K of an env's running episode (from its first observation) and its questions so far.
@@ -380,6 +467,7 @@ impl GatherEnv {
     pub fn new(
         mut gather: actors::gather::Gather,
         valid_actions: Vec<String>,
+        per_episode: Option<sim::SimConfig>,
         image_size: i64,
     ) -> Result<Self, RunError> {
         gather.wait_step()?;
@@ -393,6 +481,12 @@ impl GatherEnv {
             feedback: Vec::new(),
             tallies: HashMap::new(),
             scores: Vec::new(),
+            shadows: per_episode.map(|sim| Shadows {
+                sim,
+                pools: HashMap::new(),
+                envs: HashMap::new(),
+                reported: std::collections::HashSet::new(),
+            }),
         };
         env.keys = env
             .gather
@@ -453,7 +547,11 @@ impl GatherEnv {
                 } else {
                     None
                 },
-                valid_actions: self.valid_actions.clone(),
+                valid_actions: self
+                    .shadows
+                    .as_mut()
+                    .and_then(|shadows| shadows.follow(key, h))
+                    .unwrap_or_else(|| self.valid_actions.clone()),
                 perception: None,
             });
             feedback.push(StepFeedback {
@@ -555,6 +653,75 @@ impl VecEnv for GatherEnv {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The learner's shadow of an actor's episode offers exactly the actor's valid
+    /// actions at every step, questions included, from the header alone.
+    #[test]
+    fn shadow_envs_follow_the_actors_episodes_exactly() {
+        let cfg = sim::SimConfig::default();
+        let pool = sim::generate_episodes(sim::Split::Train, 6, 7, &cfg).unwrap();
+        let mut shadows = Shadows {
+            sim: cfg.clone(),
+            pools: HashMap::new(),
+            envs: HashMap::new(),
+            reported: std::collections::HashSet::new(),
+        };
+        let mut asked = 0;
+        for (index, spec) in pool.iter().enumerate() {
+            let mut env = sim::Env::new(spec, &cfg).unwrap();
+            let mut h = shm_schema::ObsHeader {
+                flags: obs_flags::EPISODE_START,
+                split: actors::env_source::split_code(sim::Split::Train),
+                pool_seed: 7,
+                pool_size: 6,
+                pool_index: index as u32,
+                spec_hash: actors::env_source::spec_hash(spec),
+                ..Default::default()
+            };
+            assert_eq!(shadows.follow((0, 1), &h), Some(env.valid_actions()));
+            for _ in 0..30 {
+                let action = env.expert_action();
+                let (done, verdict) = match env.step(&action) {
+                    sim::StepResult::Done(o) => (o.done, None),
+                    sim::StepResult::NeedsJudge(ctx) => {
+                        let verdict = sim::oracle_judge(&ctx);
+                        (env.complete_ask(&verdict).done, Some(verdict))
+                    }
+                };
+                if done {
+                    break;
+                }
+                h.flags = 0;
+                shm_schema::write_text(&mut h.action, &mut h.action_len, &action);
+                if let Some(v) = verdict {
+                    asked += 1;
+                    shm_schema::write_text(&mut h.answer, &mut h.answer_len, &v.answer);
+                    if v.useful {
+                        h.flags |= obs_flags::QUESTION_USEFUL;
+                    }
+                }
+                assert_eq!(
+                    shadows.follow((0, 1), &h),
+                    Some(env.valid_actions()),
+                    "episode {index} after {action}"
+                );
+            }
+        }
+        assert!(asked > 0, "the expert asked no question in 6 episodes");
+        // An episode that does not rebuild (another world) falls back, and says why once.
+        let mut h = shm_schema::ObsHeader {
+            flags: obs_flags::EPISODE_START,
+            split: actors::env_source::split_code(sim::Split::Train),
+            pool_seed: 7,
+            pool_size: 6,
+            spec_hash: 1,
+            ..Default::default()
+        };
+        assert_eq!(shadows.follow((0, 2), &h), None);
+        h.flags = 0;
+        assert_eq!(shadows.follow((0, 2), &h), None);
+        assert_eq!(shadows.reported.len(), 1);
+    }
 
     #[test]
     fn toy_run_writes_metrics_and_a_resumable_checkpoint() {
