@@ -290,7 +290,9 @@ struct Loop<'a> {
     envs: HashMap<(u32, u32), EnvLog>,
     /// Recent action texts per env, by the `seq` of the obs they answer.
     actions: HashMap<(u32, u32), std::collections::BTreeMap<u64, String>>,
-    last_judge: HashMap<(u32, u32), JudgeRecord>,
+    /// Verdicts sent to each logged env, oldest first, until the obs that carries the
+    /// answer arrives: the next question's verdict can come before that obs is read.
+    last_judge: HashMap<(u32, u32), std::collections::VecDeque<JudgeRecord>>,
     actor_ports: HashMap<u32, ActorPorts>,
     bad_request_logs: u32,
 }
@@ -603,7 +605,7 @@ impl Loop<'_> {
             .get(&key)
             .is_some_and(|e| e.logging && e.episode_id == header.episode_id)
         {
-            self.last_judge.insert(key, record);
+            self.last_judge.entry(key).or_default().push_back(record);
         }
     }
 
@@ -825,7 +827,17 @@ impl Loop<'_> {
         let env = self.envs.entry(key).or_default();
         if env.logging && (!starts || ended) {
             let asked = header.has(obs_flags::HAS_ANSWER);
-            let broker_judge = self.last_judge.remove(&key);
+            let answer = header.answer().unwrap_or("");
+            let queue = self.last_judge.get_mut(&key).filter(|_| asked);
+            let broker_judge = queue.and_then(|queue| {
+                // Skip verdicts whose obs never came (they cannot be this answer's).
+                while let Some(record) = queue.pop_front() {
+                    if record.verdict.answer == answer {
+                        return Some(record);
+                    }
+                }
+                None
+            });
             let judge = asked.then(|| {
                 let round_trip_us = u64::from(header.judge_latency_us);
                 match broker_judge {
