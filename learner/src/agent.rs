@@ -29,6 +29,20 @@ pub struct Observation {
     pub valid_actions: Vec<String>,
 }
 
+impl Observation {
+    /// A copy that shares the frame's storage (tensors do not implement `Clone`).
+    pub fn shallow_clone(&self) -> Self {
+        Self {
+            reset: self.reset,
+            instruction: self.instruction.clone(),
+            frame: self.frame.as_ref().map(Tensor::shallow_clone),
+            feedback: self.feedback.clone(),
+            perception: self.perception.clone(),
+            valid_actions: self.valid_actions.clone(),
+        }
+    }
+}
+
 /// One sampled action and everything needed to re-evaluate it in the update.
 #[derive(Debug, Clone)]
 pub struct ActionRecord {

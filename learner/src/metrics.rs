@@ -81,15 +81,17 @@ impl Metrics {
         self.tb.scalars(step, &scalars(s))?;
         self.tb.flush()?;
         let line = serde_json::to_string(s).unwrap_or_else(|e| format!("{{\"error\":\"{e}\"}}"));
+        self.write_line(&line)
+    }
+
+    /// Appends one line to the JSONL log and flushes it.
+    fn write_line(&mut self, line: &dyn std::fmt::Display) -> Result<(), MetricsError> {
         let err = |source| MetricsError::Jsonl {
             path: self.jsonl_path.clone(),
             source,
         };
         writeln!(self.jsonl, "{line}").map_err(err)?;
-        self.jsonl.flush().map_err(|source| MetricsError::Jsonl {
-            path: self.jsonl_path.clone(),
-            source,
-        })
+        self.jsonl.flush().map_err(err)
     }
 
     /// A held-out evaluation: `eval/success_rate` in TensorBoard and one
@@ -113,14 +115,6 @@ impl Metrics {
             "update": update,
             "global_step": global_step,
         });
-        let err = |source| MetricsError::Jsonl {
-            path: self.jsonl_path.clone(),
-            source,
-        };
-        writeln!(self.jsonl, "{line}").map_err(err)?;
-        self.jsonl.flush().map_err(|source| MetricsError::Jsonl {
-            path: self.jsonl_path.clone(),
-            source,
-        })
+        self.write_line(&line)
     }
 }

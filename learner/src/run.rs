@@ -607,18 +607,10 @@ impl VecEnv for GatherEnv {
             self.read_batch()?;
         }
         // Observations are rebuilt from the held batch so repeated calls agree.
-        let current = self.current.as_ref().map(|obs| {
-            obs.iter()
-                .map(|o| Observation {
-                    reset: o.reset,
-                    instruction: o.instruction.clone(),
-                    frame: o.frame.as_ref().map(Tensor::shallow_clone),
-                    feedback: o.feedback.clone(),
-                    valid_actions: o.valid_actions.clone(),
-                    perception: o.perception.clone(),
-                })
-                .collect()
-        });
+        let current = self
+            .current
+            .as_ref()
+            .map(|obs| obs.iter().map(Observation::shallow_clone).collect());
         current.ok_or_else(|| EnvError("no batch".into()))
     }
 

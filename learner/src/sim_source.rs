@@ -293,18 +293,10 @@ impl VecEnv for SimVecEnv {
             }
             self.current = Some(obs);
         }
-        let held = self.current.as_ref().map(|obs| {
-            obs.iter()
-                .map(|o| Observation {
-                    reset: o.reset,
-                    instruction: o.instruction.clone(),
-                    frame: o.frame.as_ref().map(Tensor::shallow_clone),
-                    feedback: o.feedback.clone(),
-                    valid_actions: o.valid_actions.clone(),
-                    perception: o.perception.clone(),
-                })
-                .collect()
-        });
+        let held = self
+            .current
+            .as_ref()
+            .map(|obs| obs.iter().map(Observation::shallow_clone).collect());
         held.ok_or_else(|| EnvError("no observation".into()))
     }
 
