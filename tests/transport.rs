@@ -309,3 +309,114 @@ fn scripted_policy_solves_real_sim_episodes_over_shm() {
     );
     assert_no_leak(&prefix);
 }
+
+/// Forwards a child's stderr lines to a channel (the actor logs "actor up" there).
+fn stderr_lines(child: &mut Child) -> Receiver<String> {
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = channel();
+    std::thread::Builder::new()
+        .name("actor-stderr".into())
+        .spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        })
+        .unwrap();
+    rx
+}
+
+#[test]
+fn late_and_restarted_gather_get_the_current_obs() {
+    let prefix = unique("late");
+    let dir = tempfile::tempdir().unwrap();
+    // The actors come first: nothing subscribes to their obs yet.
+    let mut actors: Vec<Child> = (0..2)
+        .map(|id| {
+            askact()
+                .args(["actor", "--prefix", &prefix, "--actor-id", &id.to_string()])
+                .args(["--envs", "2", "--height", "48", "--width", "64"])
+                .args(["--seed", "5", "--judge", "oracle"])
+                // "actor up" is an info line.
+                .env("RUST_LOG", "info")
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    // Kept open to the end: a closed pipe would fail the actors' log writes.
+    let logs: Vec<Receiver<String>> = actors.iter_mut().map(stderr_lines).collect();
+    for lines in &logs {
+        loop {
+            let line = lines.recv().expect("actor ended before it was up");
+            if line.contains("actor up") {
+                break;
+            }
+        }
+    }
+    // A gather that starts late learns of the actors from the announce history.
+    let first_json = dir.path().join("first.json");
+    let (first, rx) = spawn_gather(&prefix, u64::MAX, 2, &first_json, &[]);
+    wait_for_line(&rx, "actors 2");
+    wait_for_line(&rx, "step 20");
+    // Killed while holding the actors' obs: they wait for actions that never come,
+    // until the next gather's subscriber appears and they resend.
+    signal(&first, "-KILL");
+    let _ = first.wait_with_output().unwrap();
+    let json = dir.path().join("second.json");
+    let (second, _rx) = spawn_gather(&prefix, 30, 2, &json, &[]);
+    assert!(second.wait_with_output().unwrap().status.success());
+    let mut resent = 0;
+    for child in actors {
+        signal(&child, "-TERM");
+        let out = child.wait_with_output().unwrap();
+        assert!(out.status.success());
+        let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        resent += summary["frames_resent"].as_u64().unwrap();
+    }
+    drop(logs);
+    assert!(resent > 0, "no obs was resent");
+    let stats = stats(&json);
+    assert_eq!(stats["actors_joined"], 2, "{stats:#}");
+    assert_eq!(stats["frames_lost"], 0, "{stats:#}");
+    assert_eq!(stats["seq_gaps"], 0);
+    assert_eq!(stats["dropped_duplicate"], 0);
+    assert_eq!(stats["dropped_bad_frame"], 0);
+    // The second gather starts mid-stream, at each env's resent obs, then sees every
+    // seq once.
+    let mut total = 0;
+    for record in stats["seqs"].as_array().unwrap() {
+        let accepted = record["accepted"].as_u64().unwrap();
+        assert!(
+            accepted > 0,
+            "an env never reached the second gather: {record}"
+        );
+        let first = record["first_seq"].as_u64().unwrap();
+        let last = record["last_seq"].as_u64().unwrap();
+        assert!(first > 0, "{record}");
+        assert_eq!(last - first + 1, accepted, "{record}");
+        total += accepted;
+    }
+    assert_eq!(total, stats["frames_accepted"].as_u64().unwrap());
+    assert!(total >= 30 * 4);
+    assert_no_leak(&prefix);
+}
+
+#[test]
+fn missing_tokenizer_names_the_file_and_setup() {
+    let prefix = unique("tok");
+    let out = askact()
+        .args(["actor", "--prefix", &prefix, "--env", "synthetic"])
+        .args(["--tokenizer", "/nonexistent/qwen2/tokenizer.json"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("/nonexistent/qwen2/tokenizer.json") && stderr.contains("scripts/setup"),
+        "{stderr}"
+    );
+    assert_no_leak(&prefix);
+}

@@ -1,9 +1,11 @@
 //! The `askact actor` role: M envs rendered in place into loaned obs samples, stepped
 //! with the learner's actions, asking the broker when an action is `ask(...)`.
 
+use std::collections::HashSet;
 use std::mem::MaybeUninit;
 use std::time::{Duration, Instant};
 
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::LoanError;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
@@ -15,6 +17,7 @@ use shm_schema::{
 };
 
 use crate::env_source::{ActorEnv, EnvStep, StepInfo, SyntheticEnv};
+use crate::tokens::WireTokenizer;
 
 /// Who answers `ask(...)`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -62,6 +65,11 @@ pub struct ActorConfig {
     /// `[sim]` section here. Left out of written configs while it is the default.
     #[serde(skip_serializing_if = "is_default_sim")]
     pub sim: sim::SimConfig,
+    /// The Qwen2 `tokenizer.json` whose ids go on the wire; `None` looks for
+    /// `$ASKACT_TOKENIZER`, then `assets/qwen2/tokenizer.json` under the current
+    /// directory and under the source checkout ([`crate::tokens::candidates`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tokenizer: Option<std::path::PathBuf>,
 }
 
 fn is_default_sim(cfg: &sim::SimConfig) -> bool {
@@ -85,6 +93,7 @@ impl Default for ActorConfig {
             layout_version_override: None,
             tick_ms: 100,
             sim: sim::SimConfig::default(),
+            tokenizer: None,
         }
     }
 }
@@ -105,6 +114,12 @@ pub enum ActorError {
     },
     #[error("actor {actor_id}: actor_id must be below transport.max_actors ({max})")]
     ActorId { actor_id: u32, max: usize },
+    #[error("actor {actor_id}: loading the tokenizer")]
+    Tokenizer {
+        actor_id: u32,
+        #[source]
+        source: crate::tokens::TokenizerLoadError,
+    },
     #[error(transparent)]
     Transport(#[from] shm_schema::TransportError),
     #[error(transparent)]
@@ -127,6 +142,21 @@ pub struct ActorSummary {
     pub frames_published: u64,
     pub judge_requests: u64,
     pub dropped_actions: u64,
+    /// Obs published a second time for a subscriber that joined late (`obs_flags::RESENT`).
+    pub frames_resent: u64,
+}
+
+type ObsSampleUninit =
+    iceoryx2::sample_mut_uninit::SampleMutUninit<shm_schema::Ipc, [MaybeUninit<u8>], ObsHeader>;
+
+/// The ids of the obs service's subscribers now.
+fn obs_subscriber_ids(service: &shm_schema::ObsService) -> HashSet<u128> {
+    let mut ids = HashSet::new();
+    service.dynamic_config().list_subscribers(|details| {
+        ids.insert(details.subscriber_id.value());
+        CallbackProgression::Continue
+    });
+    ids
 }
 
 enum Waiting {
@@ -156,6 +186,8 @@ struct EnvSlot {
     /// The action text of the step in progress (reported with its outcome).
     action: String,
     episode_start: bool,
+    /// The header of the last obs published, for a resend.
+    sent: Option<Box<ObsHeader>>,
 }
 
 fn splitmix(mut x: u64) -> u64 {
@@ -185,6 +217,7 @@ struct Actor<'a> {
     judge_service: shm_schema::JudgeService,
     judge_client: shm_schema::judge::JudgeClient,
     envs: Vec<EnvSlot>,
+    tokenizer: &'a WireTokenizer,
     summary: ActorSummary,
     next_request_id: u64,
     warned_no_judge: bool,
@@ -214,12 +247,12 @@ impl Actor<'_> {
         slot.episode_start = true;
     }
 
-    /// Renders env `env_id` straight into a loaned sample and publishes it.
-    fn publish(&mut self, env_id: usize) -> Result<bool, ActorError> {
-        let mut sample = loop {
+    /// Loans a frame sample, waiting while slow subscribers hold every one
+    /// (backpressure); `None` on a termination request.
+    fn loan(&self) -> Result<Option<ObsSampleUninit>, ActorError> {
+        loop {
             match self.publisher.loan_slice_uninit(self.frame_bytes) {
-                Ok(sample) => break sample,
-                // Every sample is still held by a slow subscriber: backpressure, wait.
+                Ok(sample) => return Ok(Some(sample)),
                 Err(LoanError::OutOfMemory | LoanError::ExceedsMaxLoans) => {
                     if self
                         .transport
@@ -227,11 +260,61 @@ impl Actor<'_> {
                         .wait(Duration::from_millis(1))
                         .is_err()
                     {
-                        return Ok(false);
+                        return Ok(None);
                     }
                 }
                 Err(err) => return Err(self.io("loaning an obs sample", err)),
             }
+        }
+    }
+
+    /// Publishes again the obs of every env that waits for an action (a new subscriber
+    /// may have missed it): the same header flagged `RESENT`, the frame drawn again
+    /// from the env, which has not moved since.
+    fn resend_waiting(&mut self) -> Result<bool, ActorError> {
+        let mut published = false;
+        for env_id in 0..self.envs.len() {
+            let slot = &self.envs[env_id];
+            let Some(sent) = slot.sent.as_deref().copied() else {
+                continue;
+            };
+            if !matches!(slot.waiting, Waiting::Action) {
+                continue;
+            }
+            let Some(mut sample) = self.loan()? else {
+                return Ok(published);
+            };
+            *sample.user_header_mut() = ObsHeader {
+                flags: sent.flags | obs_flags::RESENT,
+                ..sent
+            };
+            let payload: &mut [MaybeUninit<u8>] = sample.payload_mut();
+            // SAFETY: as in `publish`: `render_into` writes every byte of the frame.
+            let frame: &mut [u8] =
+                unsafe { &mut *(payload as *mut [MaybeUninit<u8>] as *mut [u8]) };
+            self.envs[env_id].env.render_into(frame);
+            // SAFETY: every byte was written by `render_into`.
+            let mut sample = unsafe { sample.assume_init() };
+            sample.user_header_mut().publish_ns = shm_schema::now_ns();
+            sample
+                .send()
+                .map_err(|err| self.io("resending an obs", err))?;
+            tracing::info!(
+                actor = self.cfg.actor_id,
+                env_id,
+                seq = sent.seq,
+                "resent the current obs for a new subscriber"
+            );
+            self.summary.frames_resent += 1;
+            published = true;
+        }
+        Ok(published)
+    }
+
+    /// Renders env `env_id` straight into a loaned sample and publishes it.
+    fn publish(&mut self, env_id: usize) -> Result<bool, ActorError> {
+        let Some(mut sample) = self.loan()? else {
+            return Ok(false);
         };
         let cfg = self.cfg;
         let slot = &mut self.envs[env_id];
@@ -301,6 +384,14 @@ impl Actor<'_> {
             if let Some(answer) = &last.answer {
                 flags |= obs_flags::HAS_ANSWER;
                 cut |= write_text(&mut header.answer, &mut header.answer_len, answer);
+                if self.tokenizer.fill(
+                    &mut header.answer_tokens,
+                    &mut header.n_answer_tokens,
+                    answer,
+                ) {
+                    flags |= obs_flags::ANSWER_TOKENS_TRUNCATED;
+                    cut = true;
+                }
             }
         }
         if slot.episode_start {
@@ -311,6 +402,14 @@ impl Actor<'_> {
                 &mut header.instruction_len,
                 &instruction,
             );
+            if self.tokenizer.fill(
+                &mut header.instruction_tokens,
+                &mut header.n_instruction_tokens,
+                &instruction,
+            ) {
+                flags |= obs_flags::INSTRUCTION_TOKENS_TRUNCATED;
+                cut = true;
+            }
         }
         let hint = slot.env.expert_hint();
         cut |= write_text(&mut header.hint, &mut header.hint_len, &hint);
@@ -328,6 +427,7 @@ impl Actor<'_> {
         // SAFETY: see above, every byte was written by `render_into`.
         let mut sample = unsafe { sample.assume_init() };
         sample.user_header_mut().publish_ns = shm_schema::now_ns();
+        let sent = Box::new(*sample.user_header());
         let delivered = match sample.send() {
             Ok(n) => n,
             Err(err) => {
@@ -342,6 +442,8 @@ impl Actor<'_> {
             slot.waiting = Waiting::Republish;
             return Ok(false);
         }
+        let slot = &mut self.envs[env_id];
+        slot.sent = Some(sent);
         slot.next_seq += 1;
         slot.last = None;
         slot.last_judge = None;
@@ -548,6 +650,11 @@ pub fn run(cfg: ActorConfig) -> Result<ActorSummary, ActorError> {
             width: cfg.width,
         });
     }
+    let tokenizer =
+        WireTokenizer::load(cfg.tokenizer.as_deref()).map_err(|source| ActorError::Tokenizer {
+            actor_id: cfg.actor_id,
+            source,
+        })?;
     let swept = shm_schema::sweep_run_resources(&t.prefix).map_err(|e| ActorError::Io {
         actor_id: cfg.actor_id,
         what: "sweeping stale resources",
@@ -561,7 +668,7 @@ pub fn run(cfg: ActorConfig) -> Result<ActorSummary, ActorError> {
         Some(v) => Transport::with_layout_version(t, &node_name, v)?,
         None => Transport::new(t, &node_name)?,
     };
-    let summary = run_with(&cfg, &transport, frame_bytes)?;
+    let summary = run_with(&cfg, &transport, &tokenizer, frame_bytes)?;
     if let Err(err) = transport.close() {
         tracing::warn!(%err, "sweeping at exit failed");
     }
@@ -603,6 +710,7 @@ fn make_envs(cfg: &ActorConfig) -> Result<Vec<Box<dyn ActorEnv>>, ActorError> {
 fn run_with(
     cfg: &ActorConfig,
     transport: &Transport,
+    tokenizer: &WireTokenizer,
     frame_bytes: usize,
 ) -> Result<ActorSummary, ActorError> {
     let names = transport.names().clone();
@@ -642,8 +750,10 @@ fn run_with(
                 last_judge: None,
                 action: String::new(),
                 episode_start: true,
+                sent: None,
             })
             .collect(),
+        tokenizer,
         summary: ActorSummary::default(),
         next_request_id: 0,
         warned_no_judge: false,
@@ -692,8 +802,23 @@ fn run_with(
         .map_err(|e| actor.io("attaching the inbox", e))?;
     let tick = Duration::from_millis(cfg.tick_ms.max(1));
     let mut last_progress = Instant::now();
+    // Subscribers present from the start see every obs; one that appears later (a learner
+    // that started late or restarted) gets the current obs of every waiting env again.
+    let mut subscribers = obs_subscriber_ids(&actor.obs_service);
     loop {
-        let mut published = actor.service_pending()?;
+        // Hands the announce history (this actor's JOIN) to a learner that started late.
+        if let Err(err) = announcer.update_connections() {
+            tracing::debug!(actor = cfg.actor_id, ?err, "updating announce connections");
+        }
+        let now = obs_subscriber_ids(&actor.obs_service);
+        let joined = now.iter().any(|id| !subscribers.contains(id));
+        subscribers = now;
+        let mut published = if joined {
+            actor.resend_waiting()?
+        } else {
+            false
+        };
+        published |= actor.service_pending()?;
         while let Some(sample) = actions
             .receive()
             .map_err(|e| actor.io("receiving actions", e))?

@@ -88,6 +88,9 @@ pub struct GatherStats {
     pub dropped_bad_env_id: u64,
     pub dropped_bad_frame: u64,
     pub dropped_duplicate: u64,
+    /// Resent copies (`obs_flags::RESENT`) of obs this gather already had: expected
+    /// when the actor saw another subscriber join, so not counted as duplicates.
+    pub ignored_resent: u64,
     pub seq_gaps: u64,
     /// Frames missing behind the gaps.
     pub frames_lost: u64,
@@ -368,6 +371,16 @@ impl Gather {
             && u64::from(header.frame_bytes) == slot.announce.frame_bytes
             && header.validate_fields().is_ok();
         if let Some(expected) = env.expected_seq {
+            if header.seq < expected && header.has(shm_schema::obs_flags::RESENT) {
+                tracing::debug!(
+                    actor_id = header.actor_id,
+                    env_id,
+                    seq = header.seq,
+                    "ignored a resent copy of an obs already here"
+                );
+                self.stats.ignored_resent += 1;
+                return None;
+            }
             if header.seq < expected {
                 tracing::warn!(
                     actor_id = header.actor_id,

@@ -8,6 +8,7 @@ pub mod gather;
 pub mod policy;
 pub mod scene_view;
 pub mod sim_env;
+pub mod tokens;
 
 pub use actor::{run, ActorConfig, ActorError, ActorSummary, EnvKind, JudgeMode};
 pub use env_source::{ActorEnv, EnvStep, StepInfo, SyntheticEnv};

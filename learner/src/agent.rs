@@ -11,7 +11,7 @@ use tch::{Kind, Tensor};
 use crate::policy::cache::BatchCache;
 use crate::policy::{segments_len, EmbedError, Frame, Policy, Segment};
 use crate::tokenizer::{EncodeError, Tokenizer, IM_END_ID, IM_START_ID};
-use crate::trie::{ActionTrie, Allowed, Cursor, TrieBuildError};
+use crate::trie::{ActionText, ActionTrie, Allowed, Cursor, TrieBuildError};
 
 /// What one env shows the policy at a step.
 #[derive(Debug)]
@@ -70,6 +70,9 @@ pub struct AgentConfig {
     pub free_question_prefix: Option<String>,
     /// Argmax instead of sampling (evaluation).
     pub greedy: bool,
+    /// How actions are written in token space (`words`: `pick red bowl`, as the
+    /// paper; `call`: `pick(red bowl)`).
+    pub action_text: ActionText,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -246,6 +249,7 @@ impl Agent {
         ActionTrie::build(
             &self.tokenizer,
             valid_actions,
+            self.cfg.action_text,
             IM_END_ID,
             self.cfg.free_question_prefix.as_deref(),
             policy.cfg.max_free_tokens,
@@ -258,6 +262,19 @@ impl Agent {
         policy: &Policy,
         obs: &[Observation],
         rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<ActionRecord>, ActError> {
+        self.act_as(policy, obs, rng, None)
+    }
+
+    /// As [`Agent::act`], but with `forced` the decoder emits those actions'
+    /// tokens instead of sampling (the records then hold their log-probabilities
+    /// under the policy, e.g. for cloning an expert).
+    pub fn act_as(
+        &mut self,
+        policy: &Policy,
+        obs: &[Observation],
+        rng: &mut ChaCha8Rng,
+        forced: Option<&[String]>,
     ) -> Result<Vec<ActionRecord>, ActError> {
         let _guard = tch::no_grad_guard();
         let _span = tracing::trace_span!("act", envs = obs.len()).entered();
@@ -363,6 +380,27 @@ impl Agent {
             tries.push(trie);
         }
 
+        // Token sequences (with the terminator) of the forced actions.
+        let mut forced_seq: Vec<Option<Vec<u32>>> = vec![None; obs.len()];
+        if let Some(forced) = forced {
+            for (b, trie) in tries.iter().enumerate() {
+                let want = forced.get(b).ok_or(ActError::BatchSize {
+                    got: forced.len(),
+                    expected: obs.len(),
+                })?;
+                let i = trie
+                    .actions()
+                    .iter()
+                    .position(|a| a == want)
+                    .ok_or_else(|| ActError::Decode {
+                        env: b,
+                        reason: format!("forced action {want:?} is not a valid action here"),
+                    })?;
+                let mut seq = trie.sequences()[i].clone();
+                seq.push(trie.terminator());
+                forced_seq[b] = Some(seq);
+            }
+        }
         let mut hidden = self.cache.forward_chunk(policy, &chunks)?;
         let values: Vec<f32> = Vec::<f32>::try_from(
             &policy
@@ -423,7 +461,14 @@ impl Agent {
                 for (row, &i) in subset_idx.iter().enumerate() {
                     let b = active[i];
                     let row_lp = &lp_cpu[row * a..(row + 1) * a];
-                    let j = sample(row_lp, self.cfg.greedy, rng);
+                    let want = forced_seq[b]
+                        .as_ref()
+                        .and_then(|seq| seq.get(tokens[b].len()))
+                        .and_then(|t| subsets[row].iter().position(|s| s == t));
+                    let j = match want {
+                        Some(j) => j,
+                        None => sample(row_lp, self.cfg.greedy, rng),
+                    };
                     chosen[i] = subsets[row][j];
                     logp_sum[b] += row_lp[j];
                     ent_sum[b] += ent_cpu.get(row).copied().unwrap_or(0.0);
@@ -494,10 +539,13 @@ impl Agent {
             let m = toks.len().max(1) as f32;
             let text = match cursors[b] {
                 Cursor::Done { action: Some(a) } => trie.actions()[a].clone(),
-                _ => self
-                    .tokenizer
-                    .decode(&toks[..toks.len().saturating_sub(1)])
-                    .map_err(|source| ActError::Encode { env: b, source })?,
+                _ => self.cfg.action_text.action_of(
+                    self.cfg.free_question_prefix.as_deref().unwrap_or(""),
+                    &self
+                        .tokenizer
+                        .decode(&toks[..toks.len().saturating_sub(1)])
+                        .map_err(|source| ActError::Encode { env: b, source })?,
+                ),
             };
             let env = &mut self.envs[b];
             let mut step = step;
@@ -702,8 +750,9 @@ mod tests {
     }
 
     fn frame(seed: i64, size: i64) -> Tensor {
-        tch::manual_seed(seed);
-        Tensor::randint(256, [3, size, size], (Kind::Uint8, tch::Device::Cpu))
+        crate::policy::with_torch_rng(seed, || {
+            Tensor::randint(256, [3, size, size], (Kind::Uint8, tch::Device::Cpu))
+        })
     }
 
     fn obs(step: usize, reset: bool, size: i64) -> Observation {
@@ -731,9 +780,8 @@ mod tests {
         tch::set_num_threads(1);
         let mut cfg = small_cfg();
         cfg.max_context_tokens = max_context_tokens;
-        tch::manual_seed(3);
         let vs = tch::nn::VarStore::new(tch::Device::Cpu);
-        let policy = Policy::build(&vs.root(), &cfg).unwrap();
+        let policy = Policy::build_seeded(&vs.root(), &cfg, 3).unwrap();
         let mut agent = Agent::new(&policy, tokenizer(), 3, AgentConfig::default()).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let mut records = Vec::new();
@@ -821,6 +869,7 @@ mod tests {
         let agent_cfg = AgentConfig {
             free_question_prefix: Some("ask(".into()),
             greedy: false,
+            action_text: ActionText::Words,
         };
         let mut agent = Agent::new(&policy, tokenizer(), 1, agent_cfg).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(2);
@@ -832,5 +881,11 @@ mod tests {
         assert!(r.tokens.len() <= 1 + 5 + 1 + 1, "{:?}", r.tokens);
         let (logp, _, _) = tch::no_grad(|| evaluate(&policy, &[&r]).unwrap());
         assert!((logp.double_value(&[0]) as f32 - r.logprob).abs() < 1e-4);
+        // Free text comes back as an action string the env parses.
+        assert!(
+            r.text.starts_with("ask(") && r.text.ends_with(')'),
+            "{}",
+            r.text
+        );
     }
 }

@@ -71,10 +71,13 @@ pub fn synthetic_actions() -> Vec<String> {
 
 impl SyntheticEnv {
     pub fn new(n: usize, image_size: i64) -> Self {
-        tch::manual_seed(0);
-        let frames = (0..8)
-            .map(|_| Tensor::randint(256, [3, image_size, image_size], (Kind::Uint8, Device::Cpu)))
-            .collect();
+        let frames = crate::policy::with_torch_rng(0, || {
+            (0..8)
+                .map(|_| {
+                    Tensor::randint(256, [3, image_size, image_size], (Kind::Uint8, Device::Cpu))
+                })
+                .collect()
+        });
         Self {
             n,
             step: 0,
@@ -180,6 +183,7 @@ pub fn run(
             &adv,
             &ret,
             &trainer.cfg.ppo,
+            ppo::Objective::Ppo,
             &mut trainer.shuffle_rng,
         )?;
         let update_s = start.elapsed().as_secs_f64();

@@ -354,6 +354,7 @@ mod tests {
             &adv,
             &ret,
             &trainer.cfg.ppo,
+            crate::ppo::Objective::Ppo,
             &mut trainer.shuffle_rng,
         )
         .unwrap_err();

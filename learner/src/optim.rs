@@ -151,9 +151,8 @@ mod tests {
     #[test]
     fn lazy_rows_match_dense_adam_on_touched_rows_only() {
         let run = |lazy: Option<i64>| {
-            tch::manual_seed(0);
             let vs = tch::nn::VarStore::new(tch::Device::Cpu);
-            let w = vs.root().randn("w", &[6, 3], 0.0, 1.0);
+            let w = crate::policy::with_torch_rng(0, || vs.root().randn("w", &[6, 3], 0.0, 1.0));
             let before = w.detach().copy();
             let mut adam = Adam::new(&vs, 0.1, 1e-8);
             adam.lazy_min_rows = lazy;

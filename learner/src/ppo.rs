@@ -151,6 +151,20 @@ fn scalar(t: &Tensor) -> f64 {
 /// Runs the PPO epochs over one rollout. On a non-finite loss or gradient it
 /// zeroes the gradients and returns an error before any optimizer step, so the
 /// weights stay finite.
+/// What the policy term of the loss is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Objective {
+    /// Clipped PPO on the advantages.
+    Ppo,
+    /// Behaviour cloning: the negative log-likelihood of the taken (expert)
+    /// actions; the value loss is the same as PPO's.
+    Clone,
+    /// The value loss alone (fitting the critic to a new policy's returns
+    /// before PPO moves that policy).
+    Value,
+}
+
+#[allow(clippy::too_many_arguments)] // each is one distinct input of the update
 pub fn update(
     policy: &Policy,
     adam: &mut Adam,
@@ -158,6 +172,7 @@ pub fn update(
     advantages: &[f32],
     returns: &[f32],
     cfg: &PpoConfig,
+    objective: Objective,
     rng: &mut ChaCha8Rng,
 ) -> Result<UpdateStats, UpdateError> {
     let n = steps.len();
@@ -223,7 +238,16 @@ pub fn update(
                 });
                 let pg1 = -&adv * &ratio;
                 let pg2 = -&adv * ratio.clamp(1.0 - cfg.clip_coef, 1.0 + cfg.clip_coef);
-                let pg_loss = pg1.maximum(&pg2).mean(Kind::Float);
+                let pg_loss = match objective {
+                    Objective::Ppo => pg1.maximum(&pg2).mean(Kind::Float),
+                    Objective::Clone => -new_logp.mean(Kind::Float),
+                    Objective::Value => new_logp.zeros_like().mean(Kind::Float),
+                };
+                let ent_coef = if objective == Objective::Value {
+                    0.0
+                } else {
+                    cfg.ent_coef
+                };
                 let v_unclipped = (&new_value - &ret).square();
                 let v_loss = if cfg.clip_vloss {
                     let v_clipped =
@@ -235,7 +259,7 @@ pub fn update(
                     0.5 * v_unclipped.mean(Kind::Float)
                 };
                 let ent = entropy.mean(Kind::Float);
-                let loss = &pg_loss - cfg.ent_coef * &ent + cfg.vf_coef * &v_loss;
+                let loss = &pg_loss - ent_coef * &ent + cfg.vf_coef * &v_loss;
                 let loss_value = scalar(&loss);
                 if !loss_value.is_finite() {
                     adam.zero_grad();

@@ -205,7 +205,8 @@ pub fn evaluate_checkpoint(
     )
     .map_err(RunError::from)?;
     checkpoint::load(&mut trainer, &latest_checkpoint(checkpoint_path)).map_err(RunError::from)?;
-    let summary = crate::sim_source::evaluate(&trainer.policy, tokenizer, &mut env, true, 0)
+    let form = trainer.cfg.agent.action_text;
+    let summary = crate::sim_source::evaluate(&trainer.policy, tokenizer, &mut env, true, form, 0)
         .map_err(|e| RunError::Train(TrainError::from(e)))?;
     Ok(summary)
 }
@@ -284,9 +285,15 @@ fn train(
             return Ok(());
         };
         let started = std::time::Instant::now();
-        let summary =
-            crate::sim_source::evaluate(&trainer.policy, tokenizer.clone(), eval_env, true, 0)
-                .map_err(TrainError::from)?;
+        let summary = crate::sim_source::evaluate(
+            &trainer.policy,
+            tokenizer.clone(),
+            eval_env,
+            true,
+            trainer.cfg.agent.action_text,
+            0,
+        )
+        .map_err(TrainError::from)?;
         tracing::info!(
             update = trainer.counters.update,
             steps = trainer.counters.global_step,
@@ -757,9 +764,15 @@ mod tests {
     fn the_world_vocabulary_round_trips_through_the_trie() {
         let tok = Tokenizer::load_default(None).expect("run `make setup`");
         let actions = sim::action_space::global_actions(&sim::SimConfig::default()).unwrap();
-        let trie =
-            crate::trie::ActionTrie::build(&tok, &actions, crate::tokenizer::IM_END_ID, None, 0)
-                .unwrap();
+        let trie = crate::trie::ActionTrie::build(
+            &tok,
+            &actions,
+            crate::trie::ActionText::Call,
+            crate::tokenizer::IM_END_ID,
+            None,
+            0,
+        )
+        .unwrap();
         assert_eq!(trie.actions().len(), actions.len());
         for (action, seq) in trie.actions().iter().zip(trie.sequences()) {
             let body: Vec<u32> = seq

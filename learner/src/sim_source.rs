@@ -35,6 +35,21 @@ pub struct SimSourceConfig {
     /// far and where (the sim's own visibility from the camera: a perfect object
     /// detector, not the privileged scene list). Not in the paper.
     pub perception_text: bool,
+    /// Whose actions a warm start (`trainer.warm_start_updates`) clones.
+    pub expert: Expert,
+}
+
+/// The expert a warm start clones.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Expert {
+    /// Searches as the policy must: until a target is seen it goes to the task
+    /// room's receptacles not yet visited, open surfaces first in the room's
+    /// order, then containers (opening them); then as `privileged`.
+    #[default]
+    Explorer,
+    /// `sim`'s expert, which walks straight to where the targets are.
+    Privileged,
 }
 
 impl Default for SimSourceConfig {
@@ -50,6 +65,7 @@ impl Default for SimSourceConfig {
             eval_split: sim::Split::UnseenScenes,
             eval_seed: 1,
             perception_text: false,
+            expert: Expert::default(),
         }
     }
 }
@@ -89,6 +105,9 @@ pub struct SimVecEnv {
     frame: Vec<u8>,
     draw: Draw,
     fresh: Vec<bool>,
+    /// Receptacles each env's robot has been at this episode (for the explorer).
+    visited: Vec<Vec<bool>>,
+    expert: Expert,
     answers: Vec<Option<String>>,
     current: Option<Vec<Observation>>,
     finals: Vec<Option<Observation>>,
@@ -127,8 +146,9 @@ fn generate(
     Ok(pool)
 }
 
-/// "Seen: red cup (sofa), blue cup (sofa)": the objects seen so far, where they
-/// lie now (held ones leave the list).
+/// "Seen: red cup on the sofa, blue cup on the sofa": the objects seen so far,
+/// where they lie now (held ones leave the list). Names follow a space, so
+/// they are the same tokens as in the instruction and the actions.
 fn perception(env: &sim::Env) -> String {
     let world = env.world();
     let seen: Vec<String> = world
@@ -136,7 +156,7 @@ fn perception(env: &sim::Env) -> String {
         .iter()
         .enumerate()
         .filter(|(i, o)| env.seen(*i) && !o.held)
-        .map(|(_, o)| format!("{} ({})", o.name, world.receptacles[o.receptacle].name))
+        .map(|(_, o)| format!("{} on the {}", o.name, world.receptacles[o.receptacle].name))
         .collect();
     if seen.is_empty() {
         "Seen: nothing".to_owned()
@@ -200,6 +220,11 @@ impl SimVecEnv {
             prefixes: cfg.action_prefixes.clone(),
             perception_text: cfg.perception_text,
             fresh: vec![true; n_envs],
+            visited: envs
+                .iter()
+                .map(|e: &sim::Env| vec![false; e.world().receptacles.len()])
+                .collect(),
+            expert: cfg.expert,
             answers: vec![None; n_envs],
             finals: (0..n_envs).map(|_| None).collect(),
             envs,
@@ -267,6 +292,40 @@ impl SimVecEnv {
         })
     }
 
+    /// [`Expert::Explorer`]'s action in env `b`.
+    fn explorer_action(&self, b: usize) -> String {
+        let env = &self.envs[b];
+        let world = env.world();
+        let target_seen = env.relevant_objects().into_iter().any(|i| env.seen(i));
+        if world.holding.is_some() || target_seen {
+            return env.expert_action();
+        }
+        let gen = &self.cfg.generation;
+        let in_room: Vec<usize> = (0..world.receptacles.len())
+            .filter(|&ri| sim::generate::task_receptacle(world.receptacles[ri].room, gen))
+            .collect();
+        let may_open = self.prefixes.is_empty() || self.prefixes.iter().any(|p| p == "open(");
+        let surfaces = in_room
+            .iter()
+            .filter(|&&ri| !world.receptacles[ri].articulated);
+        let containers = in_room
+            .iter()
+            .filter(|&&ri| may_open && world.receptacles[ri].articulated);
+        for &ri in surfaces.chain(containers) {
+            let r = &world.receptacles[ri];
+            if env.at() == Some(ri) {
+                if r.articulated && !r.is_open {
+                    return format!("open({})", r.name);
+                }
+                continue;
+            }
+            if !self.visited[b][ri] {
+                return format!("nav({})", r.name);
+            }
+        }
+        env.expert_action()
+    }
+
     fn reset_env(&mut self, b: usize) -> Result<(), EnvError> {
         let idx = match &mut self.draw {
             Draw::Random(rng) => rng.random_range(0..self.pool.len()),
@@ -275,6 +334,7 @@ impl SimVecEnv {
         self.envs[b] = build(&self.pool[idx], &self.cfg).map_err(|e| EnvError(e.to_string()))?;
         self.playing[b] = idx;
         self.fresh[b] = true;
+        self.visited[b] = vec![false; self.envs[b].world().receptacles.len()];
         self.answers[b] = None;
         Ok(())
     }
@@ -283,6 +343,17 @@ impl SimVecEnv {
 impl VecEnv for SimVecEnv {
     fn n_envs(&self) -> usize {
         self.envs.len()
+    }
+
+    fn expert_actions(&self) -> Option<Vec<String>> {
+        Some(
+            (0..self.envs.len())
+                .map(|b| match self.expert {
+                    Expert::Privileged => self.envs[b].expert_action(),
+                    Expert::Explorer => self.explorer_action(b),
+                })
+                .collect(),
+        )
     }
 
     fn observe(&mut self) -> Result<Vec<Observation>, EnvError> {
@@ -317,6 +388,9 @@ impl VecEnv for SimVecEnv {
         let mut out = Vec::with_capacity(actions.len());
         for (b, action) in actions.iter().enumerate() {
             let o = self.envs[b].step_with_oracle(action);
+            if let Some(ri) = self.envs[b].at() {
+                self.visited[b][ri] = true;
+            }
             self.fresh[b] = false;
             self.answers[b] = o.answer.clone();
             if o.truncated {
@@ -354,6 +428,7 @@ pub fn evaluate(
     tokenizer: Arc<Tokenizer>,
     env: &mut SimVecEnv,
     greedy: bool,
+    action_text: crate::trie::ActionText,
     seed: u64,
 ) -> Result<EvalSummary, EnvError> {
     let n = env.n_envs();
@@ -364,6 +439,7 @@ pub fn evaluate(
         AgentConfig {
             free_question_prefix: None,
             greedy,
+            action_text,
         },
     )
     .map_err(|e| EnvError(e.to_string()))?;
@@ -429,7 +505,7 @@ mod tests {
     use super::*;
 
     /// The small world of `configs/small.toml`, with tiny frames.
-    fn small() -> SimSourceConfig {
+    pub(super) fn small() -> SimSourceConfig {
         let text = std::fs::read_to_string(concat!(
             env!("CARGO_MANIFEST_DIR"),
             "/../configs/small.toml"
@@ -514,12 +590,113 @@ mod tests {
         let tok = Arc::new(Tokenizer::load_default(None).unwrap());
         let mut env = SimVecEnv::eval(&cfg, 32).unwrap();
         assert!(env.pool.iter().all(|s| s.split == sim::Split::UnseenScenes));
-        let out = evaluate(&policy, tok, &mut env, true, 0).unwrap();
+        let out = evaluate(&policy, tok, &mut env, true, Default::default(), 0).unwrap();
         assert_eq!(out.episodes, 4);
         assert_eq!(out.by_task.iter().map(|t| t.1).sum::<usize>(), 4);
         assert!(out.successes <= 4);
         assert!(out.mean_length >= 1.0 && out.mean_length <= f64::from(cfg.sim.max_steps));
         assert_eq!(out.split, "unseen_scenes");
+    }
+
+    /// The warm start acts as the expert (so its rollouts succeed) and makes the
+    /// expert's actions likelier; then PPO takes over.
+    #[test]
+    fn warm_start_clones_the_expert_then_hands_over_to_ppo() {
+        tch::set_num_threads(1);
+        let cfg = small();
+        let mut tcfg = crate::train::TrainerConfig {
+            warm_start_updates: 3,
+            ..Default::default()
+        };
+        tcfg.policy.image_size = 16;
+        tcfg.ppo.rollout_len = 6;
+        let tok = Arc::new(Tokenizer::load_default(None).unwrap());
+        let mut trainer =
+            crate::train::Trainer::new(tcfg, tok, cfg.n_envs, tch::Device::Cpu).unwrap();
+        let mut env = SimVecEnv::train(&cfg, 16).unwrap();
+        // Cloning raises the likelihood of the expert's actions on one rollout.
+        let (steps, next, _) = trainer.collect_as(&mut env, true).unwrap();
+        let (adv, ret) = crate::ppo::compute_gae(&steps, cfg.n_envs, &next, 0.99, 0.95);
+        let before: f32 = steps.iter().map(|s| s.record.logprob).sum();
+        for _ in 0..3 {
+            crate::ppo::update(
+                &trainer.policy,
+                &mut trainer.adam,
+                &steps,
+                &adv,
+                &ret,
+                &trainer.cfg.ppo,
+                crate::ppo::Objective::Clone,
+                &mut trainer.shuffle_rng,
+            )
+            .unwrap();
+        }
+        let records: Vec<&crate::agent::ActionRecord> = steps.iter().map(|s| &s.record).collect();
+        let (logp, _, _) =
+            tch::no_grad(|| crate::agent::evaluate(&trainer.policy, &records)).unwrap();
+        let after = logp.sum(tch::Kind::Float).double_value(&[]) as f32;
+        assert!(after > before, "expert log-likelihood {before} -> {after}");
+        // The warm-start updates act as the expert: every finished episode succeeds.
+        for _ in 0..3 {
+            let stats = trainer.iterate(&mut env).unwrap();
+            assert_eq!(stats.rollout.successes, stats.rollout.episodes);
+        }
+        assert!(trainer.counters.episodes > 0);
+        // PPO from here: the policy's own actions, so not every episode succeeds.
+        let ppo = trainer.iterate(&mut env).unwrap();
+        assert_eq!(ppo.counters.update, 4);
+        assert!(ppo.update.approx_kl.is_finite());
+    }
+
+    #[test]
+    fn warm_start_without_an_expert_is_a_clear_error() {
+        let tcfg = crate::train::TrainerConfig {
+            warm_start_updates: 1,
+            ..Default::default()
+        };
+        let tok = Arc::new(Tokenizer::load_default(None).unwrap());
+        let mut trainer = crate::train::Trainer::new(tcfg, tok, 2, tch::Device::Cpu).unwrap();
+        let err = trainer
+            .iterate(&mut crate::toy::NavToy::new(2, 0))
+            .unwrap_err();
+        assert!(err.to_string().contains("no expert"), "{err}");
+    }
+
+    /// The explorer needs no privileged knowledge before it sees a target, yet
+    /// still solves nearly every small-world episode within the step limit.
+    #[test]
+    fn the_explorer_expert_solves_the_small_world() {
+        let mut cfg = small();
+        cfg.n_envs = 8;
+        cfg.pool_size = 64;
+        let mut env = SimVecEnv::train(&cfg, 16).unwrap();
+        let (mut episodes, mut successes, mut searched) = (0usize, 0usize, 0usize);
+        for _ in 0..60 {
+            let obs = env.observe().unwrap();
+            let actions = env.expert_actions().unwrap();
+            for (b, (o, a)) in obs.iter().zip(&actions).enumerate() {
+                assert!(
+                    o.valid_actions.contains(a),
+                    "{a} not in {:?}",
+                    o.valid_actions
+                );
+                let e = &env.envs[b];
+                if a != &e.expert_action() {
+                    searched += 1;
+                    assert!(!e.relevant_objects().into_iter().any(|i| e.seen(i)));
+                }
+            }
+            for fb in env.step(&actions).unwrap() {
+                if fb.done {
+                    episodes += 1;
+                    successes += usize::from(fb.success);
+                }
+            }
+        }
+        let rate = successes as f64 / episodes as f64;
+        eprintln!("explorer: {successes}/{episodes}, {searched} search steps");
+        assert!(searched > 0, "the explorer searched somewhere");
+        assert!(rate >= 0.9, "explorer success {rate}");
     }
 
     /// The random baseline of the learning curve: uniformly random valid actions
@@ -553,5 +730,39 @@ mod tests {
             ret / episodes as f64
         );
         assert!(rate < 0.2, "the small world is not trivial: {rate}");
+    }
+}
+#[cfg(test)]
+mod peek {
+    use super::*;
+    #[test]
+    #[ignore = "prints sample episodes"]
+    fn print_small_world_episodes() {
+        let mut cfg = super::tests::small();
+        cfg.n_envs = 6;
+        cfg.pool_size = 64;
+        let mut env = SimVecEnv::train(&cfg, 16).unwrap();
+        for step in 0..8 {
+            let obs = env.observe().unwrap();
+            let mut acts = Vec::new();
+            for (b, o) in obs.iter().enumerate() {
+                let e = env.envs[b].expert_action();
+                eprintln!(
+                    "[{step} env{b}] task={:?} | {} | fb={:?} | n={} {:?} | expert={e}",
+                    env.spec(b).task_type,
+                    o.instruction,
+                    o.feedback,
+                    o.valid_actions.len(),
+                    o.valid_actions,
+                );
+                eprintln!("      {:?}", o.perception);
+                acts.push(e);
+            }
+            let fb = env.step(&acts).unwrap();
+            eprintln!(
+                "rewards {:?}",
+                fb.iter().map(|f| f.reward).collect::<Vec<_>>()
+            );
+        }
     }
 }

@@ -51,6 +51,11 @@ pub trait VecEnv {
     fn episode_scores(&mut self) -> Vec<Option<EpisodeScore>> {
         Vec::new()
     }
+    /// What a privileged expert would do now in each env (for a cloning warm
+    /// start); None where the env has no expert.
+    fn expert_actions(&self) -> Option<Vec<String>> {
+        None
+    }
 }
 
 /// ARS and QR of one finished episode (paper §5 metrics).
@@ -80,6 +85,13 @@ pub struct TrainerConfig {
     pub ppo: PpoConfig,
     pub agent: AgentConfig,
     pub seed: u64,
+    /// The first this many updates clone the env's expert (log-likelihood of
+    /// its actions, plus the value loss) instead of PPO: a warm start standing
+    /// in for the pretrained MLLM the paper fine-tunes. 0 = PPO from the start.
+    pub warm_start_updates: u64,
+    /// Then this many updates train only the value head on the policy's own
+    /// returns (the cloned critic learnt the expert's), before PPO.
+    pub value_warmup_updates: u64,
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -103,6 +115,8 @@ pub enum TrainError {
     Update(#[from] UpdateError),
     #[error("env batch has {got} envs, the trainer was built for {expected}")]
     EnvCount { got: usize, expected: usize },
+    #[error("warm_start_updates is {updates}, but this env source has no expert to clone")]
+    NoExpert { updates: u64 },
 }
 
 /// Episode outcomes seen during one rollout.
@@ -158,9 +172,8 @@ impl Trainer {
         n_envs: usize,
         device: Device,
     ) -> Result<Self, TrainError> {
-        tch::manual_seed(cfg.seed as i64);
         let vs = VarStore::new(device);
-        let policy = Policy::build(&vs.root(), &cfg.policy)?;
+        let policy = Policy::build_seeded(&vs.root(), &cfg.policy, cfg.seed as i64)?;
         let mut adam = Adam::new(&vs, cfg.ppo.learning_rate, cfg.ppo.adam_eps);
         if cfg.ppo.lazy_embedding {
             adam.lazy_min_rows = Some(LAZY_MIN_ROWS);
@@ -192,6 +205,15 @@ impl Trainer {
         &mut self,
         env: &mut dyn VecEnv,
     ) -> Result<(Vec<Transition>, Vec<f32>, RolloutStats), TrainError> {
+        self.collect_as(env, false)
+    }
+
+    /// [`Trainer::collect`], acting as the env's expert when `clone_expert`.
+    pub(crate) fn collect_as(
+        &mut self,
+        env: &mut dyn VecEnv,
+        clone_expert: bool,
+    ) -> Result<(Vec<Transition>, Vec<f32>, RolloutStats), TrainError> {
         let n = self.agent.n_envs();
         if env.n_envs() != n {
             return Err(TrainError::EnvCount {
@@ -207,7 +229,16 @@ impl Trainer {
         let mut scores = Vec::new();
         for _ in 0..self.cfg.ppo.rollout_len {
             let obs = env.observe()?;
-            let records = self.agent.act(&self.policy, &obs, &mut self.sample_rng)?;
+            let expert = if clone_expert {
+                Some(env.expert_actions().ok_or(TrainError::NoExpert {
+                    updates: self.cfg.warm_start_updates,
+                })?)
+            } else {
+                None
+            };
+            let records =
+                self.agent
+                    .act_as(&self.policy, &obs, &mut self.sample_rng, expert.as_deref())?;
             let actions: Vec<String> = records.iter().map(|r| r.text.clone()).collect();
             let feedback = env.step(&actions)?;
             scores.extend(env.episode_scores().into_iter().flatten());
@@ -293,7 +324,16 @@ impl Trainer {
 
     /// Collects one rollout and runs the PPO update on it.
     pub fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<IterationStats, TrainError> {
-        let (steps, next_values, rollout) = self.collect(env)?;
+        let u = self.counters.update;
+        let warm = u < self.cfg.warm_start_updates;
+        let objective = if warm {
+            ppo::Objective::Clone
+        } else if u < self.cfg.warm_start_updates + self.cfg.value_warmup_updates {
+            ppo::Objective::Value
+        } else {
+            ppo::Objective::Ppo
+        };
+        let (steps, next_values, rollout) = self.collect_as(env, warm)?;
         let n = self.agent.n_envs();
         let (adv, ret) = ppo::compute_gae(
             &steps,
@@ -309,6 +349,7 @@ impl Trainer {
             &adv,
             &ret,
             &self.cfg.ppo,
+            objective,
             &mut self.shuffle_rng,
         )?;
         self.counters.update += 1;

@@ -5,6 +5,68 @@
 
 use crate::tokenizer::{EncodeError, Tokenizer};
 
+/// How an action string is written in the model's token space.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActionText {
+    /// The paper's form: the skill, then its argument as words (`pick red bowl`;
+    /// the appendix gives exactly these Qwen2 ids). An argument's words are then
+    /// the same tokens as in the instruction, the answers and the perception
+    /// text (" bowl"), so naming what was read is a copy of one embedding.
+    #[default]
+    Words,
+    /// The call as the env parses it, `pick(red bowl)`. Byte-level BPE merges
+    /// "(" into the next word ("(re", "d"), so an argument shares no token with
+    /// the instruction.
+    Call,
+}
+
+impl ActionText {
+    /// The text the model reads and writes for `action`.
+    pub fn surface(self, action: &str) -> String {
+        match self {
+            Self::Call => action.to_owned(),
+            Self::Words => match split_call(action) {
+                Some((skill, "")) => skill.to_owned(),
+                Some((skill, arg)) => format!("{skill} {arg}"),
+                None => action.to_owned(),
+            },
+        }
+    }
+
+    /// The surface of a free-decoding prefix such as `ask(`.
+    pub fn prefix_surface(self, prefix: &str) -> String {
+        match self {
+            Self::Call => prefix.to_owned(),
+            Self::Words => prefix.strip_suffix('(').unwrap_or(prefix).to_owned(),
+        }
+    }
+
+    /// The action string of free text decoded after `prefix` (e.g. `ask(`):
+    /// `ask Is it red?` → `ask(Is it red?)`.
+    pub fn action_of(self, prefix: &str, decoded: &str) -> String {
+        match self {
+            Self::Call => decoded.to_owned(),
+            Self::Words => {
+                let body = decoded
+                    .strip_prefix(self.prefix_surface(prefix).as_str())
+                    .unwrap_or(decoded)
+                    .trim_start();
+                let close = if prefix.ends_with('(') { ")" } else { "" };
+                format!("{prefix}{body}{close}")
+            }
+        }
+    }
+}
+
+/// `skill(arg)` → (skill, arg), for a skill name of letters and underscores.
+fn split_call(action: &str) -> Option<(&str, &str)> {
+    let (skill, rest) = action.split_once('(')?;
+    let arg = rest.strip_suffix(')')?;
+    let plain = !skill.is_empty() && skill.chars().all(|c| c.is_ascii_alphabetic() || c == '_');
+    plain.then_some((skill, arg))
+}
+
 /// What the decoder may emit at one position.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Allowed {
@@ -51,6 +113,12 @@ pub enum TrieBuildError {
     Empty,
     #[error("action {action:?} tokenizes to nothing")]
     EmptyAction { action: String },
+    #[error("actions {first:?} and {second:?} are written the same way ({surface:?})")]
+    SameText {
+        first: String,
+        second: String,
+        surface: String,
+    },
     #[error("action {action:?} contains the terminator token {terminator}")]
     ContainsTerminator { action: String, terminator: u32 },
     #[error(transparent)]
@@ -75,23 +143,35 @@ pub struct ActionTrie {
 }
 
 impl ActionTrie {
-    /// Tokenizes each action (duplicates dropped, order kept) and builds the trie.
-    /// `free_prefix` (e.g. `"ask("`) adds a free-decoding branch after its tokens.
+    /// Tokenizes each action written as `form` says (duplicates dropped, order
+    /// kept) and builds the trie. `free_prefix` (e.g. `"ask("`) adds a
+    /// free-decoding branch after its tokens.
     pub fn build(
         tokenizer: &Tokenizer,
         actions: &[String],
+        form: ActionText,
         terminator: u32,
         free_prefix: Option<&str>,
         max_free_tokens: usize,
     ) -> Result<Self, TrieBuildError> {
         let mut seen = std::collections::HashSet::new();
+        let mut surfaces: std::collections::HashMap<String, &str> =
+            std::collections::HashMap::new();
         let mut kept = Vec::new();
         let mut seqs = Vec::new();
         for action in actions {
             if !seen.insert(action.as_str()) {
                 continue;
             }
-            let ids = tokenizer.encode(action)?;
+            let surface = form.surface(action);
+            if let Some(first) = surfaces.insert(surface.clone(), action) {
+                return Err(TrieBuildError::SameText {
+                    first: first.to_owned(),
+                    second: action.clone(),
+                    surface,
+                });
+            }
+            let ids = tokenizer.encode(&surface)?;
             if ids.is_empty() {
                 return Err(TrieBuildError::EmptyAction {
                     action: action.clone(),
@@ -107,7 +187,7 @@ impl ActionTrie {
             seqs.push(ids);
         }
         let free = match free_prefix {
-            Some(p) => Some((p.to_owned(), tokenizer.encode(p)?)),
+            Some(p) => Some((p.to_owned(), tokenizer.encode(&form.prefix_surface(p))?)),
             None => None,
         };
         Self::from_sequences(kept, seqs, terminator, free, max_free_tokens)
@@ -372,17 +452,26 @@ mod tests {
             ]
             .map(String::from),
         );
-        let trie = ActionTrie::build(&tok, &actions, crate::tokenizer::IM_END_ID, None, 8).unwrap();
-        assert_eq!(
-            trie.actions().len(),
-            actions.len() - 2,
-            "duplicates dropped"
-        );
+        for form in [ActionText::Words, ActionText::Call] {
+            let trie =
+                ActionTrie::build(&tok, &actions, form, crate::tokenizer::IM_END_ID, None, 8)
+                    .unwrap();
+            assert_eq!(
+                trie.actions().len(),
+                actions.len() - 2,
+                "duplicates dropped"
+            );
+            walk_every_action(&tok, &trie, form);
+        }
+    }
+
+    fn walk_every_action(tok: &Tokenizer, trie: &ActionTrie, form: ActionText) {
         for (i, (action, seq)) in trie.actions().iter().zip(trie.sequences()).enumerate() {
-            assert_eq!(seq, &tok.encode(action).unwrap(), "{action}");
-            let pieces = tok.pieces(action).unwrap();
+            let surface = form.surface(action);
+            assert_eq!(seq, &tok.encode(&surface).unwrap(), "{action}");
+            let pieces = tok.pieces(&surface).unwrap();
             assert_eq!(pieces.iter().map(|p| p.id).collect::<Vec<_>>(), *seq);
-            assert_eq!(tok.decode(seq).unwrap(), *action);
+            assert_eq!(tok.decode(seq).unwrap(), surface);
             let mut c = trie.root();
             for &t in seq {
                 assert!(matches!(trie.allowed(c), Allowed::Subset(ref s) if s.contains(&t)));
@@ -393,5 +482,43 @@ mod tests {
                 Cursor::Done { action: Some(i) }
             );
         }
+    }
+
+    #[test]
+    fn words_form_is_the_papers_tokenization_and_round_trips() {
+        let tok = Tokenizer::load_default(None).expect("run `make setup`");
+        let w = ActionText::Words;
+        // The appendix: "pick red bowl" is [29245, 2518, 19212].
+        assert_eq!(w.surface("pick(red bowl)"), "pick red bowl");
+        assert_eq!(
+            tok.encode(&w.surface("pick(red bowl)")).unwrap(),
+            vec![29245, 2518, 19212]
+        );
+        // The argument's tokens are the instruction's.
+        let inst = tok.encode("Bring the cup to the kitchen island.").unwrap();
+        let nav = tok.encode(&w.surface("nav(kitchen island)")).unwrap();
+        assert!(
+            nav[1..].iter().all(|t| inst.contains(t)),
+            "{nav:?} {inst:?}"
+        );
+        assert_eq!(w.surface("stop()"), "stop");
+        assert_eq!(
+            w.action_of("ask(", "ask Is it the red cup?"),
+            "ask(Is it the red cup?)"
+        );
+        assert_eq!(w.action_of("ask(", "askXY"), "ask(XY)");
+        for a in ["ask(Is it the red cup?)", "nav(sofa)", "pick(red bowl)"] {
+            assert_eq!(ActionText::Call.surface(a), a);
+        }
+        assert_eq!(w.prefix_surface("ask("), "ask");
+    }
+
+    #[test]
+    fn two_actions_written_alike_are_refused() {
+        let tok = Tokenizer::load_default(None).expect("run `make setup`");
+        let actions = ["nav(sofa)".to_owned(), "nav sofa".to_owned()];
+        let err = ActionTrie::build(&tok, &actions, ActionText::Words, 99, None, 0).unwrap_err();
+        assert!(matches!(err, TrieBuildError::SameText { .. }), "{err}");
+        assert!(ActionTrie::build(&tok, &actions, ActionText::Call, 99, None, 0).is_ok());
     }
 }

@@ -7,9 +7,11 @@ use crate::LAYOUT_VERSION;
 
 /// Proprioception floats: joint positions, holding flag and base egomotion (dx, dy, dyaw).
 pub const MAX_PROPRIO: usize = 16;
-/// Token ids of the user's answer that entered this observation.
+/// Qwen2 token ids of the user's answer that entered this observation (the full
+/// answer text's encoding, no special tokens; on the obs with `HAS_ANSWER` only).
 pub const MAX_ANSWER_TOKENS: usize = 64;
-/// Token ids of the instruction (sent at episode start only).
+/// Qwen2 token ids of the instruction (the full text's encoding, no special tokens;
+/// on the obs with `EPISODE_START` only).
 pub const MAX_INSTRUCTION_TOKENS: usize = 128;
 /// Bytes of each text field (UTF-8, cut at a character boundary).
 pub const MAX_TEXT_BYTES: usize = 256;
@@ -39,6 +41,17 @@ pub mod obs_flags {
     pub const TEXT_TRUNCATED: u32 = 1 << 7;
     /// The previous action was `ask(...)` and the judge called the question useful.
     pub const QUESTION_USEFUL: u32 = 1 << 8;
+    /// The instruction's token ids did not fit [`MAX_INSTRUCTION_TOKENS`](super::MAX_INSTRUCTION_TOKENS):
+    /// the field holds the first ones of the full text's encoding (`TEXT_TRUNCATED` is set too).
+    pub const INSTRUCTION_TOKENS_TRUNCATED: u32 = 1 << 9;
+    /// The answer's token ids did not fit [`MAX_ANSWER_TOKENS`](super::MAX_ANSWER_TOKENS): the
+    /// field holds the first ones of the full text's encoding (`TEXT_TRUNCATED` is set too).
+    pub const ANSWER_TOKENS_TRUNCATED: u32 = 1 << 10;
+    /// A second copy of an obs already published (same `seq`, same header, the frame drawn
+    /// again from the unchanged env): the actor saw a new subscriber (a learner that
+    /// started late or restarted) that may have missed it. A reader that already has this
+    /// `seq` drops it without counting a duplicate.
+    pub const RESENT: u32 = 1 << 11;
 }
 
 /// Values of [`ObsHeader::split`]: which task split the episode was drawn from.

@@ -38,6 +38,10 @@ pub struct RewardConfig {
     pub useful_total: f32,
     pub over_budget: f32,
     pub step_penalty: f32,
+    /// Also count reaching the target's receptacle, and then the goal with the
+    /// target in hand, as subgoals (the paper's examples of subgoals include
+    /// navigating to the target and to its goal).
+    pub nav_subgoals: bool,
 }
 
 impl Default for RewardConfig {
@@ -48,6 +52,7 @@ impl Default for RewardConfig {
             useful_total: 1.0,
             over_budget: 0.05,
             step_penalty: 0.01,
+            nav_subgoals: true,
         }
     }
 }

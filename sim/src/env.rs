@@ -146,6 +146,10 @@ pub struct EpisodeMetrics {
 
 #[derive(Clone, Debug, PartialEq)]
 enum SubgoalKind {
+    /// Arrive at the receptacle where target `i` starts, before picking it.
+    NavTo(usize),
+    /// Arrive at target `i`'s goal receptacle while holding it.
+    NavGoal(usize),
     Open(usize),
     Pick(usize),
     Place(usize),
@@ -424,7 +428,7 @@ impl Env {
                 });
             }
         }
-        let subgoals = build_subgoals(scene, &start_of, &goal_of);
+        let subgoals = build_subgoals(scene, &start_of, &goal_of, cfg.reward.nav_subgoals);
 
         // Spawn somewhere free in a random room, facing a random direction.
         let room = &scene.rooms[rng.random_range(0..scene.rooms.len())];
@@ -700,6 +704,32 @@ impl Env {
         }
     }
 
+    /// Nav subgoals reached by arriving at receptacle `ri`: the start of a
+    /// target not yet picked, or the goal of the target in hand.
+    fn nav_subgoals(&mut self, ri: usize) -> f32 {
+        let mut gained = 0.0;
+        for oi in 0..self.world.objects.len() {
+            if self.goal_of[oi] == self.start_of[oi] {
+                continue;
+            }
+            let o = &self.world.objects[oi];
+            if self.world.holding == Some(oi as u32) {
+                if self.goal_of[oi] == ri {
+                    gained += self.achieve(SubgoalKind::NavGoal(oi));
+                }
+            } else if !o.held && o.receptacle == ri && self.start_of[oi] == ri {
+                let picked = self
+                    .subgoals
+                    .iter()
+                    .any(|s| s.achieved && s.kind == SubgoalKind::Pick(oi));
+                if !picked {
+                    gained += self.achieve(SubgoalKind::NavTo(oi));
+                }
+            }
+        }
+        gained
+    }
+
     fn achieve(&mut self, kind: SubgoalKind) -> f32 {
         let mut gained = 0.0;
         for s in self
@@ -781,6 +811,7 @@ impl Env {
                     self.world.objects[h as usize].position_m = p;
                 }
                 self.update_seen();
+                terms.subgoal += self.nav_subgoals(ri);
                 message = format!("navigated to the {name}");
             }
             Action::Pick(name) => {
@@ -1453,7 +1484,7 @@ fn build_goals(
     Ok((goal_of, slots, known))
 }
 
-fn build_subgoals(scene: &Scene, start_of: &[usize], goal_of: &[usize]) -> Vec<Subgoal> {
+fn build_subgoals(scene: &Scene, start_of: &[usize], goal_of: &[usize], nav: bool) -> Vec<Subgoal> {
     let mut out: Vec<Subgoal> = Vec::new();
     let mut push = |kind: SubgoalKind| {
         if !out.iter().any(|s| s.kind == kind) {
@@ -1467,10 +1498,16 @@ fn build_subgoals(scene: &Scene, start_of: &[usize], goal_of: &[usize]) -> Vec<S
         if start_of[i] == goal_of[i] {
             continue;
         }
+        if nav {
+            push(SubgoalKind::NavTo(i));
+        }
         if scene.receptacles[start_of[i]].articulated {
             push(SubgoalKind::Open(start_of[i]));
         }
         push(SubgoalKind::Pick(i));
+        if nav {
+            push(SubgoalKind::NavGoal(i));
+        }
         if scene.receptacles[goal_of[i]].articulated {
             push(SubgoalKind::Open(goal_of[i]));
         }

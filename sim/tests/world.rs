@@ -154,7 +154,11 @@ fn skills_have_preconditions_and_bad_actions_are_counted_noops() {
         "no-ops change nothing"
     );
     // The drawer must be opened before its contents are seen or picked.
-    assert!(env.step_with_oracle("nav(left counter drawer)").valid);
+    let reach = env.step_with_oracle("nav(left counter drawer)");
+    assert!(
+        reach.valid && (reach.terms.subgoal - 2.5).abs() < 1e-6,
+        "reaching the target's receptacle is a subgoal"
+    );
     assert!(!env.seen(1));
     assert!(!env.step_with_oracle("pick(green cup)").valid);
     let o = env.step_with_oracle("open(left counter drawer)");
@@ -178,6 +182,13 @@ fn skills_have_preconditions_and_bad_actions_are_counted_noops() {
     );
     let nav = env.step_with_oracle("nav(sofa)");
     assert!(nav.egomotion[0].abs() + nav.egomotion[1].abs() > 0.1);
+    assert!(
+        (nav.terms.subgoal - 2.5).abs() < 1e-6,
+        "reaching the goal with the target in hand is a subgoal"
+    );
+    let back = env.step_with_oracle("nav(left counter drawer)");
+    assert!(back.terms.subgoal.abs() < 1e-6, "each subgoal pays once");
+    assert!(env.step_with_oracle("nav(sofa)").terms.subgoal.abs() < 1e-6);
     let done = env.step_with_oracle("place(sofa)");
     assert!(done.done && done.success);
     assert!((done.terms.success - 10.0).abs() < 1e-6 && (done.terms.subgoal - 2.5).abs() < 1e-6);

@@ -35,6 +35,10 @@ pub struct Args {
     pub max_actors: Option<usize>,
     #[arg(long)]
     pub max_envs_per_actor: Option<usize>,
+    /// The Qwen2 tokenizer.json whose token ids go on the wire (default: the one
+    /// `scripts/setup` writes to assets/qwen2/).
+    #[arg(long)]
+    pub tokenizer: Option<std::path::PathBuf>,
     /// Claim this wire layout version (test hook for the mismatch check).
     #[arg(long, hide = true)]
     pub fake_layout_version: Option<u32>,
@@ -90,6 +94,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if let Some(v) = args.max_steps {
         cfg.max_steps = Some(v);
+    }
+    if let Some(v) = args.tokenizer {
+        cfg.tokenizer = Some(v);
     }
     if let Some(v) = args.fake_layout_version {
         cfg.layout_version_override = Some(v);

@@ -175,12 +175,12 @@ fn raw<T: Serialize>(value: &T) -> serde_json::Value {
 
 fn transport(args: &Args) -> anyhow::Result<(Section, Vec<Series>)> {
     let (frames, shapes, paced, sweep) = if args.quick {
-        (40, vec!["64x64".to_string()], 40, vec![1, 2])
+        (40, vec!["64x64".to_string()], 120, vec![1, 2])
     } else {
         (
             1000,
             vec!["480x640".to_string(), "128x128".to_string()],
-            500,
+            2200,
             vec![1, 2, 4],
         )
     };
@@ -209,6 +209,8 @@ fn transport(args: &Args) -> anyhow::Result<(Section, Vec<Series>)> {
             shapes: shapes.clone(),
             paced_rate_hz: 1000,
             paced_frames: paced,
+            warmup_frames: paced / 11,
+            wait: bench_transport::WaitMode::Block,
             python: args.python.clone(),
             json: None,
             role: None,
@@ -276,6 +278,15 @@ fn transport(args: &Args) -> anyhow::Result<(Section, Vec<Series>)> {
                 row = row.goal(Goal::value(Cmp::Below, 100.0));
             }
             rows.push(row);
+            // The same frames with the learner's run-queue wait taken out: what is left
+            // is the transport's own latency, the rest is the host's scheduler.
+            if let Some(less) = s.iceoryx2.p99_less_runqueue_us {
+                rows.push(Row::new(
+                    format!("p99 latency less the learner's run-queue wait, {at}"),
+                    "µs",
+                    less,
+                ));
+            }
             rows.push(
                 Row::new(
                     format!("learner CPU per frame, {at}"),
@@ -304,8 +315,10 @@ fn transport(args: &Args) -> anyhow::Result<(Section, Vec<Series>)> {
                 "N actor processes stream frames into this process over iceoryx2 (zero-copy), a Unix \
                  socket (copy) and pickled numpy over multiprocessing pipes, for N in {sweep:?}, \
                  {frames} frames per source at 921,600 B (more for small frames). Throughput from an \
-                 unpaced phase; p50/p99 send→receive latency from a phase paced at 1,000 frames/s \
-                 in total. Goals apply at 921,600 B."
+                 unpaced phase; p50/p99/max send→receive latency from a phase where the sources \
+                 take turns on one schedule at 1,000 frames/s in total, {paced} frames of which \
+                 the first {} are warm-up and not measured. Goals apply at 921,600 B.",
+                paced / 11
             ),
             rows,
             notes,

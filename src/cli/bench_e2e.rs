@@ -153,10 +153,13 @@ struct SyntheticBatch {
 
 impl SyntheticBatch {
     fn new(n: usize, image_size: i64, episode_steps: usize, actions: Vec<String>) -> Self {
-        tch::manual_seed(0);
-        let frames = (0..8)
-            .map(|_| Tensor::randint(256, [3, image_size, image_size], (Kind::Uint8, Device::Cpu)))
-            .collect();
+        let frames = learner::policy::with_torch_rng(0, || {
+            (0..8)
+                .map(|_| {
+                    Tensor::randint(256, [3, image_size, image_size], (Kind::Uint8, Device::Cpu))
+                })
+                .collect()
+        });
         Self {
             n,
             step: 0,

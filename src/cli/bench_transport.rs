@@ -3,8 +3,15 @@
 //! service, its real QoS and backpressure), a Unix-domain socket that copies every frame
 //! (Rust), and habitat-lab VectorEnv's path (pickled numpy over `multiprocessing` pipes,
 //! `benches/vectorenv_pipe.py`). Method: streaming, lossless backpressure, one byte of
-//! each frame read by the learner, CPU from /proc (all threads, 100 Hz ticks), latency =
-//! receive wall clock − send wall clock, measured in a separate paced phase.
+//! each frame read by the learner, CPU from /proc (all threads, 100 Hz ticks).
+//!
+//! Latency comes from a separate paced phase: the sources share one wall-clock schedule,
+//! staggered so the frames arrive evenly at `paced_rate_hz` in total (frame k of source i
+//! is due at epoch + (k·N + i)/rate), and latency = the learner's wall clock after
+//! `receive` − the source's wall clock just before `send` (CLOCK_REALTIME, one clock for
+//! every process on the host). The first `warmup_frames` (in total) are sent but not
+//! measured. `--wait spin` makes the learner busy-poll instead of sleeping on its
+//! listener: the difference between the two is the cost of waking a sleeping process.
 
 use std::io::{Read, Write};
 use std::os::linux::net::SocketAddrExt;
@@ -31,9 +38,16 @@ pub struct Args {
     /// Aggregate frame rate of the latency phase (frames/s over all sources).
     #[arg(long, default_value_t = 1000)]
     pub paced_rate_hz: u64,
-    /// Frames each source sends in the latency phase.
-    #[arg(long, default_value_t = 500)]
+    /// Frames of the latency phase, over all sources (warm-up included).
+    #[arg(long, default_value_t = 2200)]
     pub paced_frames: u64,
+    /// The first frames of the latency phase (over all sources) that are not measured.
+    #[arg(long, default_value_t = 200)]
+    pub warmup_frames: u64,
+    /// How the learner waits for iceoryx2 frames: sleep on its listener (what the
+    /// gather does) or busy-poll (a diagnostic: latency without the wake-up).
+    #[arg(long, value_enum, default_value = "block")]
+    pub wait: WaitMode,
     /// Python interpreter for the pickle baseline.
     #[arg(long, default_value = "python3")]
     pub python: String,
@@ -54,6 +68,13 @@ pub struct Args {
     pub socket: String,
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum WaitMode {
+    Block,
+    Spin,
+}
+
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 pub enum Role {
     ShmSource,
@@ -67,8 +88,21 @@ pub struct PathResult {
     pub fps: f64,
     pub learner_cpu_us_per_frame: f64,
     pub source_cpu_us_per_frame: f64,
+    /// Latency of the paced phase past warm-up (µs).
     pub p50_us: f64,
     pub p99_us: f64,
+    pub max_us: f64,
+    /// Frames the latency figures are over.
+    pub latency_frames: u64,
+    /// Frames/s the learner received in the paced phase (its goal: `paced_rate_hz`).
+    pub paced_fps: f64,
+    /// How late the sources sent against their schedule, p99 (µs): the sources' own
+    /// wake-ups from sleep, a gauge of scheduling delay on the host (iceoryx2 path only).
+    pub source_late_p99_us: f64,
+    /// p99 of each frame's latency less the learner's run-queue wait before it read the
+    /// frame (runnable, but its core ran another task; `/proc/thread-self/schedstat`).
+    /// What is left is the transport's own cost (iceoryx2 path, `--wait block` only).
+    pub p99_less_runqueue_us: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -89,6 +123,11 @@ pub struct Report {
     pub actors: usize,
     pub frames_per_source: u64,
     pub paced_rate_hz: u64,
+    pub paced_frames: u64,
+    pub warmup_frames: u64,
+    pub wait: WaitMode,
+    /// `/proc/loadavg` when the bench started: other work on the host shares its cores.
+    pub loadavg: String,
     /// Why the pickle baseline did not run, when it did not.
     pub pickle_skipped: Option<String>,
     pub sizes: Vec<SizeResult>,
@@ -127,12 +166,95 @@ fn process_cpu_ns() -> u64 {
     (ticks(11) + ticks(12)) * 10_000_000
 }
 
+/// How long this thread has waited on a run queue (runnable, not running), ns.
+fn runqueue_wait_ns() -> u64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().nth(1).and_then(|v| v.parse().ok()))
+        .unwrap_or(0)
+}
+
 fn percentile(sorted: &[u64], p: f64) -> f64 {
     if sorted.is_empty() {
         return 0.0;
     }
     sorted[((sorted.len() - 1) as f64 * p) as usize] as f64 / 1000.0
 }
+
+/// Latency samples of the measured (post-warm-up) frames of one phase.
+#[derive(Debug, Default)]
+struct Latencies {
+    /// Per-source sequence numbers below this are warm-up.
+    warmup_seq: u64,
+    latency_ns: Vec<u64>,
+    /// Latency less the learner's run-queue wait before it got to the frame.
+    less_runqueue_ns: Vec<u64>,
+    late_ns: Vec<u64>,
+    first_recv_ns: Option<u64>,
+    last_recv_ns: u64,
+}
+
+impl Latencies {
+    fn new(warmup_seq: u64) -> Latencies {
+        Latencies {
+            warmup_seq,
+            ..Latencies::default()
+        }
+    }
+
+    /// `runqueue_ns`: how long the receiving thread was runnable but off-CPU since it
+    /// last looked (`None` where not measured).
+    fn record(
+        &mut self,
+        seq: u64,
+        publish_ns: u64,
+        due_ns: u64,
+        recv_ns: u64,
+        runqueue_ns: Option<u64>,
+    ) {
+        if seq < self.warmup_seq {
+            return;
+        }
+        let latency_ns = recv_ns.saturating_sub(publish_ns);
+        self.latency_ns.push(latency_ns);
+        if let Some(wait) = runqueue_ns {
+            self.less_runqueue_ns.push(latency_ns.saturating_sub(wait));
+        }
+        if due_ns > 0 {
+            self.late_ns.push(publish_ns.saturating_sub(due_ns));
+        }
+        self.first_recv_ns.get_or_insert(recv_ns);
+        self.last_recv_ns = recv_ns;
+    }
+
+    /// Fills the latency fields of `r`.
+    fn finish(mut self, r: &mut PathResult) {
+        self.latency_ns.sort_unstable();
+        self.late_ns.sort_unstable();
+        self.less_runqueue_ns.sort_unstable();
+        r.p99_less_runqueue_us =
+            (!self.less_runqueue_ns.is_empty()).then(|| percentile(&self.less_runqueue_ns, 0.99));
+        let n = self.latency_ns.len() as u64;
+        r.p50_us = percentile(&self.latency_ns, 0.5);
+        r.p99_us = percentile(&self.latency_ns, 0.99);
+        r.max_us = percentile(&self.latency_ns, 1.0);
+        r.latency_frames = n;
+        r.source_late_p99_us = percentile(&self.late_ns, 0.99);
+        let span_ns = self
+            .first_recv_ns
+            .map_or(0, |first| self.last_recv_ns.saturating_sub(first));
+        r.paced_fps = if n > 1 && span_ns > 0 {
+            (n - 1) as f64 * 1e9 / span_ns as f64
+        } else {
+            0.0
+        };
+    }
+}
+
+/// The iceoryx2 path streams this many times the frames of the copying paths: it is
+/// 10-100x faster, and timed over the same frame count it would last a few ms, where one
+/// preemption on a 2-core host swings the figure. Frames/s ratios do not need equal counts.
+const SHM_FRAMES_FACTOR: u64 = 10;
 
 fn bench_settings(prefix: &str, actors: usize) -> TransportConfig {
     TransportConfig {
@@ -143,14 +265,41 @@ fn bench_settings(prefix: &str, actors: usize) -> TransportConfig {
     }
 }
 
-fn pace(start: Instant, n: u64, rate_hz: f64) {
-    if rate_hz > 0.0 {
-        let due = start + Duration::from_secs_f64(n as f64 / rate_hz);
-        let now = Instant::now();
-        if due > now {
-            std::thread::sleep(due - now);
-        }
+/// The wall-clock time (Unix ns) frame `seq` of source `source_id` is due: the sources
+/// take turns, so together they send evenly at `rate_hz`. 0 when unpaced.
+fn due_ns(epoch_ns: u64, sources: usize, source_id: u32, seq: u64, rate_hz: f64) -> u64 {
+    if rate_hz <= 0.0 {
+        return 0;
     }
+    let slot = seq * sources as u64 + u64::from(source_id);
+    epoch_ns + (slot as f64 * 1e9 / rate_hz) as u64
+}
+
+fn sleep_until_ns(due_ns: u64) {
+    loop {
+        let now = shm_schema::now_ns();
+        if now >= due_ns {
+            return;
+        }
+        std::thread::sleep(Duration::from_nanos(due_ns - now));
+    }
+}
+
+/// The start barrier of an iceoryx2 source: the learner writes the schedule's epoch
+/// (Unix ns) to the source's stdin once it has subscribed.
+fn read_epoch_from_stdin() -> anyhow::Result<u64> {
+    let mut line = String::new();
+    std::io::stdin()
+        .read_line(&mut line)
+        .context("reading the start epoch")?;
+    line.trim()
+        .parse()
+        .with_context(|| format!("start epoch {line:?}"))
+}
+
+/// When the paced schedule starts: far enough ahead that every source has read it.
+fn next_epoch_ns() -> u64 {
+    shm_schema::now_ns() + 50_000_000
 }
 
 fn shm_source(args: &Args) -> anyhow::Result<()> {
@@ -160,14 +309,13 @@ fn shm_source(args: &Args) -> anyhow::Result<()> {
     let publisher = transport.obs_publisher(&service, args.frame_bytes)?;
     let inbox = transport.inbox_service(&transport.names().learner_inbox())?;
     let notifier = transport.inbox_notifier(&inbox, "learner inbox")?;
-    // Start together: the learner subscribes only once every source's publisher exists.
-    while service.dynamic_config().number_of_subscribers() == 0 {
-        std::thread::sleep(Duration::from_millis(1));
-    }
+    let epoch_ns = read_epoch_from_stdin()?;
     let cpu0 = cpu_ns();
-    let start = Instant::now();
     for seq in 0..args.frames {
-        pace(start, seq, args.rate_hz);
+        let due = due_ns(epoch_ns, args.actors, args.source_id, seq, args.rate_hz);
+        if due > 0 {
+            sleep_until_ns(due);
+        }
         let mut sample = loop {
             match publisher.loan_slice_uninit(args.frame_bytes) {
                 Ok(s) => break s,
@@ -178,6 +326,8 @@ fn shm_source(args: &Args) -> anyhow::Result<()> {
             actor_id: args.source_id,
             seq,
             frame_bytes: args.frame_bytes as u32,
+            // The bench's frames carry their due time here (no episodes in a bench).
+            episode_seed: due,
             ..ObsHeader::default()
         };
         // The frame would be rendered in place here; the bench writes one byte.
@@ -202,13 +352,16 @@ fn socket_source(args: &Args) -> anyhow::Result<()> {
     let mut stream =
         UnixStream::connect_addr(&addr).with_context(|| format!("connecting {}", args.socket))?;
     let mut frame = vec![0u8; 16 + args.frame_bytes];
-    // Start together: the learner sends one byte once every source is connected.
-    let mut go = [0u8; 1];
-    stream.read_exact(&mut go)?;
+    // Start together: the learner sends the epoch once every source is connected.
+    let mut epoch = [0u8; 8];
+    stream.read_exact(&mut epoch)?;
+    let epoch_ns = u64::from_le_bytes(epoch);
     let cpu0 = cpu_ns();
-    let start = Instant::now();
     for seq in 0..args.frames {
-        pace(start, seq, args.rate_hz);
+        let due = due_ns(epoch_ns, args.actors, args.source_id, seq, args.rate_hz);
+        if due > 0 {
+            sleep_until_ns(due);
+        }
         frame[..8].copy_from_slice(&seq.to_le_bytes());
         frame[8..16].copy_from_slice(&shm_schema::now_ns().to_le_bytes());
         frame[16] = seq as u8;
@@ -252,6 +405,7 @@ fn spawn_sources(
                     &rate_hz.to_string(),
                 ])
                 .args(extra)
+                .stdin(Stdio::piped())
                 .stdout(Stdio::piped())
                 .spawn()
                 .context("spawning a bench source")
@@ -272,11 +426,15 @@ fn collect_source_cpu(children: Vec<Child>) -> anyhow::Result<u64> {
     Ok(total)
 }
 
+/// One phase of the iceoryx2 path: `frames` per source at `rate_hz` in total (0: as
+/// fast as backpressure allows), latency over the frames from `warmup_seq` on.
 fn run_shm(
     args: &Args,
     frame_bytes: usize,
     frames: u64,
     rate_hz: f64,
+    warmup_seq: u64,
+    wait: WaitMode,
 ) -> anyhow::Result<PathResult> {
     let prefix = format!(
         "bench-{}-{}",
@@ -297,7 +455,8 @@ fn run_shm(
         rate_hz,
         &["--prefix".into(), prefix.clone()],
     )?;
-    // The start barrier: subscribing is the sources' signal to go.
+    // The start barrier: once every source's publisher exists, subscribe, then hand
+    // every source the schedule's epoch.
     while service.dynamic_config().number_of_publishers() < args.actors {
         if let Some(status) = children
             .iter_mut()
@@ -308,25 +467,34 @@ fn run_shm(
         std::thread::sleep(Duration::from_millis(1));
     }
     let subscriber = transport.obs_subscriber(&service)?;
+    let epoch_ns = next_epoch_ns();
+    for child in &mut children {
+        let mut stdin = child.stdin.take().context("a bench source's stdin")?;
+        writeln!(stdin, "{epoch_ns}").context("starting a bench source")?;
+    }
     let total = frames * args.actors as u64;
     let mut expected = vec![0u64; args.actors];
     let (mut received, mut lost, mut checksum) = (0u64, 0u64, 0u64);
-    let mut latencies = Vec::with_capacity(total as usize);
+    let mut latencies = Latencies::new(warmup_seq);
     let mut started = None;
     let mut cpu0 = 0;
     let mut idle = Instant::now();
+    // (seq, publish ns, due ns, receive ns) of the frames of one drain.
+    let mut drained: Vec<(u64, u64, u64, u64)> = Vec::with_capacity(args.actors * 4);
+    let mut runqueue_before = runqueue_wait_ns();
     while received < total {
         let mut got = false;
         while let Some(sample) = subscriber
             .receive()
             .map_err(|e| anyhow::anyhow!("receive: {e:?}"))?
         {
+            let recv_ns = shm_schema::now_ns();
             let h = sample.user_header();
+            drained.push((h.seq, h.publish_ns, h.episode_seed, recv_ns));
             if started.is_none() {
                 started = Some(Instant::now());
                 cpu0 = cpu_ns();
             }
-            latencies.push(shm_schema::now_ns().saturating_sub(h.publish_ns));
             let src = h.actor_id as usize;
             if let Some(e) = expected.get_mut(src) {
                 lost += h.seq.saturating_sub(*e);
@@ -338,6 +506,17 @@ fn run_shm(
         }
         if got {
             idle = Instant::now();
+            // Read after the drain, so reading does not delay the frames: the wait since
+            // the last drain includes this wake-up's.
+            let runqueue_now = runqueue_wait_ns();
+            let waited = runqueue_now.saturating_sub(runqueue_before);
+            runqueue_before = runqueue_now;
+            // Only a learner that sleeps between frames waits on the run queue just for
+            // the wake-up; a spinning one is preempted between frames, which no frame waits for.
+            let waited = (wait == WaitMode::Block).then_some(waited);
+            for (seq, publish_ns, due_ns, recv_ns) in drained.drain(..) {
+                latencies.record(seq, publish_ns, due_ns, recv_ns, waited);
+            }
         } else if idle.elapsed() > Duration::from_secs(30) {
             let states: Vec<String> = children
                 .iter_mut()
@@ -353,9 +532,21 @@ fn run_shm(
             bail!("iceoryx2 path stalled at {received} of {total} frames (next seq per source {expected:?}, sources {states:?})");
         }
         if received < total {
-            listener
-                .timed_wait(|_| {}, Duration::from_millis(10))
-                .map_err(|e| anyhow::anyhow!("wait: {e:?}"))?;
+            match wait {
+                WaitMode::Block => {
+                    listener
+                        .timed_wait(|_| {}, Duration::from_millis(10))
+                        .map_err(|e| anyhow::anyhow!("wait: {e:?}"))?;
+                }
+                WaitMode::Spin => {
+                    if got {
+                        listener
+                            .try_wait(|_| {})
+                            .map_err(|e| anyhow::anyhow!("wait: {e:?}"))?;
+                    }
+                    std::hint::spin_loop();
+                }
+            }
         }
     }
     let elapsed = started.map(|s| s.elapsed()).unwrap_or_default();
@@ -365,16 +556,16 @@ fn run_shm(
     drop((subscriber, listener, inbox, service));
     // Every source has exited, so this sweep (the last process out) removes all files.
     let _ = transport.close();
-    latencies.sort_unstable();
-    Ok(PathResult {
+    let mut r = PathResult {
         frames: received,
         lost: lost + (total - received),
         fps: received as f64 / elapsed.as_secs_f64().max(1e-9),
         learner_cpu_us_per_frame: learner_cpu as f64 / 1000.0 / received.max(1) as f64,
         source_cpu_us_per_frame: source_cpu as f64 / 1000.0 / received.max(1) as f64,
-        p50_us: percentile(&latencies, 0.5),
-        p99_us: percentile(&latencies, 0.99),
-    })
+        ..PathResult::default()
+    };
+    latencies.finish(&mut r);
+    Ok(r)
 }
 
 fn run_socket(
@@ -382,6 +573,7 @@ fn run_socket(
     frame_bytes: usize,
     frames: u64,
     rate_hz: f64,
+    warmup_seq: u64,
 ) -> anyhow::Result<PathResult> {
     // An abstract socket: no file to clean up, unique per run.
     let name = format!(
@@ -400,14 +592,16 @@ fn run_socket(
         &["--socket".into(), name],
     )?;
     let cpu0 = process_cpu_ns();
+    // (seq, publish ns, receive ns) of every frame.
     let (tx, rx) = std::sync::mpsc::channel::<(u64, u64, u64)>();
     let mut readers = Vec::new();
     let mut streams = Vec::new();
     for _ in 0..args.actors {
         streams.push(listener.accept()?.0);
     }
+    let epoch_ns = next_epoch_ns();
     for stream in &mut streams {
-        stream.write_all(&[1])?;
+        stream.write_all(&epoch_ns.to_le_bytes())?;
     }
     for (i, mut stream) in streams.into_iter().enumerate() {
         let tx = tx.clone();
@@ -419,28 +613,28 @@ fn run_socket(
                     let mut buf = vec![0u8; 16 + frame_bytes];
                     let (mut expected, mut lost) = (0u64, 0u64);
                     while stream.read_exact(&mut buf).is_ok() {
+                        let recv_ns = shm_schema::now_ns();
                         let seq = u64::from_le_bytes(buf[..8].try_into().unwrap_or_default());
                         let sent = u64::from_le_bytes(buf[8..16].try_into().unwrap_or_default());
                         lost += seq.saturating_sub(expected);
                         expected = seq + 1;
-                        let _ = tx.send((
-                            shm_schema::now_ns().saturating_sub(sent),
-                            u64::from(buf[16]),
-                            0,
-                        ));
+                        std::hint::black_box(buf[16]);
+                        let _ = tx.send((seq, sent, recv_ns));
                     }
                     Ok((expected, lost))
                 })?,
         );
     }
     drop(tx);
-    let mut latencies = Vec::new();
+    let mut latencies = Latencies::new(warmup_seq);
+    let mut received = 0u64;
     let mut started = None;
-    for (latency, _, _) in rx.iter() {
+    for (seq, sent_ns, recv_ns) in rx.iter() {
         if started.is_none() {
             started = Some(Instant::now());
         }
-        latencies.push(latency);
+        latencies.record(seq, sent_ns, 0, recv_ns, None);
+        received += 1;
     }
     let elapsed = started.map(|s| s.elapsed()).unwrap_or_default();
     let mut lost = 0;
@@ -452,18 +646,17 @@ fn run_socket(
     }
     let learner_cpu = process_cpu_ns() - cpu0;
     let source_cpu = collect_source_cpu(children)?;
-    let received = latencies.len() as u64;
     let total = frames * args.actors as u64;
-    latencies.sort_unstable();
-    Ok(PathResult {
+    let mut r = PathResult {
         frames: received,
         lost: lost + total.saturating_sub(received),
         fps: received as f64 / elapsed.as_secs_f64().max(1e-9),
         learner_cpu_us_per_frame: learner_cpu as f64 / 1000.0 / received.max(1) as f64,
         source_cpu_us_per_frame: source_cpu as f64 / 1000.0 / received.max(1) as f64,
-        p50_us: percentile(&latencies, 0.5),
-        p99_us: percentile(&latencies, 0.99),
-    })
+        ..PathResult::default()
+    };
+    latencies.finish(&mut r);
+    Ok(r)
 }
 
 fn script_path() -> std::path::PathBuf {
@@ -523,6 +716,9 @@ fn run_pickle(
         source_cpu_us_per_frame: f("source_cpu_us_per_frame"),
         p50_us: f("p50_us"),
         p99_us: f("p99_us"),
+        max_us: f("max_us"),
+        latency_frames: v["latency_frames"].as_u64().unwrap_or(0),
+        ..PathResult::default()
     }))
 }
 
@@ -544,6 +740,11 @@ fn merge(throughput: PathResult, paced: PathResult) -> PathResult {
         lost: throughput.lost + paced.lost,
         p50_us: paced.p50_us,
         p99_us: paced.p99_us,
+        max_us: paced.max_us,
+        latency_frames: paced.latency_frames,
+        paced_fps: paced.paced_fps,
+        source_late_p99_us: paced.source_late_p99_us,
+        p99_less_runqueue_us: paced.p99_less_runqueue_us,
         ..throughput
     }
 }
@@ -568,7 +769,22 @@ pub fn measure(args: &Args, log: &mut dyn Write) -> anyhow::Result<Report> {
     if args.actors == 0 || args.frames == 0 {
         bail!("--actors and --frames must be at least 1");
     }
-    let per_source_hz = args.paced_rate_hz as f64 / args.actors as f64;
+    if args.paced_frames <= args.warmup_frames {
+        bail!(
+            "--paced-frames {} must exceed --warmup-frames {}",
+            args.paced_frames,
+            args.warmup_frames
+        );
+    }
+    let loadavg = std::fs::read_to_string("/proc/loadavg")
+        .unwrap_or_default()
+        .trim()
+        .to_string();
+    writeln!(log, "load average at start: {loadavg}")?;
+    let n = args.actors as u64;
+    let rate_hz = args.paced_rate_hz as f64;
+    let paced_per_source = args.paced_frames.div_ceil(n);
+    let warmup_seq = args.warmup_frames.div_ceil(n);
     let mut sizes = Vec::new();
     let mut pickle_skipped = None;
     for shape in &args.shapes {
@@ -582,16 +798,30 @@ pub fn measure(args: &Args, log: &mut dyn Write) -> anyhow::Result<Report> {
             shape[0], shape[1], args.actors
         )?;
         let shm = merge(
-            run_shm(args, frame_bytes, frames, 0.0)?,
-            run_shm(args, frame_bytes, args.paced_frames, per_source_hz)?,
+            run_shm(
+                args,
+                frame_bytes,
+                frames * SHM_FRAMES_FACTOR,
+                0.0,
+                0,
+                WaitMode::Block,
+            )?,
+            run_shm(
+                args,
+                frame_bytes,
+                paced_per_source,
+                rate_hz,
+                warmup_seq,
+                args.wait,
+            )?,
         );
         let socket = merge(
-            run_socket(args, frame_bytes, frames, 0.0)?,
-            run_socket(args, frame_bytes, args.paced_frames, per_source_hz)?,
+            run_socket(args, frame_bytes, frames, 0.0, 0)?,
+            run_socket(args, frame_bytes, paced_per_source, rate_hz, warmup_seq)?,
         );
         let pickle_frames = (frames / 4).max(1);
         let pickle = match run_pickle(args, shape, pickle_frames, 0.0)? {
-            Ok(t) => match run_pickle(args, shape, args.paced_frames, per_source_hz)? {
+            Ok(t) => match run_pickle(args, shape, paced_per_source, rate_hz / n as f64)? {
                 Ok(p) => Some(merge(t, p)),
                 Err(why) => {
                     pickle_skipped = Some(why);
@@ -616,9 +846,33 @@ pub fn measure(args: &Args, log: &mut dyn Write) -> anyhow::Result<Report> {
             if let Some(r) = r {
                 writeln!(
                     log,
-                    "  {name:<12} {:>10.0} frames/s  learner {:>7.2} CPU-us/frame  source {:>7.2} CPU-us/frame  p50 {:>8.1} us  p99 {:>8.1} us  lost {}",
-                    r.fps, r.learner_cpu_us_per_frame, r.source_cpu_us_per_frame, r.p50_us, r.p99_us, r.lost
+                    "  {name:<12} {:>10.0} frames/s  learner {:>7.2} CPU-us/frame  source {:>7.2} CPU-us/frame  lost {}",
+                    r.fps, r.learner_cpu_us_per_frame, r.source_cpu_us_per_frame, r.lost
                 )?;
+                if r.latency_frames > 0 {
+                    writeln!(
+                        log,
+                        "  {:<12} paced at {:>6.0} frames/s: p50 {:>8.1} us  p99 {:>8.1} us  max {:>8.1} us over {} frames",
+                        "", r.paced_fps, r.p50_us, r.p99_us, r.max_us, r.latency_frames
+                    )?;
+                } else {
+                    // The pickle script paces each source on its own and keeps its warm-up.
+                    writeln!(
+                        log,
+                        "  {:<12} paced (per source, warm-up included): p50 {:>8.1} us  p99 {:>8.1} us",
+                        "", r.p50_us, r.p99_us
+                    )?;
+                }
+                if name == "iceoryx2" {
+                    let less = r
+                        .p99_less_runqueue_us
+                        .map_or("n/a (spinning)".to_string(), |v| format!("{v:.1} us"));
+                    writeln!(
+                        log,
+                        "  {:<12} scheduler: p99 less the learner's run-queue wait {less}; sources' own timer wake-ups late by p99 {:.1} us",
+                        "", r.source_late_p99_us
+                    )?;
+                }
             }
         }
         match ratio_vs_pickle {
@@ -640,10 +894,14 @@ pub fn measure(args: &Args, log: &mut dyn Write) -> anyhow::Result<Report> {
         });
     }
     Ok(Report {
-        method: "streaming, N source processes -> 1 learner process, lossless backpressure; throughput from an unpaced phase, p50/p99 latency (send->receive wall clock) from a phase paced at paced_rate_hz in total; CPU from /proc (100 Hz ticks)",
+        method: "streaming, N source processes -> 1 learner process, lossless backpressure; throughput from an unpaced phase; p50/p99/max latency (CLOCK_REALTIME before send -> after receive) from a phase where the sources take turns on one schedule, paced_rate_hz in total, the first warmup_frames not measured; CPU from /proc (100 Hz ticks)",
         actors: args.actors,
         frames_per_source: args.frames,
         paced_rate_hz: args.paced_rate_hz,
+        paced_frames: args.paced_frames,
+        warmup_frames: args.warmup_frames,
+        wait: args.wait,
+        loadavg,
         pickle_skipped,
         sizes,
     })

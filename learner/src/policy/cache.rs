@@ -15,14 +15,17 @@ pub struct BatchCache {
     valid: Tensor,
     /// Next RoPE position per env (= live tokens so far).
     next_pos: Vec<i64>,
+    n_layers: usize,
 }
 
 impl BatchCache {
     pub fn new(policy: &Policy, batch: usize) -> Self {
+        let n_layers = policy.language_model.model.n_layers();
         Self {
-            kv: KvCache::new(policy.language_model.model.n_layers()),
+            kv: KvCache::new(n_layers),
             valid: Tensor::zeros([batch as i64, 0], (Kind::Bool, policy.device)),
             next_pos: vec![0; batch],
+            n_layers,
         }
     }
 
@@ -41,11 +44,17 @@ impl BatchCache {
     }
 
     /// Forgets env `b`'s context (new episode, or a rebuild after truncation).
+    /// Once no env has a live token the cache is emptied: dead slots change the
+    /// rounding of attention, and a resumed run starts from an empty cache.
     pub fn reset_env(&mut self, b: usize) {
         if self.slots() > 0 {
             let _ = self.valid.get(b as i64).fill_(0);
         }
         self.next_pos[b] = 0;
+        if self.slots() > 0 && self.next_pos.iter().all(|&p| p == 0) {
+            self.kv = KvCache::new(self.n_layers);
+            self.valid = Tensor::zeros([self.batch() as i64, 0], (Kind::Bool, self.valid.device()));
+        }
     }
 
     /// Appends one chunk per env (empty = nothing new) and returns the final hidden

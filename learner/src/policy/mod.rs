@@ -192,6 +192,23 @@ pub struct EmbeddedRows {
     pub lens: Vec<i64>,
 }
 
+/// libtorch's default generator is one per process: a fresh init draws from it,
+/// so two threads building at once (parallel tests, a bench beside a trainer)
+/// would interleave draws and make "same seed, same weights" false.
+static TORCH_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Runs `f` with libtorch's default generator seeded to `seed` and held by this
+/// thread alone.
+pub fn with_torch_rng<T>(seed: i64, f: impl FnOnce() -> T) -> T {
+    // A poisoned lock only means another thread panicked while drawing; the
+    // generator is re-seeded here anyway.
+    let _held = TORCH_RNG
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    tch::manual_seed(seed);
+    f()
+}
+
 #[derive(Debug)]
 pub struct Policy {
     pub cfg: PolicyConfig,
@@ -204,8 +221,26 @@ pub struct Policy {
 }
 
 impl Policy {
-    /// Creates the variables under `vs` (fresh init; load weights afterwards).
+    /// Creates the variables under `vs` with an init drawn from `seed`: the same
+    /// seed gives the same weights, whatever other threads do.
+    pub fn build_seeded(
+        vs: &Path,
+        cfg: &PolicyConfig,
+        seed: i64,
+    ) -> Result<Self, PolicyConfigError> {
+        with_torch_rng(seed, || Self::build_unlocked(vs, cfg))
+    }
+
+    /// Creates the variables under `vs` (fresh init from the generator's current
+    /// state; load weights afterwards).
     pub fn build(vs: &Path, cfg: &PolicyConfig) -> Result<Self, PolicyConfigError> {
+        let _held = TORCH_RNG
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        Self::build_unlocked(vs, cfg)
+    }
+
+    fn build_unlocked(vs: &Path, cfg: &PolicyConfig) -> Result<Self, PolicyConfigError> {
         cfg.validate()?;
         let d = cfg.decoder.hidden_size;
         let num_media = cfg.vision.num_patches(cfg.image_size);
