@@ -505,7 +505,7 @@ mod tests {
     use super::*;
 
     /// The small world of `configs/small.toml`, with tiny frames.
-    pub(super) fn small() -> SimSourceConfig {
+    fn small() -> SimSourceConfig {
         let text = std::fs::read_to_string(concat!(
             env!("CARGO_MANIFEST_DIR"),
             "/../configs/small.toml"
@@ -730,39 +730,5 @@ mod tests {
             ret / episodes as f64
         );
         assert!(rate < 0.2, "the small world is not trivial: {rate}");
-    }
-}
-#[cfg(test)]
-mod peek {
-    use super::*;
-    #[test]
-    #[ignore = "prints sample episodes"]
-    fn print_small_world_episodes() {
-        let mut cfg = super::tests::small();
-        cfg.n_envs = 6;
-        cfg.pool_size = 64;
-        let mut env = SimVecEnv::train(&cfg, 16).unwrap();
-        for step in 0..8 {
-            let obs = env.observe().unwrap();
-            let mut acts = Vec::new();
-            for (b, o) in obs.iter().enumerate() {
-                let e = env.envs[b].expert_action();
-                eprintln!(
-                    "[{step} env{b}] task={:?} | {} | fb={:?} | n={} {:?} | expert={e}",
-                    env.spec(b).task_type,
-                    o.instruction,
-                    o.feedback,
-                    o.valid_actions.len(),
-                    o.valid_actions,
-                );
-                eprintln!("      {:?}", o.perception);
-                acts.push(e);
-            }
-            let fb = env.step(&acts).unwrap();
-            eprintln!(
-                "rewards {:?}",
-                fb.iter().map(|f| f.reward).collect::<Vec<_>>()
-            );
-        }
     }
 }
