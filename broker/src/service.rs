@@ -156,6 +156,8 @@ struct EnvLog {
     questions: u32,
     useful_questions: u32,
     judge_fallbacks: u32,
+    /// (actor instance, seq) of the last obs seen, to drop a resent copy.
+    last_seen: Option<(u64, u64)>,
 }
 
 struct ActorPorts {
@@ -802,6 +804,15 @@ impl Loop<'_> {
         let ended = header.has(obs_flags::DONE) || header.has(obs_flags::TRUNCATED);
         let starts = header.has(obs_flags::EPISODE_START);
         let env = self.envs.entry(key).or_default();
+        // Actors resend their current obs when a learner joins late or restarts;
+        // the broker has logged it already.
+        let seen = env
+            .last_seen
+            .is_some_and(|(inst, seq)| inst == header.actor_instance && seq >= header.seq);
+        if header.has(obs_flags::RESENT) && seen {
+            return;
+        }
+        env.last_seen = Some((header.actor_instance, header.seq));
         if env.logging && env.actor_instance != header.actor_instance {
             // The actor restarted mid-episode: close what we had.
             env.logging = false;

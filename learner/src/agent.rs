@@ -648,6 +648,16 @@ pub fn evaluate(
     policy: &Policy,
     records: &[&ActionRecord],
 ) -> Result<(Tensor, Tensor, Tensor), EmbedError> {
+    evaluate_with(policy, records, false)
+}
+
+/// [`evaluate`]; with `detach_trunk` the value's gradient stops at the value
+/// head, so fitting the critic leaves the policy as it is.
+pub fn evaluate_with(
+    policy: &Policy,
+    records: &[&ActionRecord],
+    detach_trunk: bool,
+) -> Result<(Tensor, Tensor, Tensor), EmbedError> {
     let device = policy.device;
     let k = policy.cfg.visual_tokens_per_frame();
     let rows: Vec<Vec<Segment>> = records
@@ -673,9 +683,12 @@ pub fn evaluate(
         .enumerate()
         .map(|(i, l)| i as i64 * t + l - 1)
         .collect();
-    let value = policy
-        .value_head
-        .forward(&flat.index_select(0, &Tensor::from_slice(&value_idx).to_device(device)));
+    let at_value = flat.index_select(0, &Tensor::from_slice(&value_idx).to_device(device));
+    let value = policy.value_head.forward(&if detach_trunk {
+        at_value.detach()
+    } else {
+        at_value
+    });
 
     // Positions with a real choice, split by kind.
     let mut sub_pos = Vec::new();

@@ -57,6 +57,17 @@ impl Adam {
         }
     }
 
+    /// Forgets the moments and the step count (a new objective: moments
+    /// scaled to the old gradients would mis-size the first steps of the new one).
+    pub fn reset_moments(&mut self) {
+        let _guard = tch::no_grad_guard();
+        for slot in &mut self.slots {
+            let _ = slot.exp_avg.zero_();
+            let _ = slot.exp_avg_sq.zero_();
+        }
+        self.step = 0;
+    }
+
     pub fn zero_grad(&mut self) {
         for slot in &mut self.slots {
             slot.param.zero_grad();
@@ -95,6 +106,12 @@ impl Adam {
     }
 
     pub fn step(&mut self) {
+        self.step_where(|_| true);
+    }
+
+    /// One step of the variables whose name `keep` accepts; the others stay put
+    /// (their zeroed gradients would still move them by momentum).
+    pub fn step_where(&mut self, keep: impl Fn(&str) -> bool) {
         let _guard = tch::no_grad_guard();
         self.step += 1;
         let t = self.step as i32;
@@ -103,7 +120,7 @@ impl Adam {
         let step_size = self.lr / bias1;
         for slot in &mut self.slots {
             let g = slot.param.grad();
-            if !g.defined() {
+            if !g.defined() || !keep(&slot.name) {
                 continue;
             }
             let size = g.size();

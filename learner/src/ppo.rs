@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
-use crate::agent::{evaluate, ActionRecord};
+use crate::agent::{evaluate_with, ActionRecord};
 use crate::optim::Adam;
 use crate::policy::{EmbedError, Policy};
 
@@ -159,8 +159,8 @@ pub enum Objective {
     /// Behaviour cloning: the negative log-likelihood of the taken (expert)
     /// actions; the value loss is the same as PPO's.
     Clone,
-    /// The value loss alone (fitting the critic to a new policy's returns
-    /// before PPO moves that policy).
+    /// The value loss alone, through the value head only (fitting the critic
+    /// to a new policy's returns without moving that policy).
     Value,
 }
 
@@ -220,7 +220,8 @@ pub fn update(
                 let old_value = pick(&|i| steps[i].record.value);
                 let adv = pick(&|i| (advantages[i] - adv_mean) * adv_scale);
                 let ret = pick(&|i| returns[i]);
-                let (new_logp, entropy, new_value) = evaluate(policy, &records)?;
+                let (new_logp, entropy, new_value) =
+                    evaluate_with(policy, &records, objective == Objective::Value)?;
                 let logratio = &new_logp - &old_logp;
                 let ratio = logratio.exp();
                 let (old_kl, kl, clipfrac) = tch::no_grad(|| {
@@ -243,11 +244,7 @@ pub fn update(
                     Objective::Clone => -new_logp.mean(Kind::Float),
                     Objective::Value => new_logp.zeros_like().mean(Kind::Float),
                 };
-                let ent_coef = if objective == Objective::Value {
-                    0.0
-                } else {
-                    cfg.ent_coef
-                };
+
                 let v_unclipped = (&new_value - &ret).square();
                 let v_loss = if cfg.clip_vloss {
                     let v_clipped =
@@ -259,7 +256,12 @@ pub fn update(
                     0.5 * v_unclipped.mean(Kind::Float)
                 };
                 let ent = entropy.mean(Kind::Float);
-                let loss = &pg_loss - ent_coef * &ent + cfg.vf_coef * &v_loss;
+                let loss = match objective {
+                    Objective::Value => cfg.vf_coef * &v_loss,
+                    Objective::Ppo | Objective::Clone => {
+                        &pg_loss - cfg.ent_coef * &ent + cfg.vf_coef * &v_loss
+                    }
+                };
                 let loss_value = scalar(&loss);
                 if !loss_value.is_finite() {
                     adam.zero_grad();
@@ -292,7 +294,11 @@ pub fn update(
                     minibatch: mb_idx,
                 });
             }
-            adam.step();
+            if objective == Objective::Value {
+                adam.step_where(|name| name.starts_with("value_head."));
+            } else {
+                adam.step();
+            }
             n_mb += 1;
             acc.policy_loss += mb_stats[0];
             acc.value_loss += mb_stats[1];

@@ -636,6 +636,24 @@ mod tests {
             tch::no_grad(|| crate::agent::evaluate(&trainer.policy, &records)).unwrap();
         let after = logp.sum(tch::Kind::Float).double_value(&[]) as f32;
         assert!(after > before, "expert log-likelihood {before} -> {after}");
+        // Fitting the critic alone moves the values, not the policy.
+        let (_, _, v0) =
+            tch::no_grad(|| crate::agent::evaluate(&trainer.policy, &records)).unwrap();
+        crate::ppo::update(
+            &trainer.policy,
+            &mut trainer.adam,
+            &steps,
+            &adv,
+            &ret,
+            &trainer.cfg.ppo,
+            crate::ppo::Objective::Value,
+            &mut trainer.shuffle_rng,
+        )
+        .unwrap();
+        let (logp2, _, v1) =
+            tch::no_grad(|| crate::agent::evaluate(&trainer.policy, &records)).unwrap();
+        assert!(logp2.equal(&logp), "the value phase moved the policy");
+        assert!(!v1.equal(&v0), "the value phase did not move the values");
         // The warm-start updates act as the expert: every finished episode succeeds.
         for _ in 0..3 {
             let stats = trainer.iterate(&mut env).unwrap();

@@ -92,6 +92,8 @@ pub struct TrainerConfig {
     /// Then this many updates train only the value head on the policy's own
     /// returns (the cloned critic learnt the expert's), before PPO.
     pub value_warmup_updates: u64,
+    /// Adam's learning rate while cloning (None = `ppo.learning_rate`).
+    pub warm_start_learning_rate: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -332,6 +334,18 @@ impl Trainer {
             ppo::Objective::Value
         } else {
             ppo::Objective::Ppo
+        };
+        // Each phase starts Adam afresh, at its own learning rate.
+        let ends_warm = self.cfg.warm_start_updates + self.cfg.value_warmup_updates;
+        if u > 0 && (u == self.cfg.warm_start_updates || u == ends_warm) {
+            self.adam.reset_moments();
+        }
+        self.adam.lr = if warm {
+            self.cfg
+                .warm_start_learning_rate
+                .unwrap_or(self.cfg.ppo.learning_rate)
+        } else {
+            self.cfg.ppo.learning_rate
         };
         let (steps, next_values, rollout) = self.collect_as(env, warm)?;
         let n = self.agent.n_envs();
