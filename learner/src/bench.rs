@@ -176,16 +176,7 @@ pub fn run(
         let tokens: usize = steps.iter().map(|s| s.record.tokens.len()).sum();
         let (adv, ret) = ppo::compute_gae(&steps, batch, &next_values, 0.99, 0.95);
         let start = Instant::now();
-        ppo::update(
-            &trainer.policy,
-            &mut trainer.adam,
-            &steps,
-            &adv,
-            &ret,
-            &trainer.cfg.ppo,
-            ppo::Objective::Ppo,
-            &mut trainer.shuffle_rng,
-        )?;
+        trainer.update_on(&steps, &adv, &ret, ppo::Objective::Ppo)?;
         let update_s = start.elapsed().as_secs_f64();
         results.push(BatchResult {
             batch,

@@ -347,17 +347,9 @@ mod tests {
         }
         let before = weights_of(&trainer);
         let (adv, ret) = crate::ppo::compute_gae(&steps, N_ENVS, &next_values, 0.99, 0.95);
-        let err = crate::ppo::update(
-            &trainer.policy,
-            &mut trainer.adam,
-            &steps,
-            &adv,
-            &ret,
-            &trainer.cfg.ppo,
-            crate::ppo::Objective::Ppo,
-            &mut trainer.shuffle_rng,
-        )
-        .unwrap_err();
+        let err = trainer
+            .update_on(&steps, &adv, &ret, crate::ppo::Objective::Ppo)
+            .unwrap_err();
         assert!(err.to_string().contains("non-finite loss"), "{err}");
         assert!(before == weights_of(&trainer));
         assert_eq!(trainer.adam.step, 0);

@@ -619,37 +619,19 @@ mod tests {
         let (adv, ret) = crate::ppo::compute_gae(&steps, cfg.n_envs, &next, 0.99, 0.95);
         let before: f32 = steps.iter().map(|s| s.record.logprob).sum();
         for _ in 0..3 {
-            crate::ppo::update(
-                &trainer.policy,
-                &mut trainer.adam,
-                &steps,
-                &adv,
-                &ret,
-                &trainer.cfg.ppo,
-                crate::ppo::Objective::Clone,
-                &mut trainer.shuffle_rng,
-            )
-            .unwrap();
+            trainer
+                .update_on(&steps, &adv, &ret, crate::ppo::Objective::Clone)
+                .unwrap();
         }
         let records: Vec<&crate::agent::ActionRecord> = steps.iter().map(|s| &s.record).collect();
-        let (logp, _, _) =
+        let (logp, _, v0) =
             tch::no_grad(|| crate::agent::evaluate(&trainer.policy, &records)).unwrap();
         let after = logp.sum(tch::Kind::Float).double_value(&[]) as f32;
         assert!(after > before, "expert log-likelihood {before} -> {after}");
         // Fitting the critic alone moves the values, not the policy.
-        let (_, _, v0) =
-            tch::no_grad(|| crate::agent::evaluate(&trainer.policy, &records)).unwrap();
-        crate::ppo::update(
-            &trainer.policy,
-            &mut trainer.adam,
-            &steps,
-            &adv,
-            &ret,
-            &trainer.cfg.ppo,
-            crate::ppo::Objective::Value,
-            &mut trainer.shuffle_rng,
-        )
-        .unwrap();
+        trainer
+            .update_on(&steps, &adv, &ret, crate::ppo::Objective::Value)
+            .unwrap();
         let (logp2, _, v1) =
             tch::no_grad(|| crate::agent::evaluate(&trainer.policy, &records)).unwrap();
         assert!(logp2.equal(&logp), "the value phase moved the policy");

@@ -3,8 +3,9 @@
 
 use std::path::{Path, PathBuf};
 
-/// Where `scripts/setup` writes the converted Qwen2 tokenizer, relative to the repo.
-pub const DEFAULT_TOKENIZER_RELATIVE: &str = "assets/qwen2/tokenizer.json";
+/// Where `scripts/setup` writes the converted Qwen2 tokenizer, relative to the repo
+/// (one search order for the actors' wire ids and the learner).
+pub use actors::tokens::DEFAULT_TOKENIZER_RELATIVE;
 
 /// Qwen2's special tokens (ids 151643..=151645 follow the 151,643 BPE ranks).
 pub const ENDOFTEXT_ID: u32 = 151_643;
@@ -126,19 +127,10 @@ impl Tokenizer {
     }
 }
 
+/// An explicit path alone, else `$ASKACT_TOKENIZER`, then the setup location under
+/// the current directory and under the workspace root.
 fn default_candidates(explicit: Option<&Path>) -> Vec<PathBuf> {
-    if let Some(p) = explicit {
-        return vec![p.to_path_buf()];
-    }
-    let mut out = Vec::new();
-    if let Some(env) = std::env::var_os("ASKACT_TOKENIZER") {
-        out.push(PathBuf::from(env));
-    }
-    out.push(PathBuf::from(DEFAULT_TOKENIZER_RELATIVE));
-    // The workspace root, for binaries run from elsewhere (tests, benches).
-    let workspace = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    out.push(workspace.join(DEFAULT_TOKENIZER_RELATIVE));
-    out
+    actors::tokens::candidates(explicit)
 }
 
 #[cfg(test)]

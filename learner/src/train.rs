@@ -356,22 +356,34 @@ impl Trainer {
             self.cfg.ppo.gamma,
             self.cfg.ppo.gae_lambda,
         );
-        let update = ppo::update(
-            &self.policy,
-            &mut self.adam,
-            &steps,
-            &adv,
-            &ret,
-            &self.cfg.ppo,
-            objective,
-            &mut self.shuffle_rng,
-        )?;
+        let update = self.update_on(&steps, &adv, &ret, objective)?;
         self.counters.update += 1;
         Ok(IterationStats {
             rollout,
             update,
             counters: self.counters,
         })
+    }
+
+    /// One update of `objective` on `steps`, with this trainer's optimiser,
+    /// config and shuffling.
+    pub fn update_on(
+        &mut self,
+        steps: &[Transition],
+        advantages: &[f32],
+        returns: &[f32],
+        objective: ppo::Objective,
+    ) -> Result<UpdateStats, UpdateError> {
+        ppo::update(
+            &self.policy,
+            &mut self.adam,
+            steps,
+            advantages,
+            returns,
+            &self.cfg.ppo,
+            objective,
+            &mut self.shuffle_rng,
+        )
     }
 }
 
