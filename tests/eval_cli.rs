@@ -5,26 +5,13 @@
 // failed test.
 #![allow(clippy::unwrap_used)]
 
-use std::process::{Command, Output};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use serde_json::{json, Value};
 
-fn askact(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_askact"))
-        .args(args)
-        .output()
-        .expect("running askact")
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+mod common;
+use common::{run as askact, stderr, stdout};
 
 /// The Table 1 row of `policy`: the numbers after "Full obs", in order.
 fn table1_numbers(out: &str, policy: &str) -> Vec<String> {

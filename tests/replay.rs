@@ -20,11 +20,8 @@ fn unique(tag: &str) -> String {
     format!("rp-{tag}-{}-{nanos}", std::process::id())
 }
 
-fn askact() -> Command {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_askact"));
-    cmd.env("OMP_NUM_THREADS", "1");
-    cmd
-}
+mod common;
+use common::askact;
 
 fn signal(child: &Child, sig: &str) {
     let status = Command::new("kill")

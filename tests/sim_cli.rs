@@ -3,9 +3,8 @@
 use std::io::Write;
 use std::process::{Command, Stdio};
 
-fn askact() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_askact"))
-}
+mod common;
+use common::askact;
 
 fn run_ok(cmd: &mut Command) -> String {
     let out = cmd.output().expect("spawn askact");

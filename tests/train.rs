@@ -4,11 +4,8 @@
 use std::path::Path;
 use std::process::Command;
 
-fn askact() -> Command {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_askact"));
-    cmd.env("OMP_NUM_THREADS", "1");
-    cmd
-}
+mod common;
+use common::askact;
 
 fn files_in(dir: &Path, prefix: &str, suffix: &str) -> Vec<String> {
     std::fs::read_dir(dir)

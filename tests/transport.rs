@@ -17,9 +17,8 @@ fn unique(tag: &str) -> String {
     format!("tr-{tag}-{}-{nanos}", std::process::id())
 }
 
-fn askact() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_askact"))
-}
+mod common;
+use common::askact;
 
 fn spawn_actor(prefix: &str, actor_id: u32, extra: &[&str]) -> Child {
     askact()

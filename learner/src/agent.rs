@@ -11,6 +11,7 @@ use tch::{Kind, Tensor};
 use crate::policy::cache::BatchCache;
 use crate::policy::{segments_len, EmbedError, Frame, Policy, Segment};
 use crate::tokenizer::{EncodeError, Tokenizer, IM_END_ID, IM_START_ID};
+pub use crate::trie::Label;
 use crate::trie::{ActionText, ActionTrie, Allowed, Cursor, TrieBuildError};
 
 /// What one env shows the policy at a step.
@@ -61,6 +62,29 @@ pub struct ActionRecord {
     pub value: f32,
     /// The action string (the trie's own text, or the decoded free text).
     pub text: String,
+    /// The expert's action in the same state, as tokens (DAgger relabelling and
+    /// the PPO cloning term); None when there is no label or it is not valid here.
+    pub label: Option<Label>,
+}
+
+impl ActionRecord {
+    /// This record with the label's tokens in place of the taken ones (None
+    /// without a label). Log-prob and entropy are left as recorded.
+    pub fn relabelled(&self) -> Option<ActionRecord> {
+        let label = self.label.as_ref()?;
+        Some(ActionRecord {
+            tokens: label.tokens.clone(),
+            allowed: label.allowed.clone(),
+            text: label.text.clone(),
+            label: None,
+            ..self.clone()
+        })
+    }
+
+    /// Whether the label is the action that was taken.
+    pub fn label_taken(&self) -> Option<bool> {
+        self.label.as_ref().map(|l| l.tokens == self.tokens)
+    }
 }
 
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize, PartialEq)]
@@ -263,18 +287,21 @@ impl Agent {
         obs: &[Observation],
         rng: &mut ChaCha8Rng,
     ) -> Result<Vec<ActionRecord>, ActError> {
-        self.act_as(policy, obs, rng, None)
+        self.act_as(policy, obs, rng, &[], &[])
     }
 
-    /// As [`Agent::act`], but with `forced` the decoder emits those actions'
-    /// tokens instead of sampling (the records then hold their log-probabilities
-    /// under the policy, e.g. for cloning an expert).
+    /// As [`Agent::act`], but where `forced[b]` is set the decoder emits that
+    /// action's tokens instead of sampling (the record then holds its
+    /// log-probability under the policy, e.g. for cloning an expert), and
+    /// `labels[b]` is recorded as [`ActionRecord::label`]. Empty slices force
+    /// and label nothing.
     pub fn act_as(
         &mut self,
         policy: &Policy,
         obs: &[Observation],
         rng: &mut ChaCha8Rng,
-        forced: Option<&[String]>,
+        forced: &[Option<String>],
+        labels: &[Option<String>],
     ) -> Result<Vec<ActionRecord>, ActError> {
         let _guard = tch::no_grad_guard();
         let _span = tracing::trace_span!("act", envs = obs.len()).entered();
@@ -380,26 +407,25 @@ impl Agent {
             tries.push(trie);
         }
 
+        for given in [forced.len(), labels.len()] {
+            if given != 0 && given != obs.len() {
+                return Err(ActError::BatchSize {
+                    got: given,
+                    expected: obs.len(),
+                });
+            }
+        }
         // Token sequences (with the terminator) of the forced actions.
         let mut forced_seq: Vec<Option<Vec<u32>>> = vec![None; obs.len()];
-        if let Some(forced) = forced {
-            for (b, trie) in tries.iter().enumerate() {
-                let want = forced.get(b).ok_or(ActError::BatchSize {
-                    got: forced.len(),
-                    expected: obs.len(),
-                })?;
-                let i = trie
-                    .actions()
-                    .iter()
-                    .position(|a| a == want)
-                    .ok_or_else(|| ActError::Decode {
-                        env: b,
-                        reason: format!("forced action {want:?} is not a valid action here"),
-                    })?;
-                let mut seq = trie.sequences()[i].clone();
-                seq.push(trie.terminator());
-                forced_seq[b] = Some(seq);
-            }
+        for (b, trie) in tries.iter().enumerate() {
+            let Some(want) = forced.get(b).and_then(Option::as_deref) else {
+                continue;
+            };
+            let seq = trie.sequence_of(want).ok_or_else(|| ActError::Decode {
+                env: b,
+                reason: format!("forced action {want:?} is not a valid action here"),
+            })?;
+            forced_seq[b] = Some(seq);
         }
         let mut hidden = self.cache.forward_chunk(policy, &chunks)?;
         let values: Vec<f32> = Vec::<f32>::try_from(
@@ -553,8 +579,13 @@ impl Agent {
             env.steps.push(step);
             // All but the terminator went through the cache while decoding.
             env.pending = toks.last().copied().into_iter().collect();
+            let label = labels
+                .get(b)
+                .and_then(Option::as_deref)
+                .and_then(|want| trie.label_of(want));
             out.push(ActionRecord {
                 env: b,
+                label,
                 context,
                 allowed: std::mem::take(&mut allowed_log[b]),
                 logprob: logp_sum[b] / m,

@@ -49,6 +49,12 @@ pub fn scalars(s: &IterationStats) -> Vec<(&'static str, f32)> {
             r.successes as f32 / r.episodes as f32,
         ));
     }
+    if let Some(a) = r.expert_agreement {
+        v.push(("charts/expert_agreement", a as f32));
+    }
+    if u.bc_loss != 0.0 {
+        v.push(("losses/bc_loss", u.bc_loss as f32));
+    }
     if let (Some(ars), Some(qr)) = (r.ars, r.qr) {
         v.push(("charts/ARS", ars as f32));
         v.push(("charts/QR", qr as f32));
@@ -107,11 +113,20 @@ impl Metrics {
             &[
                 ("eval/success_rate", eval.success_rate as f32),
                 ("eval/episodic_length", eval.mean_length as f32),
+                (
+                    "eval/expert_agreement",
+                    eval.expert_agreement.unwrap_or(f64::NAN) as f32,
+                ),
             ],
         )?;
         self.tb.flush()?;
+        // The traces go to their own file (see `run`); the line keeps the numbers.
+        let numbers = crate::sim_source::EvalSummary {
+            traces: Vec::new(),
+            ..eval.clone()
+        };
         let line = serde_json::json!({
-            "eval": eval,
+            "eval": numbers,
             "update": update,
             "global_step": global_step,
         });

@@ -39,6 +39,11 @@ pub struct PpoConfig {
     /// Normalise advantages per minibatch (CleanRL's `norm_adv`). The paper's
     /// table leaves them unnormalised, so off by default.
     pub norm_adv: bool,
+    /// Weight of an expert-cloning term added to PPO's loss: the negative
+    /// log-likelihood of the expert's action in the policy's own states
+    /// ([`ActionRecord::label`]), as in kickstarting (Schmitt et al. 2018).
+    /// Not in the paper; 0 = off.
+    pub bc_coef: f64,
 }
 
 impl Default for PpoConfig {
@@ -59,6 +64,7 @@ impl Default for PpoConfig {
             micro_batch: 0,
             lazy_embedding: false,
             norm_adv: false,
+            bc_coef: 0.0,
         }
     }
 }
@@ -125,6 +131,8 @@ pub struct UpdateStats {
     pub clipfrac: f64,
     pub explained_variance: f64,
     pub grad_norm: f64,
+    /// The expert-label NLL (cloning, or PPO's `bc_coef` term); 0 without labels.
+    pub bc_loss: f64,
     pub learning_rate: f64,
     pub minibatch_steps: usize,
 }
@@ -156,8 +164,9 @@ fn scalar(t: &Tensor) -> f64 {
 pub enum Objective {
     /// Clipped PPO on the advantages.
     Ppo,
-    /// Behaviour cloning: the negative log-likelihood of the taken (expert)
-    /// actions; the value loss is the same as PPO's.
+    /// Behaviour cloning: the negative log-likelihood of each step's label
+    /// (the expert's action in that state; the taken action where unlabelled).
+    /// The value loss is the same as PPO's.
     Clone,
     /// The value loss alone, through the value head only (fitting the critic
     /// to a new policy's returns without moving that policy).
@@ -196,7 +205,7 @@ pub fn update(
         order.shuffle(rng);
         for (mb_idx, mb) in order.chunks(mb_size).enumerate() {
             adam.zero_grad();
-            let mut mb_stats = [0f64; 6];
+            let mut mb_stats = [0f64; 7];
             let (adv_mean, adv_scale) = if cfg.norm_adv {
                 let m = mb.len() as f64;
                 let mean = mb.iter().map(|&i| f64::from(advantages[i])).sum::<f64>() / m;
@@ -211,7 +220,21 @@ pub fn update(
             };
             for chunk in mb.chunks(micro) {
                 let weight = chunk.len() as f64 / mb.len() as f64;
-                let records: Vec<&ActionRecord> = chunk.iter().map(|&i| &steps[i].record).collect();
+                let relabelled: Vec<ActionRecord>;
+                let records: Vec<&ActionRecord> = if objective == Objective::Clone {
+                    relabelled = chunk
+                        .iter()
+                        .map(|&i| {
+                            steps[i]
+                                .record
+                                .relabelled()
+                                .unwrap_or_else(|| steps[i].record.clone())
+                        })
+                        .collect();
+                    relabelled.iter().collect()
+                } else {
+                    chunk.iter().map(|&i| &steps[i].record).collect()
+                };
                 let pick = |v: &dyn Fn(usize) -> f32| -> Tensor {
                     Tensor::from_slice(&chunk.iter().map(|&i| v(i)).collect::<Vec<f32>>())
                         .to_device(device)
@@ -222,6 +245,12 @@ pub fn update(
                 let ret = pick(&|i| returns[i]);
                 let (new_logp, entropy, new_value) =
                     evaluate_with(policy, &records, objective == Objective::Value)?;
+                let bc_loss = match objective {
+                    Objective::Clone => -new_logp.mean(Kind::Float),
+                    Objective::Ppo if cfg.bc_coef > 0.0 => label_nll(policy, &records, &new_logp)?
+                        .unwrap_or_else(|| new_logp.zeros_like().mean(Kind::Float)),
+                    _ => new_logp.zeros_like().mean(Kind::Float),
+                };
                 let logratio = &new_logp - &old_logp;
                 let ratio = logratio.exp();
                 let (old_kl, kl, clipfrac) = tch::no_grad(|| {
@@ -241,7 +270,7 @@ pub fn update(
                 let pg2 = -&adv * ratio.clamp(1.0 - cfg.clip_coef, 1.0 + cfg.clip_coef);
                 let pg_loss = match objective {
                     Objective::Ppo => pg1.maximum(&pg2).mean(Kind::Float),
-                    Objective::Clone => -new_logp.mean(Kind::Float),
+                    Objective::Clone => bc_loss.shallow_clone(),
                     Objective::Value => new_logp.zeros_like().mean(Kind::Float),
                 };
 
@@ -258,8 +287,11 @@ pub fn update(
                 let ent = entropy.mean(Kind::Float);
                 let loss = match objective {
                     Objective::Value => cfg.vf_coef * &v_loss,
-                    Objective::Ppo | Objective::Clone => {
-                        &pg_loss - cfg.ent_coef * &ent + cfg.vf_coef * &v_loss
+                    Objective::Clone => &pg_loss - cfg.ent_coef * &ent + cfg.vf_coef * &v_loss,
+                    Objective::Ppo => {
+                        &pg_loss - cfg.ent_coef * &ent
+                            + cfg.vf_coef * &v_loss
+                            + cfg.bc_coef * &bc_loss
                     }
                 };
                 let loss_value = scalar(&loss);
@@ -280,6 +312,7 @@ pub fn update(
                     old_kl,
                     kl,
                     clipfrac,
+                    scalar(&bc_loss),
                 ]) {
                     *slot += v * weight;
                 }
@@ -306,6 +339,7 @@ pub fn update(
             acc.old_approx_kl += mb_stats[3];
             acc.approx_kl += mb_stats[4];
             acc.clipfrac += mb_stats[5];
+            acc.bc_loss += mb_stats[6];
             acc.grad_norm += grad_norm;
         }
     }
@@ -317,6 +351,7 @@ pub fn update(
     acc.old_approx_kl /= k;
     acc.approx_kl /= k;
     acc.clipfrac /= k;
+    acc.bc_loss /= k;
     acc.grad_norm /= k;
     acc.minibatch_steps = n_mb;
     acc.explained_variance = explained_variance(
@@ -324,6 +359,39 @@ pub fn update(
         returns,
     );
     Ok(acc)
+}
+
+/// Mean NLL of the labels of the labelled `records`, given `taken_logp` (the
+/// taken actions' log-probs, with gradient): a label equal to the taken action
+/// reuses its log-prob, the others are evaluated in one more forward. None when
+/// no record has a label.
+fn label_nll(
+    policy: &Policy,
+    records: &[&ActionRecord],
+    taken_logp: &Tensor,
+) -> Result<Option<Tensor>, EmbedError> {
+    let device = policy.device;
+    let same: Vec<i64> = (0..records.len())
+        .filter(|&i| records[i].label_taken() == Some(true))
+        .map(|i| i as i64)
+        .collect();
+    let other: Vec<ActionRecord> = records
+        .iter()
+        .filter(|r| r.label_taken() == Some(false))
+        .filter_map(|r| r.relabelled())
+        .collect();
+    if same.is_empty() && other.is_empty() {
+        return Ok(None);
+    }
+    let mut parts = Vec::new();
+    if !same.is_empty() {
+        parts.push(taken_logp.index_select(0, &Tensor::from_slice(&same).to_device(device)));
+    }
+    if !other.is_empty() {
+        let refs: Vec<&ActionRecord> = other.iter().collect();
+        parts.push(evaluate_with(policy, &refs, true)?.0);
+    }
+    Ok(Some(-Tensor::cat(&parts, 0).mean(Kind::Float)))
 }
 
 /// 1 − Var[returns − values] / Var[returns] (NaN when returns are constant).
@@ -358,6 +426,7 @@ mod tests {
                 entropy: 0.0,
                 value,
                 text: String::new(),
+                label: None,
             },
             reward,
             done,

@@ -76,6 +76,10 @@ pub struct LearnerConfig {
     pub tokenizer: Option<PathBuf>,
     /// Use CUDA when present.
     pub cuda: bool,
+    /// libtorch's CPU threads (0 = its default: `$OMP_NUM_THREADS`, else one
+    /// per core). Learners sharing a machine want 1 each: two processes at one
+    /// per core each ran 10-20x slower here, in OpenMP's spin-waits.
+    pub threads: usize,
 }
 
 impl Default for LearnerConfig {
@@ -89,6 +93,7 @@ impl Default for LearnerConfig {
             resume: None,
             tokenizer: None,
             cuda: true,
+            threads: 0,
         }
     }
 }
@@ -131,7 +136,15 @@ pub fn run(cfg: LearnerConfig) -> Result<RunSummary, RunError> {
         Device::Cpu
     };
     let tokenizer = Arc::new(Tokenizer::load_default(cfg.tokenizer.as_deref())?);
-    tracing::info!(?device, policy = %cfg.trainer.policy.name, "learner starting");
+    if cfg.threads > 0 {
+        tch::set_num_threads(i32::try_from(cfg.threads).unwrap_or(i32::MAX));
+    }
+    tracing::info!(
+        ?device,
+        policy = %cfg.trainer.policy.name,
+        threads = tch::get_num_threads(),
+        "learner starting"
+    );
     match &cfg.source {
         EnvSource::Toy { n_envs, seed } => {
             let mut env = NavToy::new(*n_envs, *seed);
@@ -309,6 +322,19 @@ fn train(
             trainer.counters.update,
             &summary,
         )?;
+        // Each evaluation's episodes, action beside expert action, for reading failures.
+        let traces = cfg
+            .run_dir
+            .join("eval")
+            .join(format!("traces-{:06}.json", trainer.counters.update));
+        let written = std::fs::create_dir_all(cfg.run_dir.join("eval"))
+            .and_then(|()| {
+                serde_json::to_vec_pretty(&summary.traces).map_err(std::io::Error::other)
+            })
+            .and_then(|bytes| std::fs::write(&traces, bytes));
+        if let Err(e) = written {
+            tracing::warn!(path = %traces.display(), "cannot write eval traces: {e}");
+        }
         Ok(())
     };
     if eval_every > 0 {

@@ -420,6 +420,22 @@ pub struct EvalSummary {
     pub mean_length: f64,
     /// (task type, episodes, successes)
     pub by_task: Vec<(String, usize, usize)>,
+    /// Share of the policy's actions equal to what the explorer expert would do
+    /// in the same state (None when that expert was not consulted).
+    pub expert_agreement: Option<f64>,
+    /// Every episode's actions beside the expert's, for reading failures.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub traces: Vec<EpisodeTrace>,
+}
+
+/// One evaluated episode, step by step.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct EpisodeTrace {
+    pub instruction: String,
+    pub task_type: String,
+    pub success: bool,
+    /// (the policy's action, the expert's action in that state)
+    pub steps: Vec<(String, String)>,
 }
 
 /// Plays every episode of `env` (built by `SimVecEnv::eval`) once.
@@ -446,12 +462,24 @@ pub fn evaluate(
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut result: Vec<Option<(bool, u32)>> = vec![None; n];
     let mut lengths = vec![0u32; n];
+    let mut traces: Vec<EpisodeTrace> = Vec::with_capacity(n);
     // Every episode ends by the sim's step limit at the latest.
     for _ in 0..=env.cfg.max_steps {
         if result.iter().all(Option::is_some) {
             break;
         }
         let obs = env.observe()?;
+        if traces.is_empty() {
+            traces = (0..n)
+                .map(|b| EpisodeTrace {
+                    instruction: obs[b].instruction.clone(),
+                    task_type: env.pool[b % env.pool.len()].task_type.as_str().to_owned(),
+                    success: false,
+                    steps: Vec::new(),
+                })
+                .collect();
+        }
+        let expert: Vec<String> = (0..n).map(|b| env.explorer_action(b)).collect();
         let actions: Vec<String> = agent
             .act(policy, &obs, &mut rng)
             .map_err(|e| EnvError(e.to_string()))?
@@ -464,6 +492,10 @@ pub fn evaluate(
                 continue;
             }
             tracing::debug!(env = b, action = %actions[b], reward = fb.reward, "eval step");
+            traces[b]
+                .steps
+                .push((actions[b].clone(), expert[b].clone()));
+            traces[b].success = fb.success;
             lengths[b] += 1;
             if fb.done {
                 result[b] = Some((fb.success, lengths[b]));
@@ -497,6 +529,14 @@ pub fn evaluate(
         success_rate: successes as f64 / n.max(1) as f64,
         mean_length: total_len as f64 / n.max(1) as f64,
         by_task,
+        expert_agreement: {
+            let all = traces.iter().flat_map(|t| &t.steps);
+            let (same, total) = all.fold((0usize, 0usize), |(s, t), (a, e)| {
+                (s + usize::from(a == e), t + 1)
+            });
+            (total > 0).then(|| same as f64 / total as f64)
+        },
+        traces,
     })
 }
 
@@ -598,24 +638,34 @@ mod tests {
         assert_eq!(out.split, "unseen_scenes");
     }
 
+    /// A trainer on 16-pixel frames and 6-step rollouts over the small world.
+    fn small_trainer(
+        mut tcfg: crate::train::TrainerConfig,
+    ) -> (SimSourceConfig, crate::train::Trainer, SimVecEnv) {
+        tch::set_num_threads(1);
+        let cfg = small();
+        tcfg.policy.image_size = 16;
+        tcfg.ppo.rollout_len = 6;
+        let tok = Arc::new(Tokenizer::load_default(None).unwrap());
+        let trainer = crate::train::Trainer::new(tcfg, tok, cfg.n_envs, tch::Device::Cpu).unwrap();
+        let env = SimVecEnv::train(&cfg, 16).unwrap();
+        (cfg, trainer, env)
+    }
+
     /// The warm start acts as the expert (so its rollouts succeed) and makes the
     /// expert's actions likelier; then PPO takes over.
     #[test]
     fn warm_start_clones_the_expert_then_hands_over_to_ppo() {
-        tch::set_num_threads(1);
-        let cfg = small();
-        let mut tcfg = crate::train::TrainerConfig {
+        let (cfg, mut trainer, mut env) = small_trainer(crate::train::TrainerConfig {
             warm_start_updates: 3,
             ..Default::default()
-        };
-        tcfg.policy.image_size = 16;
-        tcfg.ppo.rollout_len = 6;
-        let tok = Arc::new(Tokenizer::load_default(None).unwrap());
-        let mut trainer =
-            crate::train::Trainer::new(tcfg, tok, cfg.n_envs, tch::Device::Cpu).unwrap();
-        let mut env = SimVecEnv::train(&cfg, 16).unwrap();
+        });
         // Cloning raises the likelihood of the expert's actions on one rollout.
-        let (steps, next, _) = trainer.collect_as(&mut env, true).unwrap();
+        let expert = crate::train::Steering {
+            expert_share: 1.0,
+            label: false,
+        };
+        let (steps, next, _) = trainer.collect_as(&mut env, expert).unwrap();
         let (adv, ret) = crate::ppo::compute_gae(&steps, cfg.n_envs, &next, 0.99, 0.95);
         let before: f32 = steps.iter().map(|s| s.record.logprob).sum();
         for _ in 0..3 {
@@ -646,6 +696,75 @@ mod tests {
         let ppo = trainer.iterate(&mut env).unwrap();
         assert_eq!(ppo.counters.update, 4);
         assert!(ppo.update.approx_kl.is_finite());
+    }
+
+    /// DAgger: the policy acts and every step is labelled with the explorer's
+    /// action in that state; cloning the labels makes them likelier, and the
+    /// PPO cloning term (`bc_coef`) reports their NLL.
+    #[test]
+    fn dagger_labels_the_policys_own_states_with_the_expert() {
+        let (cfg, mut trainer, mut env) = small_trainer(crate::train::TrainerConfig {
+            warm_start_updates: 2,
+            warm_start_mode: crate::train::WarmStart::Dagger,
+            ..Default::default()
+        });
+        // Forced and labelled by the same expert: the label is, token for token and
+        // allowed set for allowed set, what decoding it recorded.
+        let both = crate::train::Steering {
+            expert_share: 1.0,
+            label: true,
+        };
+        let (forced, _, _) = trainer.collect_as(&mut env, both).unwrap();
+        for s in &forced {
+            let label = s.record.label.as_ref().expect("every step labelled");
+            assert_eq!(label.tokens, s.record.tokens);
+            assert_eq!(label.allowed, s.record.allowed);
+            assert_eq!(label.text, s.record.text);
+        }
+        // The untrained policy acting: labelled everywhere, often disagreeing.
+        let own = crate::train::Steering {
+            expert_share: 0.0,
+            label: true,
+        };
+        let (steps, next, stats) = trainer.collect_as(&mut env, own).unwrap();
+        assert!(steps.iter().all(|s| s.record.label.is_some()));
+        let agreement = stats.expert_agreement.unwrap();
+        assert!(
+            agreement < 1.0,
+            "a random policy agreed with the expert everywhere"
+        );
+        let relabelled: Vec<crate::agent::ActionRecord> =
+            steps.iter().filter_map(|s| s.record.relabelled()).collect();
+        let refs: Vec<&crate::agent::ActionRecord> = relabelled.iter().collect();
+        let label_ll = |t: &crate::train::Trainer| {
+            tch::no_grad(|| crate::agent::evaluate(&t.policy, &refs))
+                .unwrap()
+                .0
+                .sum(tch::Kind::Float)
+                .double_value(&[])
+        };
+        let before = label_ll(&trainer);
+        let (adv, ret) = crate::ppo::compute_gae(&steps, cfg.n_envs, &next, 0.99, 0.95);
+        for _ in 0..3 {
+            trainer
+                .update_on(&steps, &adv, &ret, crate::ppo::Objective::Clone)
+                .unwrap();
+        }
+        let after = label_ll(&trainer);
+        assert!(after > before, "label log-likelihood {before} -> {after}");
+        // PPO's cloning term: off by default, the labels' NLL when on.
+        let off = trainer
+            .update_on(&steps, &adv, &ret, crate::ppo::Objective::Ppo)
+            .unwrap();
+        assert_eq!(off.bc_loss, 0.0);
+        trainer.cfg.ppo.bc_coef = 0.5;
+        let on = trainer
+            .update_on(&steps, &adv, &ret, crate::ppo::Objective::Ppo)
+            .unwrap();
+        assert!(on.bc_loss > 0.0 && on.bc_loss.is_finite(), "{}", on.bc_loss);
+        // A warm-start iteration in DAgger mode with beta 0: the policy acts.
+        let it = trainer.iterate(&mut env).unwrap();
+        assert!(it.rollout.expert_agreement.is_some());
     }
 
     #[test]

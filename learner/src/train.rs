@@ -4,7 +4,7 @@
 
 use std::sync::Arc;
 
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tch::nn::VarStore;
@@ -94,6 +94,42 @@ pub struct TrainerConfig {
     pub value_warmup_updates: u64,
     /// Adam's learning rate while cloning (None = `ppo.learning_rate`).
     pub warm_start_learning_rate: Option<f64>,
+    /// Whose actions the warm start executes.
+    pub warm_start_mode: WarmStart,
+    /// With `dagger`: the expert alone acts (plain cloning) for this many
+    /// updates; then the share of steps it acts on falls linearly from 1 to 0
+    /// over `dagger_beta_updates` updates (0 = at once), and the policy acts.
+    pub dagger_start_update: u64,
+    pub dagger_beta_updates: u64,
+}
+
+/// How the warm-start updates collect their data.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WarmStart {
+    /// The expert acts and its actions are cloned (states the expert visits).
+    #[default]
+    Clone,
+    /// DAgger (Ross et al. 2011): a mixture of expert and policy acts, and
+    /// every step is labelled with the expert's action in that state, so the
+    /// policy also learns to recover from its own mistakes.
+    Dagger,
+}
+
+/// Who acts while collecting, and whether steps get expert labels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Steering {
+    /// Probability that a step executes the expert's action.
+    pub expert_share: f64,
+    /// Record the expert's action as each step's label.
+    pub label: bool,
+}
+
+impl Steering {
+    pub const POLICY: Steering = Steering {
+        expert_share: 0.0,
+        label: false,
+    };
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -133,6 +169,9 @@ pub struct RolloutStats {
     /// Means over the finished episodes whose env reports [`EpisodeScore`]s.
     pub ars: Option<f64>,
     pub qr: Option<f64>,
+    /// Share of the policy's own (unforced) actions equal to the expert's
+    /// label; None without labels.
+    pub expert_agreement: Option<f64>,
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
@@ -207,14 +246,15 @@ impl Trainer {
         &mut self,
         env: &mut dyn VecEnv,
     ) -> Result<(Vec<Transition>, Vec<f32>, RolloutStats), TrainError> {
-        self.collect_as(env, false)
+        self.collect_as(env, Steering::POLICY)
     }
 
-    /// [`Trainer::collect`], acting as the env's expert when `clone_expert`.
+    /// [`Trainer::collect`], with the env's expert acting or labelling as
+    /// `steer` says.
     pub(crate) fn collect_as(
         &mut self,
         env: &mut dyn VecEnv,
-        clone_expert: bool,
+        steer: Steering,
     ) -> Result<(Vec<Transition>, Vec<f32>, RolloutStats), TrainError> {
         let n = self.agent.n_envs();
         if env.n_envs() != n {
@@ -229,18 +269,39 @@ impl Trainer {
         let mut returns = Vec::new();
         let mut lengths = Vec::new();
         let mut scores = Vec::new();
+        let (mut agreed, mut labelled) = (0usize, 0usize);
         for _ in 0..self.cfg.ppo.rollout_len {
             let obs = env.observe()?;
-            let expert = if clone_expert {
-                Some(env.expert_actions().ok_or(TrainError::NoExpert {
+            let mut forced: Vec<Option<String>> = Vec::new();
+            let mut labels: Vec<Option<String>> = Vec::new();
+            if steer.expert_share > 0.0 || steer.label {
+                let expert = env.expert_actions().ok_or(TrainError::NoExpert {
                     updates: self.cfg.warm_start_updates,
-                })?)
-            } else {
-                None
-            };
+                })?;
+                // Draw only for a true mixture, so pure cloning keeps its stream.
+                forced = expert
+                    .iter()
+                    .map(|a| {
+                        let acts = steer.expert_share >= 1.0
+                            || (steer.expert_share > 0.0
+                                && self.sample_rng.random::<f64>() < steer.expert_share);
+                        acts.then(|| a.clone())
+                    })
+                    .collect();
+                if steer.label {
+                    labels = expert.into_iter().map(Some).collect();
+                }
+            }
             let records =
                 self.agent
-                    .act_as(&self.policy, &obs, &mut self.sample_rng, expert.as_deref())?;
+                    .act_as(&self.policy, &obs, &mut self.sample_rng, &forced, &labels)?;
+            for (b, r) in records.iter().enumerate() {
+                let own = forced.get(b).is_none_or(Option::is_none);
+                if let (true, Some(taken)) = (own, r.label_taken()) {
+                    labelled += 1;
+                    agreed += usize::from(taken);
+                }
+            }
             let actions: Vec<String> = records.iter().map(|r| r.text.clone()).collect();
             let feedback = env.step(&actions)?;
             scores.extend(env.episode_scores().into_iter().flatten());
@@ -290,6 +351,7 @@ impl Trainer {
             stats.ars = Some(scores.iter().map(|s| s.ars).sum::<f64>() / n_scores);
             stats.qr = Some(scores.iter().map(|s| s.qr).sum::<f64>() / n_scores);
         }
+        stats.expert_agreement = (labelled > 0).then(|| agreed as f64 / labelled as f64);
         stats.steps = out.len();
         stats.sps = out.len() as f64 / start.elapsed().as_secs_f64().max(1e-9);
         Ok((out, next_values, stats))
@@ -347,7 +409,24 @@ impl Trainer {
         } else {
             self.cfg.ppo.learning_rate
         };
-        let (steps, next_values, rollout) = self.collect_as(env, warm)?;
+        let steer = if warm {
+            match self.cfg.warm_start_mode {
+                WarmStart::Clone => Steering {
+                    expert_share: 1.0,
+                    label: false,
+                },
+                WarmStart::Dagger => Steering {
+                    expert_share: self.dagger_beta(u),
+                    label: true,
+                },
+            }
+        } else {
+            Steering {
+                expert_share: 0.0,
+                label: objective == ppo::Objective::Ppo && self.cfg.ppo.bc_coef > 0.0,
+            }
+        };
+        let (steps, next_values, rollout) = self.collect_as(env, steer)?;
         let n = self.agent.n_envs();
         let (adv, ret) = ppo::compute_gae(
             &steps,
@@ -363,6 +442,21 @@ impl Trainer {
             update,
             counters: self.counters,
         })
+    }
+
+    /// The share of steps the expert acts on in DAgger update `u`.
+    fn dagger_beta(&self, u: u64) -> f64 {
+        let start = self.cfg.dagger_start_update;
+        if u < start {
+            return 1.0;
+        }
+        let over = self.cfg.dagger_beta_updates;
+        let since = u - start;
+        if since >= over {
+            0.0
+        } else {
+            1.0 - since as f64 / over as f64
+        }
     }
 
     /// One update of `objective` on `steps`, with this trainer's optimiser,
@@ -394,6 +488,41 @@ mod tests {
 
     pub(crate) fn tokenizer() -> Arc<Tokenizer> {
         Arc::new(Tokenizer::load_default(None).expect("run `make setup` for the Qwen2 tokenizer"))
+    }
+
+    /// Credit assignment over two steps: the first action is only paid
+    /// through the value of the second state (GAE with a bootstrap), so a sign
+    /// or indexing error in the multi-step maths keeps this near chance (1/9).
+    #[test]
+    fn ppo_learns_the_two_step_fetch_toy_task() {
+        tch::set_num_threads(1);
+        let n_envs = 8;
+        let mut trainer = Trainer::new(toy_config(0), tokenizer(), n_envs, Device::Cpu).unwrap();
+        let mut env = crate::toy::FetchToy::new(n_envs, 3, 7);
+        let mut curve = Vec::new();
+        for _ in 0..150 {
+            let stats = trainer.iterate(&mut env).unwrap();
+            curve.push(stats.rollout.successes as f64 / stats.rollout.episodes.max(1) as f64);
+            let n = curve.len();
+            if n >= 5 && curve[n - 5..].iter().sum::<f64>() / 5.0 >= 0.85 {
+                break;
+            }
+        }
+        let n = curve.len();
+        eprintln!(
+            "fetch success per update: {curve:?} ({} env steps)",
+            trainer.counters.global_step
+        );
+        assert!(
+            curve[..3].iter().sum::<f64>() / 3.0 < 0.3,
+            "starts near chance: {curve:?}"
+        );
+        let last5 = curve[n - 5..].iter().sum::<f64>() / 5.0;
+        assert!(
+            last5 >= 0.85,
+            "success {last5} after {} steps",
+            trainer.counters.global_step
+        );
     }
 
     pub(crate) fn toy_config(seed: u64) -> TrainerConfig {

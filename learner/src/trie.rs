@@ -5,6 +5,16 @@
 
 use crate::tokenizer::{EncodeError, Tokenizer};
 
+/// An action's tokens with what the trie allowed before each: another action
+/// than the one taken, in the same context (an expert's, for relabelling).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Label {
+    pub text: String,
+    /// Tokens, terminator included.
+    pub tokens: Vec<u32>,
+    pub allowed: Vec<Allowed>,
+}
+
 /// How an action string is written in the model's token space.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -277,6 +287,31 @@ impl ActionTrie {
     /// Token sequences of the actions, without the terminator.
     pub fn sequences(&self) -> &[Vec<u32>] {
         &self.sequences
+    }
+
+    /// The tokens of `action`, terminator included (None if not in the trie).
+    pub fn sequence_of(&self, action: &str) -> Option<Vec<u32>> {
+        let i = self.actions.iter().position(|a| a == action)?;
+        let mut seq = self.sequences[i].clone();
+        seq.push(self.terminator);
+        Some(seq)
+    }
+
+    /// `action` as a [`Label`]: its tokens and what the trie allows before each
+    /// (exactly what decoding it would record). None if not in the trie.
+    pub fn label_of(&self, action: &str) -> Option<Label> {
+        let tokens = self.sequence_of(action)?;
+        let mut allowed = Vec::with_capacity(tokens.len());
+        let mut cursor = self.root();
+        for &tok in &tokens {
+            allowed.push(self.allowed(cursor));
+            cursor = self.step(cursor, tok).ok()?;
+        }
+        Some(Label {
+            text: action.to_owned(),
+            tokens,
+            allowed,
+        })
     }
 
     pub fn free_prefix(&self) -> Option<&str> {

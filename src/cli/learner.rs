@@ -33,17 +33,20 @@ pub struct Args {
     /// With --eval-checkpoint: this many episodes (default: the config's eval_episodes).
     #[arg(long)]
     pub eval_episodes: Option<usize>,
+    /// Override one config value, e.g. `--set trainer.ppo.bc_coef=0.5` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mut cfg: learner::LearnerConfig = match &args.config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("reading {}", path.display()))?;
-            toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?
-        }
-        None => learner::LearnerConfig::default(),
+    let (mut table, origin) = match &args.config {
+        Some(path) => crate::config::load_table(Some(path))?,
+        None => (toml::Table::new(), "learner defaults".to_owned()),
     };
+    for s in &args.set {
+        crate::config::apply_set(&mut table, s)?;
+    }
+    let mut cfg: learner::LearnerConfig = crate::config::resolve(table, &origin)?;
     if let Some(dir) = args.run_dir {
         cfg.run_dir = dir;
     }
@@ -71,6 +74,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string(&summary)?);
         return Ok(());
     }
+    // The run directory keeps the config it ran with (file + --set + flags).
+    std::fs::create_dir_all(&cfg.run_dir)
+        .with_context(|| format!("creating {}", cfg.run_dir.display()))?;
+    let resolved = cfg.run_dir.join("config.toml");
+    let text = toml::to_string_pretty(&cfg).context("serialising the resolved config")?;
+    std::fs::write(
+        &resolved,
+        format!("# Resolved learner config ({origin} + --set + flags).\n{text}"),
+    )
+    .with_context(|| format!("writing {}", resolved.display()))?;
     let summary = learner::run(cfg).context("learner")?;
     println!("{}", serde_json::to_string(&summary)?);
     Ok(())
