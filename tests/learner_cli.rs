@@ -31,7 +31,7 @@ fn set_overrides_reach_the_run_and_its_resolved_config() {
         serde_json::from_slice(&out.stdout).expect("a JSON summary on stdout");
     // 1 update x 3 steps x 2 envs: the override, not the default rollout of 24.
     assert_eq!(summary["env_steps"], 6, "{summary}");
-    let resolved: toml::Table = std::fs::read_to_string(run_dir.join("config.toml"))
+    let resolved: toml::Table = std::fs::read_to_string(run_dir.join("learner.toml"))
         .unwrap()
         .parse()
         .unwrap();
@@ -58,5 +58,5 @@ fn an_unknown_override_is_refused_by_name() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(stderr.contains("clip_coeff"), "{stderr}");
-    assert!(!dir.path().join("config.toml").exists());
+    assert!(!dir.path().join("learner.toml").exists());
 }

@@ -74,10 +74,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string(&summary)?);
         return Ok(());
     }
-    // The run directory keeps the config it ran with (file + --set + flags).
+    // The run directory keeps the config it ran with (file + --set + flags), as
+    // learner.toml: under `askact train`, config.toml there is the whole run's.
     std::fs::create_dir_all(&cfg.run_dir)
         .with_context(|| format!("creating {}", cfg.run_dir.display()))?;
-    let resolved = cfg.run_dir.join("config.toml");
+    let resolved = cfg.run_dir.join("learner.toml");
     let text = toml::to_string_pretty(&cfg).context("serialising the resolved config")?;
     std::fs::write(
         &resolved,
