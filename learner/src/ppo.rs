@@ -44,6 +44,10 @@ pub struct PpoConfig {
     /// ([`ActionRecord::label`]), as in kickstarting (Schmitt et al. 2018).
     /// Not in the paper; 0 = off.
     pub bc_coef: f64,
+    /// Bootstrap an episode cut by the step limit from V(final observation)
+    /// (the time limit is not part of the task). Off: the limit ends the
+    /// episode like a failure, with no value after it.
+    pub bootstrap_truncated: bool,
 }
 
 impl Default for PpoConfig {
@@ -65,6 +69,7 @@ impl Default for PpoConfig {
             lazy_embedding: false,
             norm_adv: false,
             bc_coef: 0.0,
+            bootstrap_truncated: true,
         }
     }
 }

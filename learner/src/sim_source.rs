@@ -326,6 +326,17 @@ impl SimVecEnv {
         env.expert_action()
     }
 
+    /// Starts every env's episode afresh (with `Draw::Fixed`, the same episode
+    /// again), so an evaluation never begins where the last one stopped.
+    pub fn restart_all(&mut self) -> Result<(), EnvError> {
+        for b in 0..self.envs.len() {
+            self.reset_env(b)?;
+        }
+        self.current = None;
+        self.finals = (0..self.envs.len()).map(|_| None).collect();
+        Ok(())
+    }
+
     fn reset_env(&mut self, b: usize) -> Result<(), EnvError> {
         let idx = match &mut self.draw {
             Draw::Random(rng) => rng.random_range(0..self.pool.len()),
@@ -459,6 +470,9 @@ pub fn evaluate(
         },
     )
     .map_err(|e| EnvError(e.to_string()))?;
+    // Envs that finished early in the last evaluation went on into a replay of
+    // their episode; every evaluation starts from the episodes' first step.
+    env.restart_all()?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut result: Vec<Option<(bool, u32)>> = vec![None; n];
     let mut lengths = vec![0u32; n];
@@ -636,6 +650,52 @@ mod tests {
         assert!(out.successes <= 4);
         assert!(out.mean_length >= 1.0 && out.mean_length <= f64::from(cfg.sim.max_steps));
         assert_eq!(out.split, "unseen_scenes");
+    }
+
+    /// An eval env whose episodes ended early ran on into replays of them;
+    /// `restart_all` (which every evaluation begins with) puts each back at
+    /// its first step, frame for frame.
+    #[test]
+    fn restart_all_starts_each_eval_episode_from_its_first_step() {
+        let cfg = small();
+        let mut env = SimVecEnv::eval(&cfg, 16).unwrap();
+        let first = env.observe().unwrap();
+        let first_expert = env.expert_actions().unwrap();
+        for _ in 0..cfg.sim.max_steps {
+            let actions = env.expert_actions().unwrap();
+            env.step(&actions).unwrap();
+        }
+        let later = env.observe().unwrap();
+        assert!(later.iter().any(|o| !o.reset), "no env is mid-episode");
+        env.restart_all().unwrap();
+        let again = env.observe().unwrap();
+        assert_eq!(env.expert_actions().unwrap(), first_expert);
+        for (a, b) in again.iter().zip(&first) {
+            assert!(a.reset);
+            assert_eq!(a.instruction, b.instruction);
+            assert_eq!(a.perception, b.perception);
+            assert!(a.frame.as_ref().unwrap().equal(b.frame.as_ref().unwrap()));
+        }
+    }
+
+    /// Episodes cut by the step limit bootstrap from V(final obs) by default,
+    /// and end like failures (no value after them) without it.
+    #[test]
+    fn the_step_limit_bootstraps_only_when_asked() {
+        let (mut cfg, mut trainer, _) = small_trainer(Default::default());
+        cfg.sim.max_steps = 2;
+        let mut env = SimVecEnv::train(&cfg, 16).unwrap();
+        let (steps, _, _) = trainer.collect(&mut env).unwrap();
+        let cut: Vec<&crate::ppo::Transition> = steps.iter().filter(|s| s.truncated).collect();
+        assert!(
+            !cut.is_empty(),
+            "a random policy solved every episode in 2 steps"
+        );
+        assert!(cut.iter().any(|s| s.bootstrap_value != 0.0));
+        trainer.cfg.ppo.bootstrap_truncated = false;
+        let (steps, _, _) = trainer.collect(&mut env).unwrap();
+        assert!(steps.iter().any(|s| s.truncated));
+        assert!(steps.iter().all(|s| s.bootstrap_value == 0.0));
     }
 
     /// A trainer on 16-pixel frames and 6-step rollouts over the small world.

@@ -364,7 +364,7 @@ impl Trainer {
         finals: Vec<Option<Observation>>,
     ) -> Result<Vec<f32>, TrainError> {
         let mut boot = vec![0f32; records.len()];
-        if finals.is_empty() {
+        if finals.is_empty() || !self.cfg.ppo.bootstrap_truncated {
             return Ok(boot);
         }
         for (b, (fb, fin)) in feedback.iter().zip(finals).enumerate() {
