@@ -73,11 +73,15 @@ impl ActionRecord {
     pub fn relabelled(&self) -> Option<ActionRecord> {
         let label = self.label.as_ref()?;
         Some(ActionRecord {
+            env: self.env,
+            context: self.context.clone(),
             tokens: label.tokens.clone(),
             allowed: label.allowed.clone(),
+            logprob: self.logprob,
+            entropy: self.entropy,
+            value: self.value,
             text: label.text.clone(),
             label: None,
-            ..self.clone()
         })
     }
 

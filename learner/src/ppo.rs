@@ -225,21 +225,19 @@ pub fn update(
             };
             for chunk in mb.chunks(micro) {
                 let weight = chunk.len() as f64 / mb.len() as f64;
-                let relabelled: Vec<ActionRecord>;
-                let records: Vec<&ActionRecord> = if objective == Objective::Clone {
-                    relabelled = chunk
-                        .iter()
-                        .map(|&i| {
-                            steps[i]
-                                .record
-                                .relabelled()
-                                .unwrap_or_else(|| steps[i].record.clone())
-                        })
-                        .collect();
-                    relabelled.iter().collect()
-                } else {
-                    chunk.iter().map(|&i| &steps[i].record).collect()
-                };
+                // Cloning trains on each step's label; only labelled steps need a copy.
+                let relabelled: Vec<Option<ActionRecord>> = chunk
+                    .iter()
+                    .map(|&i| match objective {
+                        Objective::Clone => steps[i].record.relabelled(),
+                        Objective::Ppo | Objective::Value => None,
+                    })
+                    .collect();
+                let records: Vec<&ActionRecord> = chunk
+                    .iter()
+                    .zip(&relabelled)
+                    .map(|(&i, r)| r.as_ref().unwrap_or(&steps[i].record))
+                    .collect();
                 let pick = |v: &dyn Fn(usize) -> f32| -> Tensor {
                     Tensor::from_slice(&chunk.iter().map(|&i| v(i)).collect::<Vec<f32>>())
                         .to_device(device)
