@@ -197,10 +197,32 @@ fn four_actors_one_gather_every_seq_once() {
 
 #[test]
 fn killed_actor_is_masked_out_and_rejoins() {
-    let prefix = unique("kill");
+    kill_and_rejoin("block");
+}
+
+/// A polling gather never sleeps on the inbox, so liveness and joins must still be
+/// noticed from its polling loop.
+#[test]
+fn spinning_gather_masks_a_killed_actor_and_sees_it_rejoin() {
+    kill_and_rejoin("spin");
+}
+
+#[test]
+fn hybrid_gather_masks_a_killed_actor_and_sees_it_rejoin() {
+    kill_and_rejoin("hybrid");
+}
+
+fn kill_and_rejoin(wait: &str) {
+    let prefix = unique(&format!("kill-{wait}"));
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("stats.json");
-    let (gather, rx) = spawn_gather(&prefix, u64::MAX, 2, &json, &["--policy", "random"]);
+    let (gather, rx) = spawn_gather(
+        &prefix,
+        u64::MAX,
+        2,
+        &json,
+        &["--policy", "random", "--wait", wait],
+    );
     wait_for_line(&rx, "ready");
     let survivor = spawn_actor(&prefix, 0, &["--judge", "oracle"]);
     let victim = spawn_actor(&prefix, 1, &["--judge", "oracle"]);

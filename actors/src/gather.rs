@@ -26,6 +26,43 @@ pub struct GatherConfig {
     pub tick_ms: u64,
     /// Give up a step after this long with no complete batch (`None`: wait forever).
     pub step_timeout_s: Option<u64>,
+    /// How `wait_step` waits for frames (see [`WaitMode`]).
+    pub wait: WaitMode,
+    /// `hybrid`: how long each `wait_step` polls before it sleeps (µs).
+    pub spin_us: u64,
+}
+
+/// How the gather waits for the next frame.
+///
+/// A sleeping process is woken by the actor's notification. On the 2-vCPU Firecracker VMs
+/// of this project a wake-up of an idle (halted) vCPU costs 60–800 µs, which is most of
+/// the frame latency; polling shared memory avoids it at the price of a busy core.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WaitMode {
+    /// Sleep on the inbox listener until an actor notifies (no CPU while waiting).
+    #[default]
+    Block,
+    /// Poll the obs queue without sleeping (one busy core; liveness still every tick).
+    Spin,
+    /// Poll for `spin_us` from the start of each step's wait, then sleep: the actions
+    /// just published usually come back as frames within an env step.
+    Hybrid,
+}
+
+impl std::str::FromStr for WaitMode {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "block" => Ok(WaitMode::Block),
+            "spin" => Ok(WaitMode::Spin),
+            "hybrid" => Ok(WaitMode::Hybrid),
+            other => Err(format!(
+                "unknown wait mode {other:?} (expected block, spin or hybrid)"
+            )),
+        }
+    }
 }
 
 impl Default for GatherConfig {
@@ -34,6 +71,8 @@ impl Default for GatherConfig {
             transport: TransportConfig::default(),
             tick_ms: 50,
             step_timeout_s: None,
+            wait: WaitMode::Block,
+            spin_us: 500,
         }
     }
 }
@@ -517,8 +556,22 @@ impl Gather {
                 }
             }
             let mut woke = false;
-            match self.inbox.timed_wait(|_| woke = true, tick) {
-                Ok(_) => {}
+            let spin_until = match self.cfg.wait {
+                WaitMode::Block => None,
+                WaitMode::Spin => Some(Instant::now() + tick),
+                WaitMode::Hybrid => Some(started + Duration::from_micros(self.cfg.spin_us))
+                    .filter(|deadline| *deadline > Instant::now()),
+            };
+            let listened = match spin_until {
+                Some(deadline) => {
+                    woke = self.poll_until(deadline)?;
+                    // Drain the notifications the polling made redundant, without sleeping.
+                    self.inbox.try_wait(|_| woke = true).map(|_| ())
+                }
+                None => self.inbox.timed_wait(|_| woke = true, tick).map(|_| ()),
+            };
+            match listened {
+                Ok(()) => {}
                 // A signal interrupted the wait: SIGTERM/SIGINT end the loop below.
                 Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
                 Err(err) => return Err(io("waiting for frames", err)),
@@ -530,6 +583,28 @@ impl Gather {
                 self.check_liveness();
                 last_liveness = Instant::now();
             }
+        }
+    }
+
+    /// Polls the obs and announce queues in shared memory until one holds a sample
+    /// (true) or `deadline` passes (false). No system call while polling.
+    fn poll_until(&self, deadline: Instant) -> Result<bool, GatherError> {
+        loop {
+            if self
+                .obs
+                .has_samples()
+                .map_err(|e| io("polling frames", e))?
+                || self
+                    .announces
+                    .has_samples()
+                    .map_err(|e| io("polling announces", e))?
+            {
+                return Ok(true);
+            }
+            if Instant::now() >= deadline {
+                return Ok(false);
+            }
+            std::hint::spin_loop();
         }
     }
 

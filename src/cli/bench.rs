@@ -210,7 +210,12 @@ fn transport(args: &Args) -> anyhow::Result<(Section, Vec<Series>)> {
             paced_rate_hz: 1000,
             paced_frames: paced,
             warmup_frames: paced / 11,
-            wait: bench_transport::WaitMode::Block,
+            wait: vec![
+                bench_transport::WaitMode::Block,
+                bench_transport::WaitMode::Spin,
+            ],
+            spin_us: 500,
+            rounds: 3,
             python: args.python.clone(),
             json: None,
             role: None,
@@ -278,6 +283,22 @@ fn transport(args: &Args) -> anyhow::Result<(Section, Vec<Series>)> {
                 row = row.goal(Goal::value(Cmp::Below, 100.0));
             }
             rows.push(row);
+            // The same phase with a polling gather (`gather.wait = "spin"`): no wake-up.
+            if let Some(l) = s.iceoryx2_latency_of(bench_transport::WaitMode::Spin) {
+                let mut row = Row::new(
+                    format!(
+                        "p99 latency, gather.wait = spin ({:.1} learner CPU-µs/frame), {at}",
+                        l.learner_cpu_us_per_frame
+                    ),
+                    "µs",
+                    l.p99_us,
+                )
+                .vs_cost("Unix socket", s.socket.p99_us);
+                if big {
+                    row = row.goal(Goal::value(Cmp::Below, 100.0));
+                }
+                rows.push(row);
+            }
             // The same frames with the learner's run-queue wait taken out: what is left
             // is the transport's own latency, the rest is the host's scheduler.
             if let Some(less) = s.iceoryx2.p99_less_runqueue_us {

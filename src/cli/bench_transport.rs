@@ -19,6 +19,7 @@ use std::os::unix::net::{SocketAddr, UnixListener, UnixStream};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+pub use actors::gather::WaitMode;
 use anyhow::{bail, Context};
 use iceoryx2::prelude::*;
 use serde::Serialize;
@@ -44,10 +45,19 @@ pub struct Args {
     /// The first frames of the latency phase (over all sources) that are not measured.
     #[arg(long, default_value_t = 200)]
     pub warmup_frames: u64,
-    /// How the learner waits for iceoryx2 frames: sleep on its listener (what the
-    /// gather does) or busy-poll (a diagnostic: latency without the wake-up).
-    #[arg(long, value_enum, default_value = "block")]
-    pub wait: WaitMode,
+    /// How the learner waits for iceoryx2 frames in the latency phase, one phase per
+    /// mode in the same run: `block` sleeps on its listener, `spin` polls shared memory,
+    /// `hybrid` polls `--spin-us` after each frame and then sleeps (the gather's
+    /// `WaitMode`s). The first mode gives the `iceoryx2` latency fields.
+    #[arg(long, value_delimiter = ',', default_value = "block,spin")]
+    pub wait: Vec<WaitMode>,
+    /// hybrid: microseconds of polling before the learner sleeps.
+    #[arg(long, default_value_t = 500)]
+    pub spin_us: u64,
+    /// Throughput rounds, iceoryx2 and socket in turn; the round with the median ratio
+    /// is reported (one preemption on a shared 2-core host swings a single round).
+    #[arg(long, default_value_t = 3)]
+    pub rounds: usize,
     /// Python interpreter for the pickle baseline.
     #[arg(long, default_value = "python3")]
     pub python: String,
@@ -66,13 +76,6 @@ pub struct Args {
     pub rate_hz: f64,
     #[arg(long, hide = true, default_value = "")]
     pub socket: String,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
-pub enum WaitMode {
-    Block,
-    Spin,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -112,9 +115,34 @@ pub struct SizeResult {
     pub iceoryx2: PathResult,
     pub socket: PathResult,
     pub pickle: Option<PathResult>,
+    /// The median round's ratio (frames/s of iceoryx2 over the socket's).
     pub ratio_vs_socket: f64,
+    /// Every round's ratio, sorted.
+    pub ratio_vs_socket_rounds: Vec<f64>,
     pub ratio_vs_pickle: Option<f64>,
     pub lost: u64,
+    /// The iceoryx2 latency phase once per `--wait` mode, in the same run.
+    pub latency_by_wait: Vec<WaitLatency>,
+}
+
+impl SizeResult {
+    /// The latency phase run with `wait`, if it ran (the first mode is `iceoryx2`'s).
+    pub fn iceoryx2_latency_of(&self, wait: WaitMode) -> Option<&WaitLatency> {
+        self.latency_by_wait.iter().skip(1).find(|l| l.wait == wait)
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct WaitLatency {
+    pub wait: WaitMode,
+    pub p50_us: f64,
+    pub p99_us: f64,
+    pub max_us: f64,
+    pub lost: u64,
+    pub p99_less_runqueue_us: Option<f64>,
+    pub source_late_p99_us: f64,
+    /// The learner's CPU per frame while it waited this way (spinning costs a core).
+    pub learner_cpu_us_per_frame: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -125,7 +153,9 @@ pub struct Report {
     pub paced_rate_hz: u64,
     pub paced_frames: u64,
     pub warmup_frames: u64,
-    pub wait: WaitMode,
+    pub rounds: usize,
+    pub wait: Vec<WaitMode>,
+    pub spin_us: u64,
     /// `/proc/loadavg` when the bench started: other work on the host shares its cores.
     pub loadavg: String,
     /// Why the pickle baseline did not run, when it did not.
@@ -513,7 +543,7 @@ fn run_shm(
             runqueue_before = runqueue_now;
             // Only a learner that sleeps between frames waits on the run queue just for
             // the wake-up; a spinning one is preempted between frames, which no frame waits for.
-            let waited = (wait == WaitMode::Block).then_some(waited);
+            let waited = (wait != WaitMode::Spin).then_some(waited);
             for (seq, publish_ns, due_ns, recv_ns) in drained.drain(..) {
                 latencies.record(seq, publish_ns, due_ns, recv_ns, waited);
             }
@@ -532,8 +562,16 @@ fn run_shm(
             bail!("iceoryx2 path stalled at {received} of {total} frames (next seq per source {expected:?}, sources {states:?})");
         }
         if received < total {
+            // hybrid polls for `spin_us` after the last frame, then sleeps like block.
+            let wait = match wait {
+                WaitMode::Hybrid if idle.elapsed() < Duration::from_micros(args.spin_us) => {
+                    WaitMode::Spin
+                }
+                WaitMode::Hybrid => WaitMode::Block,
+                other => other,
+            };
             match wait {
-                WaitMode::Block => {
+                WaitMode::Block | WaitMode::Hybrid => {
                     listener
                         .timed_wait(|_| {}, Duration::from_millis(10))
                         .map_err(|e| anyhow::anyhow!("wait: {e:?}"))?;
@@ -797,26 +835,57 @@ pub fn measure(args: &Args, log: &mut dyn Write) -> anyhow::Result<Report> {
             "{}x{}x3 ({frame_bytes} bytes), {} sources x {frames} frames",
             shape[0], shape[1], args.actors
         )?;
-        let shm = merge(
-            run_shm(
+        let mut rounds = Vec::new();
+        for _ in 0..args.rounds.max(1) {
+            let shm_t = run_shm(
                 args,
                 frame_bytes,
                 frames * SHM_FRAMES_FACTOR,
                 0.0,
                 0,
                 WaitMode::Block,
-            )?,
-            run_shm(
+            )?;
+            let socket_t = run_socket(args, frame_bytes, frames, 0.0, 0)?;
+            rounds.push((shm_t.fps / socket_t.fps.max(1e-9), shm_t, socket_t));
+        }
+        rounds.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let ratio_vs_socket_rounds: Vec<f64> = rounds.iter().map(|r| r.0).collect();
+        let lost_other_rounds: u64 = rounds.iter().map(|r| r.1.lost).sum();
+        let (ratio_vs_socket, streamed, socket_streamed) = rounds.swap_remove(rounds.len() / 2);
+        let lost_other_rounds = lost_other_rounds - streamed.lost;
+        let modes = if args.wait.is_empty() {
+            vec![WaitMode::Block]
+        } else {
+            args.wait.clone()
+        };
+        let mut latency_by_wait = Vec::new();
+        let mut first_paced = None;
+        for &wait in &modes {
+            let paced = run_shm(
                 args,
                 frame_bytes,
                 paced_per_source,
                 rate_hz,
                 warmup_seq,
-                args.wait,
-            )?,
-        );
+                wait,
+            )?;
+            latency_by_wait.push(WaitLatency {
+                wait,
+                p50_us: paced.p50_us,
+                p99_us: paced.p99_us,
+                max_us: paced.max_us,
+                lost: paced.lost,
+                p99_less_runqueue_us: paced.p99_less_runqueue_us,
+                source_late_p99_us: paced.source_late_p99_us,
+                learner_cpu_us_per_frame: paced.learner_cpu_us_per_frame,
+            });
+            first_paced.get_or_insert(paced);
+        }
+        let paced_lost: u64 = latency_by_wait.iter().skip(1).map(|l| l.lost).sum();
+        let mut shm = merge(streamed, first_paced.unwrap_or_default());
+        shm.lost += paced_lost + lost_other_rounds;
         let socket = merge(
-            run_socket(args, frame_bytes, frames, 0.0, 0)?,
+            socket_streamed,
             run_socket(args, frame_bytes, paced_per_source, rate_hz, warmup_seq)?,
         );
         let pickle_frames = (frames / 4).max(1);
@@ -836,7 +905,6 @@ pub fn measure(args: &Args, log: &mut dyn Write) -> anyhow::Result<Report> {
         if let Some(why) = &pickle_skipped {
             writeln!(log, "  pickle baseline skipped: {why}")?;
         }
-        let ratio_vs_socket = shm.fps / socket.fps.max(1e-9);
         let ratio_vs_pickle = pickle.as_ref().map(|p| shm.fps / p.fps.max(1e-9));
         for (name, r) in [
             ("iceoryx2", Some(&shm)),
@@ -864,14 +932,22 @@ pub fn measure(args: &Args, log: &mut dyn Write) -> anyhow::Result<Report> {
                     )?;
                 }
                 if name == "iceoryx2" {
-                    let less = r
-                        .p99_less_runqueue_us
-                        .map_or("n/a (spinning)".to_string(), |v| format!("{v:.1} us"));
-                    writeln!(
-                        log,
-                        "  {:<12} scheduler: p99 less the learner's run-queue wait {less}; sources' own timer wake-ups late by p99 {:.1} us",
-                        "", r.source_late_p99_us
-                    )?;
+                    for l in &latency_by_wait {
+                        let less = l
+                            .p99_less_runqueue_us
+                            .map_or("n/a (spinning)".to_string(), |v| format!("{v:.1} us"));
+                        writeln!(
+                            log,
+                            "  {:<12} wait {:<6} p50 {:>8.1} us  p99 {:>8.1} us  max {:>8.1} us  learner {:>7.2} CPU-us/frame; p99 less run-queue wait {less}; sources' timer wake-ups late by p99 {:.1} us",
+                            "",
+                            format!("{:?}", l.wait).to_lowercase(),
+                            l.p50_us,
+                            l.p99_us,
+                            l.max_us,
+                            l.learner_cpu_us_per_frame,
+                            l.source_late_p99_us
+                        )?;
+                    }
                 }
             }
         }
@@ -882,6 +958,15 @@ pub fn measure(args: &Args, log: &mut dyn Write) -> anyhow::Result<Report> {
             )?,
             None => writeln!(log, "  ratio vs socket {ratio_vs_socket:.1}x")?,
         }
+        writeln!(
+            log,
+            "  ratio vs socket per round (sorted; the median is reported): {}",
+            ratio_vs_socket_rounds
+                .iter()
+                .map(|r| format!("{r:.1}x"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        )?;
         sizes.push(SizeResult {
             shape,
             frame_bytes,
@@ -890,17 +975,21 @@ pub fn measure(args: &Args, log: &mut dyn Write) -> anyhow::Result<Report> {
             socket,
             pickle,
             ratio_vs_socket,
+            ratio_vs_socket_rounds,
             ratio_vs_pickle,
+            latency_by_wait,
         });
     }
     Ok(Report {
-        method: "streaming, N source processes -> 1 learner process, lossless backpressure; throughput from an unpaced phase; p50/p99/max latency (CLOCK_REALTIME before send -> after receive) from a phase where the sources take turns on one schedule, paced_rate_hz in total, the first warmup_frames not measured; CPU from /proc (100 Hz ticks)",
+        method: "streaming, N source processes -> 1 learner process, lossless backpressure; throughput from unpaced phases, iceoryx2 and socket in turn for `rounds` rounds, the median-ratio round reported; p50/p99/max latency (CLOCK_REALTIME before send -> after receive) from a phase where the sources take turns on one schedule, paced_rate_hz in total, the first warmup_frames not measured; CPU from /proc (100 Hz ticks)",
         actors: args.actors,
         frames_per_source: args.frames,
         paced_rate_hz: args.paced_rate_hz,
         paced_frames: args.paced_frames,
         warmup_frames: args.warmup_frames,
-        wait: args.wait,
+        rounds: args.rounds.max(1),
+        wait: args.wait.clone(),
+        spin_us: args.spin_us,
         loadavg,
         pickle_skipped,
         sizes,

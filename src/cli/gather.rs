@@ -33,6 +33,12 @@ pub struct Args {
     /// Print `step N` to stdout every this many steps (tests watch it).
     #[arg(long, default_value_t = 10)]
     pub progress_every: u64,
+    /// How the gather waits for frames: block, spin or hybrid.
+    #[arg(long, default_value = "block")]
+    pub wait: actors::gather::WaitMode,
+    /// hybrid: microseconds of polling before each step's wait sleeps.
+    #[arg(long, default_value_t = 500)]
+    pub spin_us: u64,
     /// Write the gather's statistics (sequence records included) as JSON.
     #[arg(long)]
     pub json: Option<std::path::PathBuf>,
@@ -55,6 +61,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         cfg.transport.max_envs_per_actor = v;
     }
     cfg.step_timeout_s = args.step_timeout_s;
+    cfg.wait = args.wait;
+    cfg.spin_us = args.spin_us;
     let mut gather = Gather::new(cfg).context("starting the gather loop")?;
     let mut policy: Box<dyn Policy> = match args.policy {
         PolicyArg::Random => Box::new(RandomPolicy::new(args.seed)),
