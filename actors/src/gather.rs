@@ -728,3 +728,20 @@ impl Gather {
         stats
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wait_modes_parse_from_config_and_flags() {
+        let cfg: GatherConfig = serde_json::from_str(r#"{"wait": "hybrid", "spin_us": 50}"#)
+            .expect("a valid gather config");
+        assert_eq!((cfg.wait, cfg.spin_us), (WaitMode::Hybrid, 50));
+        assert_eq!(GatherConfig::default().wait, WaitMode::Block);
+        assert!(serde_json::from_str::<GatherConfig>(r#"{"wait": "poll"}"#).is_err());
+        assert_eq!("spin".parse::<WaitMode>(), Ok(WaitMode::Spin));
+        let err = "poll".parse::<WaitMode>().unwrap_err();
+        assert!(err.contains("block, spin or hybrid"), "{err}");
+    }
+}
