@@ -101,6 +101,10 @@ pub struct AgentConfig {
     /// How actions are written in token space (`words`: `pick red bowl`, as the
     /// paper; `call`: `pick(red bowl)`).
     pub action_text: ActionText,
+    /// Repeat the instruction before every step's action prompt (`Task: …` then `Act:`),
+    /// so the names an action must copy sit next to the decision, not only at the start of
+    /// the context. Not in the paper (it gives the instruction once); off by default.
+    pub repeat_instruction: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -340,6 +344,12 @@ impl Agent {
             }
             if let Some(text) = &o.perception {
                 step.push(Segment::Text(encode(&format!("{text}\n"))?));
+            }
+            if self.cfg.repeat_instruction {
+                step.push(Segment::Text(encode(&format!(
+                    "Task: {}\n",
+                    o.instruction
+                ))?));
             }
             step.push(Segment::Text(self.prompt.clone()));
             let env = &mut self.envs[b];
@@ -647,6 +657,13 @@ impl Agent {
                         .map_err(|source| ActError::Encode { env: b, source })?,
                 ));
             }
+            if self.cfg.repeat_instruction {
+                row.push(Segment::Text(
+                    self.tokenizer
+                        .encode(&format!("Task: {}\n", o.instruction))
+                        .map_err(|source| ActError::Encode { env: b, source })?,
+                ));
+            }
             row.push(Segment::Text(self.prompt.clone()));
             // Same truncation rule as `act`, without the action allowance.
             let max_ctx = policy.cfg.max_context_tokens;
@@ -824,13 +841,17 @@ mod tests {
     /// Incremental (KV-cached, batched, padded) inference must give the same
     /// log-probs and values as PPO's full recomputation, including across a
     /// context truncation.
-    fn cached_matches_full(max_context_tokens: usize) {
+    fn cached_matches_full(max_context_tokens: usize, repeat_instruction: bool) {
         tch::set_num_threads(1);
         let mut cfg = small_cfg();
         cfg.max_context_tokens = max_context_tokens;
         let vs = tch::nn::VarStore::new(tch::Device::Cpu);
         let policy = Policy::build_seeded(&vs.root(), &cfg, 3).unwrap();
-        let mut agent = Agent::new(&policy, tokenizer(), 3, AgentConfig::default()).unwrap();
+        let agent_cfg = AgentConfig {
+            repeat_instruction,
+            ..AgentConfig::default()
+        };
+        let mut agent = Agent::new(&policy, tokenizer(), 3, agent_cfg).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let mut records = Vec::new();
         for step in 0..6 {
@@ -877,18 +898,36 @@ mod tests {
                 r.text
             );
             assert!(segments_len(&r.context, 4) + r.tokens.len() <= max_context_tokens);
+            // The decision follows `Act:`, preceded by the instruction only when repeated.
+            let text = |seg: &Segment| match seg {
+                Segment::Text(t) => tokenizer().decode(t).unwrap(),
+                Segment::Frame(_) => "<frame>".to_string(),
+            };
+            let n = r.context.len();
+            assert_eq!(text(&r.context[n - 1]), "Act:");
+            assert_eq!(
+                text(&r.context[n - 2]) == "Task: Bring the cup to the sofa.\n",
+                repeat_instruction,
+                "{:?}",
+                r.context.iter().map(text).collect::<Vec<_>>()
+            );
         }
     }
 
     #[test]
     fn kv_cached_rollout_matches_full_recompute() {
-        cached_matches_full(512);
+        cached_matches_full(512, false);
+    }
+
+    #[test]
+    fn kv_cached_rollout_matches_full_recompute_with_the_instruction_repeated() {
+        cached_matches_full(512, true);
     }
 
     #[test]
     fn kv_cached_rollout_matches_full_recompute_after_truncation() {
         // ~ 25 tokens per step: truncation kicks in after a few steps.
-        cached_matches_full(64);
+        cached_matches_full(64, false);
     }
 
     #[test]
@@ -918,6 +957,7 @@ mod tests {
             free_question_prefix: Some("ask(".into()),
             greedy: false,
             action_text: ActionText::Words,
+            repeat_instruction: false,
         };
         let mut agent = Agent::new(&policy, tokenizer(), 1, agent_cfg).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(2);

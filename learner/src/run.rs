@@ -218,9 +218,15 @@ pub fn evaluate_checkpoint(
     )
     .map_err(RunError::from)?;
     checkpoint::load(&mut trainer, &latest_checkpoint(checkpoint_path)).map_err(RunError::from)?;
-    let form = trainer.cfg.agent.action_text;
-    let summary = crate::sim_source::evaluate(&trainer.policy, tokenizer, &mut env, true, form, 0)
-        .map_err(|e| RunError::Train(TrainError::from(e)))?;
+    let summary = crate::sim_source::evaluate(
+        &trainer.policy,
+        tokenizer,
+        &mut env,
+        true,
+        &trainer.cfg.agent,
+        0,
+    )
+    .map_err(|e| RunError::Train(TrainError::from(e)))?;
     Ok(summary)
 }
 
@@ -303,7 +309,7 @@ fn train(
             tokenizer.clone(),
             eval_env,
             true,
-            trainer.cfg.agent.action_text,
+            &trainer.cfg.agent,
             0,
         )
         .map_err(TrainError::from)?;

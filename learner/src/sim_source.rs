@@ -455,7 +455,7 @@ pub fn evaluate(
     tokenizer: Arc<Tokenizer>,
     env: &mut SimVecEnv,
     greedy: bool,
-    action_text: crate::trie::ActionText,
+    agent_cfg: &AgentConfig,
     seed: u64,
 ) -> Result<EvalSummary, EnvError> {
     let n = env.n_envs();
@@ -466,7 +466,7 @@ pub fn evaluate(
         AgentConfig {
             free_question_prefix: None,
             greedy,
-            action_text,
+            ..agent_cfg.clone()
         },
     )
     .map_err(|e| EnvError(e.to_string()))?;
@@ -644,7 +644,7 @@ mod tests {
         let tok = Arc::new(Tokenizer::load_default(None).unwrap());
         let mut env = SimVecEnv::eval(&cfg, 32).unwrap();
         assert!(env.pool.iter().all(|s| s.split == sim::Split::UnseenScenes));
-        let out = evaluate(&policy, tok, &mut env, true, Default::default(), 0).unwrap();
+        let out = evaluate(&policy, tok, &mut env, true, &AgentConfig::default(), 0).unwrap();
         assert_eq!(out.episodes, 4);
         assert_eq!(out.by_task.iter().map(|t| t.1).sum::<usize>(), 4);
         assert!(out.successes <= 4);
