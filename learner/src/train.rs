@@ -94,6 +94,9 @@ pub struct TrainerConfig {
     pub value_warmup_updates: u64,
     /// Adam's learning rate while cloning (None = `ppo.learning_rate`).
     pub warm_start_learning_rate: Option<f64>,
+    /// If set, the cloning learning rate falls linearly to this over the warm start
+    /// (a constant rate kept the held-out success swinging by ±10 points between evaluations).
+    pub warm_start_final_learning_rate: Option<f64>,
     /// Whose actions the warm start executes.
     pub warm_start_mode: WarmStart,
     /// With `dagger`: the expert alone acts (plain cloning) for this many
@@ -101,6 +104,22 @@ pub struct TrainerConfig {
     /// over `dagger_beta_updates` updates (0 = at once), and the policy acts.
     pub dagger_start_update: u64,
     pub dagger_beta_updates: u64,
+}
+
+impl TrainerConfig {
+    /// The cloning learning rate at update `u` (< `warm_start_updates`).
+    pub fn warm_start_lr(&self, u: u64) -> f64 {
+        let start = self
+            .warm_start_learning_rate
+            .unwrap_or(self.ppo.learning_rate);
+        match self.warm_start_final_learning_rate {
+            Some(end) if self.warm_start_updates > 1 => {
+                let t = u as f64 / (self.warm_start_updates - 1) as f64;
+                start + (end - start) * t.min(1.0)
+            }
+            _ => start,
+        }
+    }
 }
 
 /// How the warm-start updates collect their data.
@@ -403,9 +422,7 @@ impl Trainer {
             self.adam.reset_moments();
         }
         self.adam.lr = if warm {
-            self.cfg
-                .warm_start_learning_rate
-                .unwrap_or(self.cfg.ppo.learning_rate)
+            self.cfg.warm_start_lr(u)
         } else {
             self.cfg.ppo.learning_rate
         };
@@ -579,5 +596,23 @@ mod tests {
             "success {last3} after {} steps: {curve:?}",
             trainer.counters.global_step
         );
+    }
+
+    #[test]
+    fn the_cloning_learning_rate_anneals_linearly_when_asked() {
+        let mut cfg = TrainerConfig {
+            warm_start_updates: 5,
+            warm_start_learning_rate: Some(1e-3),
+            ..TrainerConfig::default()
+        };
+        assert_eq!(cfg.warm_start_lr(4), 1e-3);
+        cfg.warm_start_final_learning_rate = Some(1e-4);
+        let lrs: Vec<f64> = (0..5).map(|u| cfg.warm_start_lr(u)).collect();
+        assert!(
+            (lrs[0] - 1e-3).abs() < 1e-12 && (lrs[4] - 1e-4).abs() < 1e-12,
+            "{lrs:?}"
+        );
+        assert!((lrs[2] - 5.5e-4).abs() < 1e-12, "{lrs:?}");
+        assert!(lrs.windows(2).all(|w| w[1] < w[0]), "{lrs:?}");
     }
 }
