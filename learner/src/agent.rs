@@ -134,6 +134,8 @@ struct EnvContext {
     /// Emitted but not yet fed to the cache (the previous action's terminator).
     pending: Vec<u32>,
     started: bool,
+    /// The episode's `Task: …\n` tokens, encoded once at its reset.
+    task: Vec<u32>,
 }
 
 pub struct Agent {
@@ -255,6 +257,13 @@ impl Agent {
         })
     }
 
+    /// The instruction as the context gives it (`Task: …\n`), tokenized.
+    fn encode_task(&self, b: usize, o: &Observation) -> Result<Vec<u32>, ActError> {
+        self.tokenizer
+            .encode(&format!("Task: {}\n", o.instruction))
+            .map_err(|source| ActError::Encode { env: b, source })
+    }
+
     pub fn n_envs(&self) -> usize {
         self.envs.len()
     }
@@ -334,6 +343,12 @@ impl Agent {
                     .encode(text)
                     .map_err(|source| ActError::Encode { env: b, source })
             };
+            let starts = o.reset || !self.envs[b].started;
+            let task = if starts {
+                Some(self.encode_task(b, o)?)
+            } else {
+                None
+            };
             let mut step = Vec::new();
             if let Some(pixels) = &o.frame {
                 step.push(Segment::Frame(Frame {
@@ -345,23 +360,22 @@ impl Agent {
             if let Some(text) = &o.perception {
                 step.push(Segment::Text(encode(&format!("{text}\n"))?));
             }
+            let env = &mut self.envs[b];
             if self.cfg.repeat_instruction {
-                step.push(Segment::Text(encode(&format!(
-                    "Task: {}\n",
-                    o.instruction
-                ))?));
+                let tokens = task.as_ref().unwrap_or(&env.task).clone();
+                step.push(Segment::Text(tokens));
             }
             step.push(Segment::Text(self.prompt.clone()));
-            let env = &mut self.envs[b];
             let mut chunk = Vec::new();
-            if o.reset || !env.started {
+            if let Some(task) = task {
                 let mut prefix = vec![IM_START_ID];
-                prefix.extend(encode(&format!("Task: {}\n", o.instruction))?);
+                prefix.extend(&task);
                 *env = EnvContext {
                     prefix: vec![Segment::Text(prefix)],
                     steps: Vec::new(),
                     pending: Vec::new(),
                     started: true,
+                    task,
                 };
                 self.cache.reset_env(b);
                 chunk.extend(env.prefix.iter().cloned());
@@ -626,13 +640,10 @@ impl Agent {
         for &(b, o) in obs {
             let env = &self.envs[b];
             let mut row: Vec<Segment> = Vec::new();
-            if o.reset || !env.started {
+            let starts = o.reset || !env.started;
+            if starts {
                 let mut prefix = vec![IM_START_ID];
-                prefix.extend(
-                    self.tokenizer
-                        .encode(&format!("Task: {}\n", o.instruction))
-                        .map_err(|source| ActError::Encode { env: b, source })?,
-                );
+                prefix.extend(self.encode_task(b, o)?);
                 row.push(Segment::Text(prefix));
             } else {
                 row.extend(env.prefix.iter().chain(env.steps.iter().flatten()).cloned());
@@ -658,11 +669,12 @@ impl Agent {
                 ));
             }
             if self.cfg.repeat_instruction {
-                row.push(Segment::Text(
-                    self.tokenizer
-                        .encode(&format!("Task: {}\n", o.instruction))
-                        .map_err(|source| ActError::Encode { env: b, source })?,
-                ));
+                let task = if starts {
+                    self.encode_task(b, o)?
+                } else {
+                    env.task.clone()
+                };
+                row.push(Segment::Text(task));
             }
             row.push(Segment::Text(self.prompt.clone()));
             // Same truncation rule as `act`, without the action allowance.
