@@ -9,6 +9,7 @@ mod run_config;
 mod supervise;
 
 fn main() -> std::process::ExitCode {
+    render::prefer_single_threaded_lavapipe();
     let args = cli::Cli::parse();
     cli::init_tracing(args.verbose);
     match cli::dispatch(args.command) {

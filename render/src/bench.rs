@@ -8,9 +8,10 @@
 //! includes lavapipe's worker threads; "per core" divides frames by CPU seconds. The readback share is
 //! `1 − cpu(draw only) / cpu(draw + copy + RGB pack)` for the same frames.
 //!
-//! With `baseline_pack` set (default: `CpuScalar`, the earlier readback path) the same frames
-//! are also rendered by a second renderer using that path, in the same interleaved rounds, and
-//! the report gives the measured path's speed as a ratio against it.
+//! With `baseline` set (default: every part in full detail, `lod_px = 0`, the earlier
+//! renderer) the same frames are also rendered by a second renderer using that path, in the
+//! same interleaved rounds, and the report gives the measured path's speed as a ratio against
+//! it.
 
 use std::time::Instant;
 
@@ -33,8 +34,25 @@ pub struct BenchConfig {
     pub hfov_deg: f32,
     /// The readback path measured (`Auto` resolves per adapter).
     pub rgb_pack: RgbPack,
+    /// Coarse meshes below this projected radius (`RenderConfig::lod_px`).
+    pub lod_px: f32,
     /// Also measure this path in the same rounds and report the ratio; `None` skips it.
-    pub baseline_pack: Option<RgbPack>,
+    pub baseline: Option<BaselinePath>,
+}
+
+/// The renderer settings a baseline differs in.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BaselinePath {
+    pub rgb_pack: RgbPack,
+    pub lod_px: f32,
+}
+
+impl BaselinePath {
+    /// "cpu, lod 0 px".
+    pub fn name(&self) -> String {
+        format!("{}, lod {} px", self.rgb_pack.name(), self.lod_px)
+    }
 }
 
 impl Default for BenchConfig {
@@ -46,7 +64,11 @@ impl Default for BenchConfig {
             warmup_frames: 32,
             hfov_deg: 90.0,
             rgb_pack: RgbPack::Auto,
-            baseline_pack: Some(RgbPack::CpuScalar),
+            lod_px: RenderConfig::default().lod_px,
+            baseline: Some(BaselinePath {
+                rgb_pack: RgbPack::Auto,
+                lod_px: 0.0,
+            }),
         }
     }
 }
@@ -71,10 +93,11 @@ pub struct CaseReport {
     pub baseline: Option<BaselineReport>,
 }
 
-/// The baseline readback path measured in the same rounds as a case.
+/// The baseline path measured in the same rounds as a case.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BaselineReport {
-    pub rgb_pack: RgbPack,
+    /// The baseline's settings, `Auto` resolved.
+    pub path: BaselinePath,
     pub fps_per_core: f64,
     pub cpu_ms_per_frame: f64,
     pub readback_share: f64,
@@ -87,6 +110,9 @@ pub struct ResolutionReport {
     pub height: u32,
     pub width: u32,
     pub rgb_pack: RgbPack,
+    pub lod_px: f32,
+    /// Share of drawn instances that took a coarse mesh, over the single-env case's frames.
+    pub coarse_share: f64,
     pub frame_bytes: usize,
     /// Wall time of the CPU path's copy 2 alone (RGBA→RGB into the caller's buffer, SIMD
     /// where available), measured directly.
@@ -213,6 +239,7 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
             hfov_deg: cfg.hfov_deg,
             max_envs_per_pass: cfg.batch_envs,
             rgb_pack: cfg.rgb_pack,
+            lod_px: cfg.lod_px,
             ..RenderConfig::default().with_resolution(height, width)
         };
         let open = |render_cfg: &RenderConfig| {
@@ -223,9 +250,10 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
             })
         };
         let mut renderer = open(&render_cfg)?;
-        let mut baseline = match cfg.baseline_pack {
-            Some(pack) => Some(open(&RenderConfig {
-                rgb_pack: pack,
+        let mut baseline = match cfg.baseline {
+            Some(path) => Some(open(&RenderConfig {
+                rgb_pack: path.rgb_pack,
+                lod_px: path.lod_px,
                 ..render_cfg.clone()
             })?),
             None => None,
@@ -290,7 +318,10 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
             let n = (calls * envs) as f64;
             let fps_per_core = n / cpu_s;
             let baseline_report = baseline.as_ref().map(|b| BaselineReport {
-                rgb_pack: b.rgb_pack(),
+                path: BaselinePath {
+                    rgb_pack: b.rgb_pack(),
+                    lod_px: b.config().lod_px,
+                },
                 fps_per_core: n / base_cpu_s,
                 cpu_ms_per_frame: base_cpu_s * 1e3 / n,
                 readback_share: (1.0 - draw_cpu_s / base_cpu_s).max(0.0),
@@ -311,12 +342,23 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
             });
             tracing::info!(height, width, envs, fps_per_core, "render bench case");
         }
+        let (mut drawn, mut coarse) = (0u64, 0u64);
+        let mut frame = vec![0u8; renderer.frame_bytes()];
+        for step in 0..cfg.frames.min(64) {
+            let stats = renderer
+                .render_into(&bench_scene(0, step), &mut frame)
+                .map_err(render_err)?;
+            drawn += stats.instances as u64;
+            coarse += stats.coarse_instances as u64;
+        }
         let pack_rgb_ms_per_frame = time_pack(width, height, cfg.frames.min(200), true);
         let pack_rgb_scalar_ms_per_frame = time_pack(width, height, cfg.frames.min(200), false);
         report.resolutions.push(ResolutionReport {
             height,
             width,
             rgb_pack: renderer.rgb_pack(),
+            lod_px: cfg.lod_px,
+            coarse_share: coarse as f64 / drawn.max(1) as f64,
             frame_bytes: renderer.frame_bytes(),
             pack_rgb_ms_per_frame,
             pack_rgb_scalar_ms_per_frame,
@@ -356,9 +398,9 @@ impl BenchReport {
             self.adapter, self.cores, self.cpu_time_source
         );
         s.push_str(&format!(
-            "{:>9} {:>4} {:>8} {:>5} {:>7} {:>10} {:>9} {:>12} {:>12} {:>9} | {:>17} {:>9} {:>8}\n",
+            "{:>9} {:>15} {:>8} {:>5} {:>7} {:>10} {:>9} {:>12} {:>12} {:>9} | {:>15} {:>8} {:>9} {:>8}\n",
             "HxW",
-            "pack",
+            "pack, lod",
             "mode",
             "envs",
             "frames",
@@ -367,7 +409,8 @@ impl BenchReport {
             "CPU-ms/frame",
             "draw-only ms",
             "readback",
-            "baseline fps/core",
+            "baseline",
+            "fps/core",
             "readback",
             "speedup"
         ));
@@ -376,18 +419,18 @@ impl BenchReport {
             for c in &r.cases {
                 let base = match &c.baseline {
                     Some(b) => format!(
-                        "{:>10} {:>6.0} {:>8.1}% {:>7.2}x",
-                        b.rgb_pack.name(),
+                        "{:>15} {:>8.0} {:>8.1}% {:>7.2}x",
+                        b.path.name(),
                         b.fps_per_core,
                         b.readback_share * 100.0,
                         b.speedup
                     ),
-                    None => format!("{:>17} {:>9} {:>8}", "-", "-", "-"),
+                    None => format!("{:>15} {:>8} {:>9} {:>8}", "-", "-", "-", "-"),
                 };
                 s.push_str(&format!(
-                    "{:>9} {:>4} {:>8} {:>5} {:>7} {:>10.0} {:>9.0} {:>12.3} {:>12.3} {:>8.1}% | {}\n",
+                    "{:>9} {:>15} {:>8} {:>5} {:>7} {:>10.0} {:>9.0} {:>12.3} {:>12.3} {:>8.1}% | {}\n",
                     name,
-                    r.rgb_pack.name(),
+                    format!("{}, lod {} px", r.rgb_pack.name(), r.lod_px),
                     c.mode,
                     c.envs_per_call,
                     c.frames,
@@ -401,8 +444,11 @@ impl BenchReport {
             }
             s.push_str(&format!(
                 "{:>9} CPU RGBA->RGB pack alone (cpu paths' copy 2): {:.3} ms/frame SIMD, \
-                 {:.3} scalar\n",
-                name, r.pack_rgb_ms_per_frame, r.pack_rgb_scalar_ms_per_frame
+                 {:.3} scalar; {:.0}% of drawn instances coarse\n",
+                name,
+                r.pack_rgb_ms_per_frame,
+                r.pack_rgb_scalar_ms_per_frame,
+                r.coarse_share * 100.0
             ));
             if let Some(goal) = goal_fps(r.height, r.width) {
                 let best = r.cases.iter().map(|c| c.fps_per_core).fold(0.0, f64::max);

@@ -90,6 +90,11 @@ pub struct RenderConfig {
     pub set_of_marks: bool,
     /// Where RGBA→RGB packing happens (see [`RgbPack`]).
     pub rgb_pack: RgbPack,
+    /// Objects' curved parts whose projected radius is under this many pixels are drawn with
+    /// the coarse meshes ([`crate::meshes::COARSE_SEGMENTS`]): their facets then stray from
+    /// the true outline by under a pixel, and lavapipe sets up a third of the triangles.
+    /// 0 draws every part in full detail.
+    pub lod_px: f32,
 }
 
 impl Default for RenderConfig {
@@ -105,6 +110,7 @@ impl Default for RenderConfig {
             max_envs_per_pass: 32,
             set_of_marks: false,
             rgb_pack: RgbPack::Auto,
+            lod_px: 7.5,
         }
     }
 }
@@ -151,6 +157,12 @@ impl RenderConfig {
                 self.hfov_deg
             ));
         }
+        if !(self.lod_px >= 0.0 && self.lod_px.is_finite()) {
+            return Err(format!(
+                "lod_px {} must be a finite number of pixels >= 0 (0 turns coarse meshes off)",
+                self.lod_px
+            ));
+        }
         if !(self.near_m > 0.0 && self.far_m > self.near_m) {
             return Err(format!(
                 "near_m {} and far_m {} must satisfy 0 < near_m < far_m",
@@ -188,6 +200,15 @@ mod tests {
         assert!("simd".parse::<RgbPack>().unwrap_err().contains("simd"));
         let cfg: RenderConfig = serde_json::from_str(r#"{"rgb_pack": "gpu"}"#).unwrap();
         assert_eq!(cfg.rgb_pack, RgbPack::Gpu);
+    }
+
+    #[test]
+    fn negative_lod_is_refused() {
+        let cfg = RenderConfig {
+            lod_px: -1.0,
+            ..RenderConfig::default()
+        };
+        assert!(cfg.validate().unwrap_err().contains("lod_px"));
     }
 
     #[test]

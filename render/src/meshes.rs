@@ -26,14 +26,24 @@ pub enum Mesh {
     Bowl,
     /// Ring around z in the xy plane: centre radius 1, tube radius [`TORUS_TUBE_RADIUS`].
     Torus,
+    // The same curved shapes with fewer segments, drawn for instances that cover only a few
+    // pixels (`RenderConfig::lod_px`; see [`Mesh::coarse`]). Scenes never name them.
+    CylinderCoarse,
+    SphereCoarse,
+    FrustumCoarse,
+    BowlCoarse,
+    TorusCoarse,
 }
 
-pub const MESH_COUNT: usize = 6;
+pub const MESH_COUNT: usize = 11;
 pub const FRUSTUM_TOP_RADIUS: f32 = 0.55;
 pub const TORUS_TUBE_RADIUS: f32 = 0.22;
 // Objects cover a few dozen pixels at training resolutions; coarse meshes keep lavapipe's
 // per-triangle setup cost down.
 const SEGMENTS: u16 = 10;
+/// Segments of the coarse variants. An N-gon strays from its circle by R(1 − cos(π/N)):
+/// 0.13 R at 6, so under a pixel while the radius R is under ~7.5 px.
+pub const COARSE_SEGMENTS: u16 = 6;
 
 impl Mesh {
     pub const ALL: [Mesh; MESH_COUNT] = [
@@ -43,10 +53,27 @@ impl Mesh {
         Mesh::Frustum,
         Mesh::Bowl,
         Mesh::Torus,
+        Mesh::CylinderCoarse,
+        Mesh::SphereCoarse,
+        Mesh::FrustumCoarse,
+        Mesh::BowlCoarse,
+        Mesh::TorusCoarse,
     ];
 
     pub fn index(self) -> usize {
         self as usize
+    }
+
+    /// The same shape with fewer triangles (a cube is already minimal).
+    pub fn coarse(self) -> Mesh {
+        match self {
+            Mesh::Cylinder => Mesh::CylinderCoarse,
+            Mesh::Sphere => Mesh::SphereCoarse,
+            Mesh::Frustum => Mesh::FrustumCoarse,
+            Mesh::Bowl => Mesh::BowlCoarse,
+            Mesh::Torus => Mesh::TorusCoarse,
+            other => other,
+        }
     }
 }
 
@@ -66,10 +93,11 @@ pub struct MeshLibrary {
     pub ranges: [MeshRange; MESH_COUNT],
 }
 
-#[derive(Default)]
 struct Builder {
     vertices: Vec<Vertex>,
     indices: Vec<u16>,
+    /// Segments around each curved surface and disc.
+    segments: u16,
 }
 
 impl Builder {
@@ -83,18 +111,19 @@ impl Builder {
         self.indices.extend_from_slice(&[a, b, c, a, c, d]);
     }
 
-    /// A grid of (rings + 1) × (SEGMENTS + 1) vertices from `point(u, v)` with u, v in [0, 1].
+    /// A grid of (rings + 1) × (segments + 1) vertices from `point(u, v)` with u, v in [0, 1].
     fn surface(&mut self, rings: u16, point: impl Fn(f32, f32) -> ([f32; 3], [f32; 3])) {
         let start = self.vertices.len() as u16;
+        let segments = self.segments;
         for ring in 0..=rings {
-            for seg in 0..=SEGMENTS {
-                let (p, n) = point(seg as f32 / SEGMENTS as f32, ring as f32 / rings as f32);
+            for seg in 0..=segments {
+                let (p, n) = point(seg as f32 / segments as f32, ring as f32 / rings as f32);
                 self.vertex(p, n);
             }
         }
-        let stride = SEGMENTS + 1;
+        let stride = segments + 1;
         for ring in 0..rings {
-            for seg in 0..SEGMENTS {
+            for seg in 0..segments {
                 let a = start + ring * stride + seg;
                 self.quad(a, a + 1, a + 1 + stride, a + stride);
             }
@@ -105,13 +134,14 @@ impl Builder {
         let normal = [0.0, 0.0, if up { 1.0 } else { -1.0 }];
         let centre = self.vertex([0.0, 0.0, z], normal);
         let first = self.vertices.len() as u16;
-        for seg in 0..SEGMENTS {
-            let angle = seg as f32 / SEGMENTS as f32 * std::f32::consts::TAU;
+        let segments = self.segments;
+        for seg in 0..segments {
+            let angle = seg as f32 / segments as f32 * std::f32::consts::TAU;
             self.vertex([radius * angle.cos(), radius * angle.sin(), z], normal);
         }
-        for seg in 0..SEGMENTS {
+        for seg in 0..segments {
             let a = first + seg;
-            let b = first + (seg + 1) % SEGMENTS;
+            let b = first + (seg + 1) % segments;
             if up {
                 self.indices.extend_from_slice(&[centre, a, b]);
             } else {
@@ -164,8 +194,8 @@ fn frustum(b: &mut Builder, top_radius: f32) {
     b.disc(-1.0, 1.0, false);
 }
 
-fn sphere(b: &mut Builder) {
-    b.surface(6, |u, v| {
+fn sphere(b: &mut Builder, rings: u16) {
+    b.surface(rings, |u, v| {
         let theta = u * std::f32::consts::TAU;
         let phi = -std::f32::consts::FRAC_PI_2 + v * std::f32::consts::PI;
         let p = [phi.cos() * theta.cos(), phi.cos() * theta.sin(), phi.sin()];
@@ -173,11 +203,11 @@ fn sphere(b: &mut Builder) {
     });
 }
 
-fn bowl(b: &mut Builder) {
+fn bowl(b: &mut Builder, rings: u16) {
     // Outside and inside as separate surfaces, so the open shell survives back-face culling.
     for inside in [false, true] {
         let start = b.indices.len();
-        b.surface(4, |u, v| {
+        b.surface(rings, |u, v| {
             let theta = u * std::f32::consts::TAU;
             let phi = -std::f32::consts::FRAC_PI_2 + v * std::f32::consts::FRAC_PI_2;
             let p = [phi.cos() * theta.cos(), phi.cos() * theta.sin(), phi.sin()];
@@ -192,8 +222,8 @@ fn bowl(b: &mut Builder) {
     }
 }
 
-fn torus(b: &mut Builder) {
-    b.surface(5, |u, v| {
+fn torus(b: &mut Builder, rings: u16) {
+    b.surface(rings, |u, v| {
         let theta = u * std::f32::consts::TAU;
         let phi = v * std::f32::consts::TAU;
         let (st, ct) = theta.sin_cos();
@@ -208,19 +238,28 @@ fn torus(b: &mut Builder) {
 
 impl MeshLibrary {
     pub fn build() -> MeshLibrary {
-        let mut b = Builder::default();
+        let new = |segments| Builder {
+            vertices: Vec::new(),
+            indices: Vec::new(),
+            segments,
+        };
+        let mut b = new(SEGMENTS);
         let mut ranges = [MeshRange::default(); MESH_COUNT];
         for mesh in Mesh::ALL {
             let first_vertex = b.vertices.len();
             let first_index = b.indices.len();
-            let mut local = Builder::default();
+            let coarse = mesh != Mesh::Cube && mesh.coarse() == mesh;
+            let mut local = new(if coarse { COARSE_SEGMENTS } else { SEGMENTS });
             match mesh {
                 Mesh::Cube => cube(&mut local),
-                Mesh::Cylinder => frustum(&mut local, 1.0),
-                Mesh::Sphere => sphere(&mut local),
-                Mesh::Frustum => frustum(&mut local, FRUSTUM_TOP_RADIUS),
-                Mesh::Bowl => bowl(&mut local),
-                Mesh::Torus => torus(&mut local),
+                Mesh::Cylinder | Mesh::CylinderCoarse => frustum(&mut local, 1.0),
+                Mesh::Sphere => sphere(&mut local, 6),
+                Mesh::SphereCoarse => sphere(&mut local, 3),
+                Mesh::Frustum | Mesh::FrustumCoarse => frustum(&mut local, FRUSTUM_TOP_RADIUS),
+                Mesh::Bowl => bowl(&mut local, 4),
+                Mesh::BowlCoarse => bowl(&mut local, 2),
+                Mesh::Torus => torus(&mut local, 5),
+                Mesh::TorusCoarse => torus(&mut local, 3),
             }
             b.vertices.extend_from_slice(&local.vertices);
             b.indices.extend_from_slice(&local.indices);
@@ -262,6 +301,30 @@ mod tests {
             {
                 assert!((i as i32) < next_base - r.base_vertex, "{mesh:?} index {i}");
             }
+        }
+    }
+
+    #[test]
+    fn coarse_variants_have_fewer_triangles_and_cubes_none() {
+        let lib = MeshLibrary::build();
+        assert_eq!(Mesh::Cube.coarse(), Mesh::Cube);
+        for mesh in [
+            Mesh::Cylinder,
+            Mesh::Sphere,
+            Mesh::Frustum,
+            Mesh::Bowl,
+            Mesh::Torus,
+        ] {
+            let coarse = mesh.coarse();
+            assert_ne!(coarse, mesh);
+            assert_eq!(coarse.coarse(), coarse, "{coarse:?} is already coarse");
+            let (full, low) = (lib.ranges[mesh.index()], lib.ranges[coarse.index()]);
+            assert!(
+                2 * low.index_count <= full.index_count + full.index_count / 4,
+                "{mesh:?}: {} coarse indices against {}",
+                low.index_count,
+                full.index_count
+            );
         }
     }
 

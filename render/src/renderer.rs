@@ -108,6 +108,8 @@ pub enum RenderError {
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct RenderStats {
     pub instances: u32,
+    /// Of those, drawn with a coarse mesh (see `RenderConfig::lod_px`).
+    pub coarse_instances: u32,
     pub draw_calls: u32,
     /// The scene's static part was (re)uploaded for this frame.
     pub static_uploaded: bool,
@@ -885,9 +887,45 @@ impl Renderer {
         });
     }
 
+    /// Swaps the meshes of dynamic parts that project smaller than `lod_px` for their coarse
+    /// variants; returns how many. Only objects and moving parts: the static cells are
+    /// uploaded once per episode, from any viewpoint.
+    fn coarsen_small_parts(&mut self, camera: &crate::scene::CameraView) -> u32 {
+        if self.cfg.lod_px <= 0.0 {
+            return 0;
+        }
+        // Pixels per unit of (size / distance) at the image centre.
+        let focal_px = 0.5 * self.cfg.width as f32 / (0.5 * self.cfg.hfov_deg.to_radians()).tan();
+        let limit = self.cfg.lod_px / focal_px;
+        let mut coarse = 0;
+        for (mesh, inst) in &mut self.scratch.instances {
+            if mesh.coarse() == *mesh {
+                continue;
+            }
+            let r = &inst.rows;
+            let d = [
+                r[0][3] - camera.eye[0],
+                r[1][3] - camera.eye[1],
+                r[2][3] - camera.eye[2],
+            ];
+            let distance = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            // Meshes span [-1, 1] (the torus 1.22): a column's length is a half extent.
+            let radius = (0..3)
+                .map(|c| r[0][c] * r[0][c] + r[1][c] * r[1][c] + r[2][c] * r[2][c])
+                .fold(0.0f32, f32::max)
+                .sqrt()
+                * 1.25;
+            if radius < limit * distance {
+                *mesh = mesh.coarse();
+                coarse += 1;
+            }
+        }
+        coarse
+    }
+
     /// Brings slot `slot` up to date with `scene`: static part only when its hash changed,
-    /// dynamic part always. Returns (instances drawn, static re-uploaded).
-    fn update_slot(&mut self, slot: usize, scene: &SceneView) -> (u32, bool) {
+    /// dynamic part always. Returns (instances drawn, static re-uploaded, coarse instances).
+    fn update_slot(&mut self, slot: usize, scene: &SceneView) -> (u32, bool, u32) {
         while self.slots.len() <= slot {
             let buffer = create_instance_buffer(&self.device, INITIAL_SLOT_INSTANCES);
             self.slots.push(Slot {
@@ -917,6 +955,7 @@ impl Renderer {
             &|centre, radius| frustum.sees(centre, radius),
             &mut self.scratch,
         );
+        let coarse = self.coarsen_small_parts(&scene.camera);
         let dynamic_count = self.scratch.len();
         let stale = self.slots[slot].static_hash != Some(hash)
             || self.slots[slot].static_count + dynamic_count > self.slots[slot].capacity;
@@ -994,7 +1033,7 @@ impl Renderer {
             .chain(s.dynamic_runs.iter())
             .map(|r| r.instance_count)
             .sum();
-        (drawn, stale)
+        (drawn, stale, coarse)
     }
 
     fn write_cameras(&mut self, scenes: &[SceneView]) {
@@ -1045,9 +1084,11 @@ impl Renderer {
         self.ensure_target(n, with_tags);
         let mut stats = Vec::with_capacity(scenes.len());
         for (i, scene) in scenes.iter().enumerate() {
-            let (instances, static_uploaded) = self.update_slot(first_slot + i, scene);
+            let (instances, static_uploaded, coarse_instances) =
+                self.update_slot(first_slot + i, scene);
             stats.push(RenderStats {
                 instances,
+                coarse_instances,
                 draw_calls: 0,
                 static_uploaded,
                 marks: Vec::new(),

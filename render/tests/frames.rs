@@ -468,3 +468,46 @@ fn explicit_walls_with_a_door_gap_show_the_next_room() {
     aim(&mut scene, [7.0, 0.8, 0.1]);
     assert!(r.object_pixel_counts(&scene).unwrap().is_empty());
 }
+
+#[test]
+fn distant_small_parts_take_coarse_meshes_without_changing_what_is_seen() {
+    let cfg = |lod_px| RenderConfig {
+        lod_px,
+        ..RenderConfig::preset("128x128").expect("known preset")
+    };
+    let mut lod = Renderer::new(&cfg(7.5)).expect("CPU adapter");
+    let mut full = Renderer::new(&cfg(0.0)).expect("CPU adapter");
+    let mut scene = room();
+    aim(&mut scene, [5.0, 3.0, 0.3]);
+    // A toy 4 m away covers a few pixels; a bowl (one part) 0.6 m away covers many.
+    scene.objects = vec![
+        object(1, "toy", [220, 30, 30], 1.0, [5.0, 3.0, 0.0]),
+        object(2, "bowl", [30, 30, 220], 1.5, [1.6, 3.0, 0.9]),
+    ];
+    let mut frame = vec![0u8; lod.frame_bytes()];
+    let stats = lod.render_into(&scene, &mut frame).unwrap();
+    assert!(stats.coarse_instances >= 1, "{stats:?}");
+    assert!(stats.coarse_instances < stats.instances, "{stats:?}");
+    let full_stats = full.render_into(&scene, &mut frame).unwrap();
+    assert_eq!(full_stats.coarse_instances, 0);
+    assert_eq!(full_stats.instances, stats.instances);
+
+    // The near bowl is drawn in full detail; the far one keeps its area to within its outline.
+    let areas = |r: &mut Renderer| -> Vec<(u32, u32)> {
+        let mut counts = r.object_pixel_counts(&scene).unwrap();
+        counts.sort_by_key(|c| c.object_id);
+        counts.iter().map(|c| (c.object_id, c.pixels)).collect()
+    };
+    let (with_lod, without) = (areas(&mut lod), areas(&mut full));
+    assert_eq!(with_lod.len(), 2, "{with_lod:?}");
+    assert_eq!(
+        with_lod[1], without[1],
+        "the near bowl changed: {with_lod:?} {without:?}"
+    );
+    let (far_lod, far_full) = (with_lod[0].1 as f32, without[0].1 as f32);
+    assert!(far_full > 4.0, "{without:?}");
+    assert!(
+        (far_lod - far_full).abs() <= 0.25 * far_full + 2.0,
+        "coarse {far_lod} px against full {far_full} px"
+    );
+}

@@ -420,11 +420,16 @@ fn render(args: &Args) -> anyhow::Result<Section> {
             if let Some(b) = &c.baseline {
                 rows.push(
                     Row::new(
-                        format!("{} fps per core, {at}, {:?} readback", c.mode, res.rgb_pack),
+                        format!(
+                            "{} fps per core, {at}, {}, lod {} px",
+                            c.mode,
+                            res.rgb_pack.name(),
+                            res.lod_px
+                        ),
                         "frames/s",
                         c.fps_per_core,
                     )
-                    .vs(format!("{:?} readback", b.rgb_pack), b.fps_per_core),
+                    .vs(b.path.name(), b.fps_per_core),
                 );
             }
             rows.push(

@@ -21,8 +21,13 @@ pub struct Args {
     /// Readback path to measure: auto, gpu, cpu or cpu_scalar.
     #[arg(long, default_value = "auto")]
     pub rgb_pack: render::RgbPack,
-    /// Path measured alongside in the same rounds, reported as a ratio ("none" skips it).
-    #[arg(long, default_value = "cpu_scalar")]
+    /// Coarse meshes for parts under this projected radius in pixels (0: full detail).
+    #[arg(long, default_value_t = render::RenderConfig::default().lod_px)]
+    pub lod_px: f32,
+    /// Path measured alongside in the same rounds, reported as a ratio: PACK/LOD_PX, e.g.
+    /// auto/0 (the default: full detail, the earlier renderer) or cpu_scalar/7.5; "none"
+    /// skips it.
+    #[arg(long, default_value = "auto/0")]
     pub baseline: String,
     /// Also write the report as JSON to this file.
     #[arg(long)]
@@ -50,14 +55,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .iter()
         .map(|r| parse_resolution(r))
         .collect::<anyhow::Result<Vec<_>>>()?;
-    let baseline_pack = match args.baseline.as_str() {
+    let baseline = match args.baseline.as_str() {
         "none" => None,
-        other => Some(
-            other
-                .parse::<render::RgbPack>()
-                .map_err(anyhow::Error::msg)
-                .context("--baseline")?,
-        ),
+        other => {
+            let (pack, lod) = other
+                .split_once('/')
+                .with_context(|| format!("--baseline {other:?} is not PACK/LOD_PX, e.g. auto/0"))?;
+            Some(render::bench::BaselinePath {
+                rgb_pack: pack
+                    .parse()
+                    .map_err(anyhow::Error::msg)
+                    .context("--baseline")?,
+                lod_px: lod
+                    .parse()
+                    .with_context(|| format!("--baseline: lod_px {lod:?} is not a number"))?,
+            })
+        }
     };
     let cfg = render::bench::BenchConfig {
         resolutions,
@@ -65,7 +78,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         frames: args.frames,
         hfov_deg: args.hfov_deg,
         rgb_pack: args.rgb_pack,
-        baseline_pack,
+        lod_px: args.lod_px,
+        baseline,
         ..Default::default()
     };
     let report = render::bench::run(&cfg).context("render benchmark")?;
