@@ -341,7 +341,6 @@ impl Trainer {
                     lengths.push(self.episode_len[b] as f64);
                     self.episode_return[b] = 0.0;
                     self.episode_len[b] = 0;
-                    self.counters.episodes += 1;
                 }
                 out.push(Transition {
                     record,
@@ -351,7 +350,6 @@ impl Trainer {
                     bootstrap_value,
                 });
             }
-            self.counters.global_step += n as u64;
         }
         let next_obs = env.observe()?;
         let pairs: Vec<(usize, &Observation)> = next_obs.iter().enumerate().collect();
@@ -373,6 +371,10 @@ impl Trainer {
         stats.expert_agreement = (labelled > 0).then(|| agreed as f64 / labelled as f64);
         stats.steps = out.len();
         stats.sps = out.len() as f64 / start.elapsed().as_secs_f64().max(1e-9);
+        // Counted only once the rollout is whole: a rollout the caller drops midway (the
+        // gather's batch changed) must not count towards `total_steps`.
+        self.counters.global_step += (self.cfg.ppo.rollout_len * n) as u64;
+        self.counters.episodes += stats.episodes as u64;
         Ok((out, next_values, stats))
     }
 
@@ -596,6 +598,51 @@ mod tests {
             "success {last3} after {} steps: {curve:?}",
             trainer.counters.global_step
         );
+    }
+
+    /// Fails one `step` call, once, after `fail_after` good ones (as a gather does when
+    /// its batch changes).
+    struct FailsOnce {
+        inner: NavToy,
+        fail_after: usize,
+        steps: usize,
+    }
+
+    impl VecEnv for FailsOnce {
+        fn n_envs(&self) -> usize {
+            self.inner.n_envs()
+        }
+        fn observe(&mut self) -> Result<Vec<Observation>, EnvError> {
+            self.inner.observe()
+        }
+        fn step(&mut self, actions: &[String]) -> Result<Vec<StepFeedback>, EnvError> {
+            self.steps += 1;
+            if self.steps == self.fail_after + 1 {
+                return Err(EnvError("batch changed".into()));
+            }
+            self.inner.step(actions)
+        }
+    }
+
+    #[test]
+    fn a_rollout_dropped_midway_does_not_count_its_steps() {
+        tch::set_num_threads(1);
+        let n_envs = 4;
+        let cfg = toy_config(0);
+        let rollout_len = cfg.ppo.rollout_len;
+        let mut trainer = Trainer::new(cfg, tokenizer(), n_envs, Device::Cpu).unwrap();
+        let mut env = FailsOnce {
+            inner: NavToy::new(n_envs, 3),
+            fail_after: rollout_len / 2,
+            steps: 0,
+        };
+        assert!(trainer.collect(&mut env).is_err());
+        assert_eq!(trainer.counters.global_step, 0);
+        assert_eq!(trainer.counters.episodes, 0);
+        let (transitions, _, stats) = trainer.collect(&mut env).unwrap();
+        assert_eq!(transitions.len(), rollout_len * n_envs);
+        assert_eq!(trainer.counters.global_step, (rollout_len * n_envs) as u64);
+        assert_eq!(trainer.counters.episodes, stats.episodes as u64);
     }
 
     #[test]
