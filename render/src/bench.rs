@@ -111,7 +111,8 @@ pub struct ResolutionReport {
     pub width: u32,
     pub rgb_pack: RgbPack,
     pub lod_px: f32,
-    /// Share of drawn instances that took a coarse mesh, over the single-env case's frames.
+    /// Share of drawn instances that took a coarse mesh, over the single-env case's warm-up
+    /// frames.
     pub coarse_share: f64,
     pub frame_bytes: usize,
     /// Wall time of the CPU path's copy 2 alone (RGBA→RGB into the caller's buffer, SIMD
@@ -265,6 +266,8 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
             source,
         };
         let mut cases = Vec::new();
+        // Instances drawn and drawn coarse, over the single-env case's warm-up frames.
+        let (mut drawn, mut coarse) = (0u64, 0u64);
         for envs in [1, cfg.batch_envs] {
             let calls = cfg.frames.div_ceil(envs);
             let warm_calls = cfg.warmup_frames.div_ceil(envs).max(1);
@@ -276,9 +279,13 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
             let scenes = |step: u32| &steps[step as usize % steps.len()];
             let mut frames = vec![0u8; renderer.frame_bytes() * envs as usize];
             for step in 0..warm_calls {
-                renderer
+                let stats = renderer
                     .render_batch_contiguous(scenes(step), &mut frames)
                     .map_err(render_err)?;
+                if envs == 1 {
+                    drawn += stats.iter().map(|s| s.instances as u64).sum::<u64>();
+                    coarse += stats.iter().map(|s| s.coarse_instances as u64).sum::<u64>();
+                }
                 if let Some(b) = baseline.as_mut() {
                     b.render_batch_contiguous(scenes(step), &mut frames)
                         .map_err(render_err)?;
@@ -341,15 +348,6 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
                 baseline: baseline_report,
             });
             tracing::info!(height, width, envs, fps_per_core, "render bench case");
-        }
-        let (mut drawn, mut coarse) = (0u64, 0u64);
-        let mut frame = vec![0u8; renderer.frame_bytes()];
-        for step in 0..cfg.frames.min(64) {
-            let stats = renderer
-                .render_into(&bench_scene(0, step), &mut frame)
-                .map_err(render_err)?;
-            drawn += stats.instances as u64;
-            coarse += stats.coarse_instances as u64;
         }
         let pack_rgb_ms_per_frame = time_pack(width, height, cfg.frames.min(200), true);
         let pack_rgb_scalar_ms_per_frame = time_pack(width, height, cfg.frames.min(200), false);

@@ -38,6 +38,9 @@ pub enum Mesh {
 pub const MESH_COUNT: usize = 11;
 pub const FRUSTUM_TOP_RADIUS: f32 = 0.55;
 pub const TORUS_TUBE_RADIUS: f32 = 0.22;
+/// Meshes span [-1, 1] on each axis but the torus (1.22): a transform's column length times
+/// this bounds an instance's extent along that column.
+pub const MESH_EXTENT_MARGIN: f32 = 1.25;
 // Objects cover a few dozen pixels at training resolutions; coarse meshes keep lavapipe's
 // per-triangle setup cost down.
 const SEGMENTS: u16 = 10;
@@ -62,6 +65,17 @@ impl Mesh {
 
     pub fn index(self) -> usize {
         self as usize
+    }
+
+    pub fn is_coarse_variant(self) -> bool {
+        matches!(
+            self,
+            Mesh::CylinderCoarse
+                | Mesh::SphereCoarse
+                | Mesh::FrustumCoarse
+                | Mesh::BowlCoarse
+                | Mesh::TorusCoarse
+        )
     }
 
     /// The same shape with fewer triangles (a cube is already minimal).
@@ -248,8 +262,12 @@ impl MeshLibrary {
         for mesh in Mesh::ALL {
             let first_vertex = b.vertices.len();
             let first_index = b.indices.len();
-            let coarse = mesh != Mesh::Cube && mesh.coarse() == mesh;
-            let mut local = new(if coarse { COARSE_SEGMENTS } else { SEGMENTS });
+            let segments = if mesh.is_coarse_variant() {
+                COARSE_SEGMENTS
+            } else {
+                SEGMENTS
+            };
+            let mut local = new(segments);
             match mesh {
                 Mesh::Cube => cube(&mut local),
                 Mesh::Cylinder | Mesh::CylinderCoarse => frustum(&mut local, 1.0),

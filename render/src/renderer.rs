@@ -36,7 +36,7 @@ use crate::assemble::{
 };
 use crate::config::{BackendChoice, RenderConfig, RgbPack};
 use crate::math::view_projection;
-use crate::meshes::{MeshLibrary, MeshRange, Vertex, MESH_COUNT};
+use crate::meshes::{MeshLibrary, MeshRange, Vertex, MESH_COUNT, MESH_EXTENT_MARGIN};
 use crate::overlay::{self, Mark};
 use crate::scene::SceneView;
 
@@ -909,12 +909,11 @@ impl Renderer {
                 r[2][3] - camera.eye[2],
             ];
             let distance = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-            // Meshes span [-1, 1] (the torus 1.22): a column's length is a half extent.
             let radius = (0..3)
                 .map(|c| r[0][c] * r[0][c] + r[1][c] * r[1][c] + r[2][c] * r[2][c])
                 .fold(0.0f32, f32::max)
                 .sqrt()
-                * 1.25;
+                * MESH_EXTENT_MARGIN;
             if radius < limit * distance {
                 *mesh = mesh.coarse();
                 coarse += 1;
@@ -1512,7 +1511,7 @@ fn cell_bounds(cell: &crate::assemble::StaticCell) -> Option<([f32; 3], [f32; 3]
     for (_, instance) in cell.furniture.instances.iter().chain(&cell.shell.instances) {
         let (mut lo, mut hi) = ([0.0f32; 3], [0.0f32; 3]);
         for (axis, row) in instance.rows.iter().enumerate() {
-            let half = 1.25 * (row[0].abs() + row[1].abs() + row[2].abs());
+            let half = MESH_EXTENT_MARGIN * (row[0].abs() + row[1].abs() + row[2].abs());
             lo[axis] = row[3] - half;
             hi[axis] = row[3] + half;
         }
