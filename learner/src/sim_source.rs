@@ -35,6 +35,10 @@ pub struct SimSourceConfig {
     /// far and where (the sim's own visibility from the camera: a perfect object
     /// detector, not the privileged scene list). Not in the paper.
     pub perception_text: bool,
+    /// Also show, as text after each frame, where the robot stands and what it
+    /// holds ("You are at the sofa, holding nothing."): its own proprioception,
+    /// the "Robot at" and "Holding" lines of `sim`'s text view. Not in the paper.
+    pub state_text: bool,
     /// Whose actions a warm start (`trainer.warm_start_updates`) clones.
     pub expert: Expert,
 }
@@ -65,6 +69,7 @@ impl Default for SimSourceConfig {
             eval_split: sim::Split::UnseenScenes,
             eval_seed: 1,
             perception_text: false,
+            state_text: false,
             expert: Expert::default(),
         }
     }
@@ -97,6 +102,7 @@ pub struct SimVecEnv {
     cfg: sim::SimConfig,
     prefixes: Vec<String>,
     perception_text: bool,
+    state_text: bool,
     envs: Vec<sim::Env>,
     /// The episode each env plays (pool index).
     playing: Vec<usize>,
@@ -165,7 +171,32 @@ fn perception(env: &sim::Env) -> String {
     }
 }
 
+/// "You are at the sofa, holding red cup.": where the robot stands and what
+/// it holds, names after a space as in [`perception`].
+fn robot_state(env: &sim::Env) -> String {
+    let world = env.world();
+    let at = env.at().map_or_else(
+        || "at no receptacle".to_owned(),
+        |ri| format!("at the {}", world.receptacles[ri].name),
+    );
+    let holding = world
+        .holding
+        .map_or("nothing", |h| world.objects[h as usize].name.as_str());
+    format!("You are {at}, holding {holding}.")
+}
+
 impl SimVecEnv {
+    /// The text shown after env `b`'s frame, if any is configured.
+    fn text_view(&self, b: usize) -> Option<String> {
+        let env = &self.envs[b];
+        match (self.perception_text, self.state_text) {
+            (false, false) => None,
+            (true, false) => Some(perception(env)),
+            (false, true) => Some(robot_state(env)),
+            (true, true) => Some(format!("{}\n{}", perception(env), robot_state(env))),
+        }
+    }
+
     /// Training envs over a pool of `cfg.pool_size` train episodes.
     pub fn train(cfg: &SimSourceConfig, image_size: u32) -> Result<Self, SimSourceError> {
         let pool = generate(sim::Split::Train, cfg.pool_size, cfg.seed, &cfg.sim)?;
@@ -219,6 +250,7 @@ impl SimVecEnv {
             cfg: cfg.sim.clone(),
             prefixes: cfg.action_prefixes.clone(),
             perception_text: cfg.perception_text,
+            state_text: cfg.state_text,
             fresh: vec![true; n_envs],
             visited: envs
                 .iter()
@@ -288,7 +320,7 @@ impl SimVecEnv {
             frame: Some(pixels),
             feedback: if reset { None } else { self.answers[b].clone() },
             valid_actions: self.actions(b),
-            perception: self.perception_text.then(|| perception(&self.envs[b])),
+            perception: self.text_view(b),
         })
     }
 
@@ -631,6 +663,55 @@ mod tests {
         assert!(solved.iter().all(|&s| s), "{solved:?}");
         // The expert asks in attribute tasks; the answer comes back as feedback.
         assert!(!first_attribute || asked);
+    }
+
+    /// The state line names where the robot stands and what it holds, and it
+    /// changes with the expert's nav and pick; without the flag it is absent.
+    #[test]
+    fn state_text_follows_the_robot() {
+        let mut cfg = small();
+        cfg.perception_text = true;
+        cfg.state_text = true;
+        let mut env = SimVecEnv::train(&cfg, 16).unwrap();
+        let first = env.observe().unwrap();
+        let text = first[0].perception.clone().unwrap();
+        assert!(text.starts_with("Seen: "), "{text}");
+        assert!(
+            text.ends_with("\nYou are at no receptacle, holding nothing."),
+            "{text}"
+        );
+        let (mut navs, mut picks) = (0, 0);
+        let mut last: Option<String> = None;
+        for _ in 0..cfg.sim.max_steps {
+            let o = env.observe().unwrap().swap_remove(0);
+            if o.reset && last.is_some() {
+                break;
+            }
+            let text = o.perception.unwrap();
+            let world = env.envs[0].world();
+            let arg = |a: &str, skill: &str| {
+                a.strip_prefix(skill)
+                    .and_then(|a| a.strip_suffix(')'))
+                    .map(str::to_owned)
+            };
+            if let Some(r) = last.as_deref().and_then(|a| arg(a, "nav(")) {
+                assert!(text.contains(&format!("You are at the {r},")), "{text}");
+                navs += 1;
+            }
+            if let Some(obj) = last.as_deref().and_then(|a| arg(a, "pick(")) {
+                assert!(world.holding.is_some());
+                assert!(text.ends_with(&format!("holding {obj}.")), "{text}");
+                picks += 1;
+            }
+            let actions = env.expert_actions().unwrap();
+            last = Some(actions[0].clone());
+            env.step(&actions).unwrap();
+        }
+        assert!(navs > 0 && picks > 0, "navs {navs}, picks {picks}");
+        cfg.state_text = false;
+        cfg.perception_text = false;
+        let mut plain = SimVecEnv::train(&cfg, 16).unwrap();
+        assert!(plain.observe().unwrap()[0].perception.is_none());
     }
 
     #[test]

@@ -136,10 +136,26 @@ impl Builder {
             }
         }
         let stride = segments + 1;
+        // A ring that collapses to a point (a sphere's or bowl's pole) would give each of
+        // its quads one zero-area triangle: no pixels, but lavapipe still sets it up.
+        let collapsed = |ring: u16| {
+            let p = |seg: u16| self.vertices[(start + ring * stride + seg) as usize].position;
+            (1..=segments).all(|seg| {
+                let (a, b) = (p(0), p(seg));
+                (0..3).all(|k| (a[k] - b[k]).abs() < 1e-6)
+            })
+        };
+        let collapsed: Vec<bool> = (0..=rings).map(collapsed).collect();
         for ring in 0..rings {
             for seg in 0..segments {
                 let a = start + ring * stride + seg;
-                self.quad(a, a + 1, a + 1 + stride, a + stride);
+                let (b, c, d) = (a + 1, a + 1 + stride, a + stride);
+                if !collapsed[ring as usize] {
+                    self.indices.extend_from_slice(&[a, b, c]);
+                }
+                if !collapsed[ring as usize + 1] {
+                    self.indices.extend_from_slice(&[a, c, d]);
+                }
             }
         }
     }
@@ -343,6 +359,30 @@ mod tests {
                 low.index_count,
                 full.index_count
             );
+        }
+    }
+
+    /// Poles give no zero-area triangles: each one costs lavapipe setup for no pixels.
+    #[test]
+    fn no_mesh_has_degenerate_triangles() {
+        let lib = MeshLibrary::build();
+        for mesh in Mesh::ALL {
+            let r = lib.ranges[mesh.index()];
+            let idx =
+                &lib.indices[r.first_index as usize..(r.first_index + r.index_count) as usize];
+            for tri in idx.chunks(3) {
+                let p = |i: u16| lib.vertices[(r.base_vertex + i as i32) as usize].position;
+                let (a, b, c) = (p(tri[0]), p(tri[1]), p(tri[2]));
+                let e1 = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+                let e2 = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+                let n = [
+                    e1[1] * e2[2] - e1[2] * e2[1],
+                    e1[2] * e2[0] - e1[0] * e2[2],
+                    e1[0] * e2[1] - e1[1] * e2[0],
+                ];
+                let area2 = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+                assert!(area2 > 1e-4, "{mesh:?}: triangle {tri:?} has area {area2}");
+            }
         }
     }
 
