@@ -39,6 +39,11 @@ pub struct SimSourceConfig {
     /// holds ("You are at the sofa, holding nothing."): its own proprioception,
     /// the "Robot at" and "Holding" lines of `sim`'s text view. Not in the paper.
     pub state_text: bool,
+    /// Also show the task room's receptacles the robot has not been to yet, in
+    /// the order the explorer searches them ("Not searched yet: tv stand,
+    /// armchair."): its memory of where it has looked, and a search order it
+    /// can read instead of guessing the room's hidden one. Not in the paper.
+    pub search_text: bool,
     /// Whose actions a warm start (`trainer.warm_start_updates`) clones.
     pub expert: Expert,
 }
@@ -70,6 +75,7 @@ impl Default for SimSourceConfig {
             eval_seed: 1,
             perception_text: false,
             state_text: false,
+            search_text: false,
             expert: Expert::default(),
         }
     }
@@ -103,6 +109,7 @@ pub struct SimVecEnv {
     prefixes: Vec<String>,
     perception_text: bool,
     state_text: bool,
+    search_text: bool,
     envs: Vec<sim::Env>,
     /// The episode each env plays (pool index).
     playing: Vec<usize>,
@@ -189,11 +196,49 @@ impl SimVecEnv {
     /// The text shown after env `b`'s frame, if any is configured.
     fn text_view(&self, b: usize) -> Option<String> {
         let env = &self.envs[b];
-        match (self.perception_text, self.state_text) {
-            (false, false) => None,
-            (true, false) => Some(perception(env)),
-            (false, true) => Some(robot_state(env)),
-            (true, true) => Some(format!("{}\n{}", perception(env), robot_state(env))),
+        let lines: Vec<String> = [
+            self.perception_text.then(|| perception(env)),
+            self.state_text.then(|| robot_state(env)),
+            self.search_text.then(|| self.not_searched(b)),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        (!lines.is_empty()).then(|| lines.join("\n"))
+    }
+
+    /// The task room's receptacles in the order the explorer searches them:
+    /// open surfaces, then (where `open(` is allowed) containers.
+    fn search_order(&self, b: usize) -> Vec<usize> {
+        let world = self.envs[b].world();
+        let gen = &self.cfg.generation;
+        let in_room: Vec<usize> = (0..world.receptacles.len())
+            .filter(|&ri| sim::generate::task_receptacle(world.receptacles[ri].room, gen))
+            .collect();
+        let may_open = self.prefixes.is_empty() || self.prefixes.iter().any(|p| p == "open(");
+        let surfaces = in_room
+            .iter()
+            .filter(|&&ri| !world.receptacles[ri].articulated);
+        let containers = in_room
+            .iter()
+            .filter(|&&ri| may_open && world.receptacles[ri].articulated);
+        surfaces.chain(containers).copied().collect()
+    }
+
+    /// "Not searched yet: tv stand, armchair." (or "nothing"): the explorer's
+    /// remaining queue.
+    fn not_searched(&self, b: usize) -> String {
+        let env = &self.envs[b];
+        let names: Vec<&str> = self
+            .search_order(b)
+            .into_iter()
+            .filter(|&ri| !self.visited[b][ri] && env.at() != Some(ri))
+            .map(|ri| env.world().receptacles[ri].name.as_str())
+            .collect();
+        if names.is_empty() {
+            "Not searched yet: nothing.".to_owned()
+        } else {
+            format!("Not searched yet: {}.", names.join(", "))
         }
     }
 
@@ -251,6 +296,7 @@ impl SimVecEnv {
             prefixes: cfg.action_prefixes.clone(),
             perception_text: cfg.perception_text,
             state_text: cfg.state_text,
+            search_text: cfg.search_text,
             fresh: vec![true; n_envs],
             visited: envs
                 .iter()
@@ -332,18 +378,7 @@ impl SimVecEnv {
         if world.holding.is_some() || target_seen {
             return env.expert_action();
         }
-        let gen = &self.cfg.generation;
-        let in_room: Vec<usize> = (0..world.receptacles.len())
-            .filter(|&ri| sim::generate::task_receptacle(world.receptacles[ri].room, gen))
-            .collect();
-        let may_open = self.prefixes.is_empty() || self.prefixes.iter().any(|p| p == "open(");
-        let surfaces = in_room
-            .iter()
-            .filter(|&&ri| !world.receptacles[ri].articulated);
-        let containers = in_room
-            .iter()
-            .filter(|&&ri| may_open && world.receptacles[ri].articulated);
-        for &ri in surfaces.chain(containers) {
+        for ri in self.search_order(b) {
             let r = &world.receptacles[ri];
             if env.at() == Some(ri) {
                 if r.articulated && !r.is_open {
@@ -712,6 +747,40 @@ mod tests {
         cfg.perception_text = false;
         let mut plain = SimVecEnv::train(&cfg, 16).unwrap();
         assert!(plain.observe().unwrap()[0].perception.is_none());
+    }
+
+    /// The search line is the explorer's queue: while it searches, it goes to
+    /// the first name there, and a receptacle once reached leaves the line.
+    #[test]
+    fn search_text_lists_the_explorers_queue() {
+        let mut cfg = small();
+        cfg.perception_text = false;
+        cfg.state_text = false;
+        cfg.search_text = true;
+        let mut env = SimVecEnv::train(&cfg, 16).unwrap();
+        let mut searched = 0;
+        for _ in 0..3 * cfg.sim.max_steps {
+            let obs = env.observe().unwrap();
+            let actions = env.expert_actions().unwrap();
+            for (b, (o, a)) in obs.iter().zip(&actions).enumerate() {
+                let text = o.perception.as_deref().unwrap();
+                let queue = text.strip_prefix("Not searched yet: ").unwrap();
+                let queue = queue.strip_suffix('.').unwrap();
+                let names: Vec<&str> = queue.split(", ").collect();
+                let e = &env.envs[b];
+                if let Some(at) = e.at() {
+                    assert!(!names.contains(&e.world().receptacles[at].name.as_str()));
+                }
+                let searching = e.world().holding.is_none()
+                    && !e.relevant_objects().into_iter().any(|i| e.seen(i));
+                if searching && a.starts_with("nav(") && queue != "nothing" {
+                    assert_eq!(format!("nav({})", names[0]), *a, "{text}");
+                    searched += 1;
+                }
+            }
+            env.step(&actions).unwrap();
+        }
+        assert!(searched > 0);
     }
 
     #[test]
