@@ -44,6 +44,11 @@ pub struct PpoConfig {
     /// ([`ActionRecord::label`]), as in kickstarting (Schmitt et al. 2018).
     /// Not in the paper; 0 = off.
     pub bc_coef: f64,
+    /// Cloning maximises each action's whole log-likelihood (the sum over its
+    /// tokens) instead of the length-normalised mean PPO uses. With the mean,
+    /// the one real choice in "ask What color is the cup?" (the category, 7
+    /// tokens) weighs a third of the one in "nav sofa". Not in the paper.
+    pub clone_sum_tokens: bool,
     /// Bootstrap an episode cut by the step limit from V(final observation)
     /// (the time limit is not part of the task). Off: the limit ends the
     /// episode like a failure, with no value after it.
@@ -69,6 +74,7 @@ impl Default for PpoConfig {
             lazy_embedding: false,
             norm_adv: false,
             bc_coef: 0.0,
+            clone_sum_tokens: false,
             bootstrap_truncated: true,
         }
     }
@@ -249,6 +255,15 @@ pub fn update(
                 let (new_logp, entropy, new_value) =
                     evaluate_with(policy, &records, objective == Objective::Value)?;
                 let bc_loss = match objective {
+                    Objective::Clone if cfg.clone_sum_tokens => {
+                        // Undo the mean over tokens: the action's summed log-prob.
+                        let tokens: Vec<f32> = records
+                            .iter()
+                            .map(|r| r.tokens.len().max(1) as f32)
+                            .collect();
+                        let tokens = Tensor::from_slice(&tokens).to_device(device);
+                        -(&new_logp * tokens).mean(Kind::Float)
+                    }
                     Objective::Clone => -new_logp.mean(Kind::Float),
                     Objective::Ppo if cfg.bc_coef > 0.0 => label_nll(policy, &records, &new_logp)?
                         .unwrap_or_else(|| new_logp.zeros_like().mean(Kind::Float)),

@@ -862,6 +862,52 @@ mod tests {
         (cfg, trainer, env)
     }
 
+    /// `clone_sum_tokens` clones each action's summed token log-prob; without it
+    /// the length-normalised mean. Measured at lr 0, so both see the same weights.
+    #[test]
+    fn clone_loss_sums_the_tokens_when_asked() {
+        let mut tcfg = crate::train::TrainerConfig::default();
+        tcfg.ppo.learning_rate = 0.0;
+        let (cfg, mut trainer, mut env) = small_trainer(tcfg);
+        let expert = crate::train::Steering {
+            expert_share: 1.0,
+            label: false,
+        };
+        let (steps, next, _) = trainer.collect_as(&mut env, expert).unwrap();
+        let (adv, ret) = crate::ppo::compute_gae(&steps, cfg.n_envs, &next, 0.99, 0.95);
+        let records: Vec<&crate::agent::ActionRecord> = steps.iter().map(|s| &s.record).collect();
+        let (logp, _, _) =
+            tch::no_grad(|| crate::agent::evaluate(&trainer.policy, &records)).unwrap();
+        let logp: Vec<f32> = Vec::<f32>::try_from(&logp).unwrap();
+        let n = logp.len() as f64;
+        let mean = -logp.iter().map(|&l| f64::from(l)).sum::<f64>() / n;
+        let summed = -logp
+            .iter()
+            .zip(&records)
+            .map(|(&l, r)| f64::from(l) * r.tokens.len() as f64)
+            .sum::<f64>()
+            / n;
+        assert!(records.iter().any(|r| r.tokens.len() > 2));
+        let got_mean = trainer
+            .update_on(&steps, &adv, &ret, crate::ppo::Objective::Clone)
+            .unwrap()
+            .bc_loss;
+        trainer.cfg.ppo.clone_sum_tokens = true;
+        let got_sum = trainer
+            .update_on(&steps, &adv, &ret, crate::ppo::Objective::Clone)
+            .unwrap()
+            .bc_loss;
+        assert!(
+            (got_mean - mean).abs() < 1e-4 * mean.abs().max(1.0),
+            "{got_mean} vs {mean}"
+        );
+        assert!(
+            (got_sum - summed).abs() < 1e-4 * summed.abs().max(1.0),
+            "{got_sum} vs {summed}"
+        );
+        assert!(summed > 1.5 * mean, "{summed} vs {mean}");
+    }
+
     /// The warm start acts as the expert (so its rollouts succeed) and makes the
     /// expert's actions likelier; then PPO takes over.
     #[test]
