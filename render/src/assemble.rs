@@ -198,10 +198,19 @@ pub fn static_instances(scene: &SceneView) -> Vec<StaticCell> {
     cells
 }
 
+/// How far from its centre a receptacle's moving parts may reach: a door swung open (up to
+/// 2·hy wide, hinged at a front corner) or a drawer pulled out (by 1.4·hx), with margin for
+/// handles and slots; `moving_parts_stay_within_their_culling_sphere` checks the bound.
+fn moving_parts_reach(r: &ReceptacleView) -> f32 {
+    let (hx, hy, hz) = half_extents(r);
+    (hx * hx + hy * hy + hz * hz).sqrt() + 2.5 * hx.max(hy) + 0.1
+}
+
 /// Objects and the moving parts of articulated receptacles; with `only_room`, just those in
 /// that room (or in no room), plus held objects.
 ///
-/// `in_view(centre, radius)` culls objects whose bounding sphere the camera cannot see.
+/// `in_view(centre, radius)` culls objects and moving parts whose bounding sphere the camera
+/// cannot see.
 pub fn dynamic_instances(
     scene: &SceneView,
     only_room: Option<usize>,
@@ -213,7 +222,10 @@ pub fn dynamic_instances(
         Some(room) => room_of(scene, xy).is_none_or(|r| r == room),
     };
     for (index, receptacle) in scene.receptacles.iter().enumerate() {
-        if receptacle.articulated && shown([receptacle.centre[0], receptacle.centre[1]]) {
+        if receptacle.articulated
+            && shown([receptacle.centre[0], receptacle.centre[1]])
+            && in_view(receptacle.centre, moving_parts_reach(receptacle))
+        {
             let mut parts = receptacle_frame(receptacle, index, out);
             receptacle_moving_parts(receptacle, &mut parts);
         }
@@ -606,7 +618,7 @@ fn doors(r: &ReceptacleView, p: &mut Parts, hx: f32, hy: f32, hz: f32, open: boo
     };
     // (hinge y, door width sign towards the free edge, z0, z1)
     let leaves: Vec<(f32, f32, f32, f32)> = if fridge {
-        let split = base + (hz - base) * 2.0 * 0.68;
+        let split = base + (hz - base) * 0.68;
         vec![(hy, -1.0, base, split - 0.01), (hy, -1.0, split + 0.01, hz)]
     } else {
         vec![(-hy, 1.0, base, hz), (hy, -1.0, base, hz)]
@@ -661,7 +673,7 @@ fn doors(r: &ReceptacleView, p: &mut Parts, hx: f32, hy: f32, hz: f32, open: boo
         // A dark strip just behind the seam between closed leaves: the seam still shows, the
         // contents do not (sim's visibility treats a closed cabinet as solid).
         let (strip_min, strip_max) = if fridge {
-            let split = base + (hz - base) * 2.0 * 0.68;
+            let split = base + (hz - base) * 0.68;
             (
                 [hx - 0.03, -hy, split - 0.02],
                 [hx - 0.025, hy, split + 0.02],
@@ -948,6 +960,103 @@ fn object_parts(scene: &SceneView, o: &ObjectView, index: usize, out: &mut Insta
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Closed doors and drawers stay on their receptacle's box (handles stand a few cm
+    /// proud), and no part is turned inside out by a negative extent. A fridge's lower door
+    /// once reached 1.4 times its height, through the ceiling.
+    #[test]
+    fn closed_moving_parts_stay_on_their_receptacle() {
+        for kind in ["cabinet", "fridge", "drawer", "nightstand", "dresser"] {
+            for half in [[0.22, 0.5, 0.5], [0.35, 0.4, 0.9], [0.3, 0.3, 0.2]] {
+                let r = ReceptacleView {
+                    name: kind.into(),
+                    kind: kind.into(),
+                    centre: [0.0, 0.0, half[2]],
+                    half_extents: half,
+                    yaw: 0.0,
+                    articulated: true,
+                    is_open: false,
+                    rgb: [100, 100, 100],
+                };
+                let mut out = InstanceList::default();
+                let mut parts = receptacle_frame(&r, 0, &mut out);
+                receptacle_moving_parts(&r, &mut parts);
+                for (_, inst) in &out.instances {
+                    let m = &inst.rows;
+                    let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+                        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+                        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
+                    assert!(det > 0.0, "{kind} {half:?}: a part is inside out");
+                    for corner in 0..8 {
+                        let c = [0, 1, 2].map(|k| if corner >> k & 1 == 1 { 1.0 } else { -1.0 });
+                        for (axis, h) in half.iter().enumerate() {
+                            let p = m[axis][0] * c[0]
+                                + m[axis][1] * c[1]
+                                + m[axis][2] * c[2]
+                                + m[axis][3]
+                                - r.centre[axis];
+                            assert!(p.abs() <= h + 0.06, "{kind} {half:?}: axis {axis} at {p}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Every corner of every door, drawer and handle, open or closed, lies within the
+    /// sphere that culls them.
+    #[test]
+    fn moving_parts_stay_within_their_culling_sphere() {
+        for kind in ["cabinet", "fridge", "drawer", "nightstand", "dresser"] {
+            const SIZES: [f32; 4] = [0.15, 0.3, 0.6, 1.0];
+            let halves = SIZES
+                .iter()
+                .flat_map(|&x| SIZES.iter().flat_map(move |&y| SIZES.map(|z| [x, y, z])));
+            for (i, half) in halves.enumerate() {
+                let yaw = i as f32 * 0.7;
+                for open in [false, true] {
+                    let r = ReceptacleView {
+                        name: kind.into(),
+                        kind: kind.into(),
+                        centre: [1.0, 2.0, half[2]],
+                        half_extents: half,
+                        yaw,
+                        articulated: true,
+                        is_open: open,
+                        rgb: [100, 100, 100],
+                    };
+                    let mut out = InstanceList::default();
+                    let mut parts = receptacle_frame(&r, 0, &mut out);
+                    receptacle_moving_parts(&r, &mut parts);
+                    assert!(!out.is_empty(), "{kind}");
+                    let reach = moving_parts_reach(&r);
+                    for (_, inst) in &out.instances {
+                        let m = &inst.rows;
+                        for corner in 0..8 {
+                            let c =
+                                [0, 1, 2].map(|k| if corner >> k & 1 == 1 { 1.0 } else { -1.0 });
+                            let p: Vec<f32> = (0..3)
+                                .map(|row| {
+                                    m[row][0] * c[0]
+                                        + m[row][1] * c[1]
+                                        + m[row][2] * c[2]
+                                        + m[row][3]
+                                })
+                                .collect();
+                            let d = ((p[0] - r.centre[0]).powi(2)
+                                + (p[1] - r.centre[1]).powi(2)
+                                + (p[2] - r.centre[2]).powi(2))
+                            .sqrt();
+                            assert!(
+                                d <= reach,
+                                "{kind} open={open}: corner {d} m out, reach {reach}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn runs_cover_all_instances_grouped_by_mesh() {
