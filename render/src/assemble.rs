@@ -961,6 +961,38 @@ fn object_parts(scene: &SceneView, o: &ObjectView, index: usize, out: &mut Insta
 mod tests {
     use super::*;
 
+    /// An articulated receptacle of `kind` and the instances of its moving parts.
+    fn moving_parts_of(
+        kind: &str,
+        centre: [f32; 3],
+        half_extents: [f32; 3],
+        yaw: f32,
+        is_open: bool,
+    ) -> (ReceptacleView, InstanceList) {
+        let r = ReceptacleView {
+            name: kind.into(),
+            kind: kind.into(),
+            centre,
+            half_extents,
+            yaw,
+            articulated: true,
+            is_open,
+            rgb: [100, 100, 100],
+        };
+        let mut out = InstanceList::default();
+        let mut parts = receptacle_frame(&r, 0, &mut out);
+        receptacle_moving_parts(&r, &mut parts);
+        (r, out)
+    }
+
+    /// The world-space corners of an instance's [-1, 1]³ box.
+    fn corners(m: &[[f32; 4]; 3]) -> impl Iterator<Item = [f32; 3]> + '_ {
+        (0..8).map(move |corner| {
+            let c = [0, 1, 2].map(|k| if corner >> k & 1 == 1 { 1.0 } else { -1.0 });
+            [0, 1, 2].map(|row| m[row][0] * c[0] + m[row][1] * c[1] + m[row][2] * c[2] + m[row][3])
+        })
+    }
+
     /// Closed doors and drawers stay on their receptacle's box (handles stand a few cm
     /// proud), and no part is turned inside out by a negative extent. A fridge's lower door
     /// once reached 1.4 times its height, through the ceiling.
@@ -968,33 +1000,16 @@ mod tests {
     fn closed_moving_parts_stay_on_their_receptacle() {
         for kind in ["cabinet", "fridge", "drawer", "nightstand", "dresser"] {
             for half in [[0.22, 0.5, 0.5], [0.35, 0.4, 0.9], [0.3, 0.3, 0.2]] {
-                let r = ReceptacleView {
-                    name: kind.into(),
-                    kind: kind.into(),
-                    centre: [0.0, 0.0, half[2]],
-                    half_extents: half,
-                    yaw: 0.0,
-                    articulated: true,
-                    is_open: false,
-                    rgb: [100, 100, 100],
-                };
-                let mut out = InstanceList::default();
-                let mut parts = receptacle_frame(&r, 0, &mut out);
-                receptacle_moving_parts(&r, &mut parts);
+                let (r, out) = moving_parts_of(kind, [0.0, 0.0, half[2]], half, 0.0, false);
                 for (_, inst) in &out.instances {
                     let m = &inst.rows;
                     let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
                         - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
                         + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
                     assert!(det > 0.0, "{kind} {half:?}: a part is inside out");
-                    for corner in 0..8 {
-                        let c = [0, 1, 2].map(|k| if corner >> k & 1 == 1 { 1.0 } else { -1.0 });
+                    for c in corners(m) {
                         for (axis, h) in half.iter().enumerate() {
-                            let p = m[axis][0] * c[0]
-                                + m[axis][1] * c[1]
-                                + m[axis][2] * c[2]
-                                + m[axis][3]
-                                - r.centre[axis];
+                            let p = c[axis] - r.centre[axis];
                             assert!(p.abs() <= h + 0.06, "{kind} {half:?}: axis {axis} at {p}");
                         }
                     }
@@ -1015,34 +1030,12 @@ mod tests {
             for (i, half) in halves.enumerate() {
                 let yaw = i as f32 * 0.7;
                 for open in [false, true] {
-                    let r = ReceptacleView {
-                        name: kind.into(),
-                        kind: kind.into(),
-                        centre: [1.0, 2.0, half[2]],
-                        half_extents: half,
-                        yaw,
-                        articulated: true,
-                        is_open: open,
-                        rgb: [100, 100, 100],
-                    };
-                    let mut out = InstanceList::default();
-                    let mut parts = receptacle_frame(&r, 0, &mut out);
-                    receptacle_moving_parts(&r, &mut parts);
+                    let (r, out) = moving_parts_of(kind, [1.0, 2.0, half[2]], half, yaw, open);
                     assert!(!out.is_empty(), "{kind}");
                     let reach = moving_parts_reach(&r);
                     for (_, inst) in &out.instances {
                         let m = &inst.rows;
-                        for corner in 0..8 {
-                            let c =
-                                [0, 1, 2].map(|k| if corner >> k & 1 == 1 { 1.0 } else { -1.0 });
-                            let p: Vec<f32> = (0..3)
-                                .map(|row| {
-                                    m[row][0] * c[0]
-                                        + m[row][1] * c[1]
-                                        + m[row][2] * c[2]
-                                        + m[row][3]
-                                })
-                                .collect();
+                        for p in corners(m) {
                             let d = ((p[0] - r.centre[0]).powi(2)
                                 + (p[1] - r.centre[1]).powi(2)
                                 + (p[2] - r.centre[2]).powi(2))

@@ -362,24 +362,32 @@ mod tests {
         }
     }
 
+    /// Each triangle of `mesh` as its three corners.
+    fn triangles(lib: &MeshLibrary, mesh: Mesh) -> Vec<[[f32; 3]; 3]> {
+        let r = lib.ranges[mesh.index()];
+        let idx = &lib.indices[r.first_index as usize..(r.first_index + r.index_count) as usize];
+        let p = |i: u16| lib.vertices[(r.base_vertex + i as i32) as usize].position;
+        idx.chunks(3).map(|t| [p(t[0]), p(t[1]), p(t[2])]).collect()
+    }
+
+    /// (b − a) × (c − a): the face normal, twice the area long.
+    fn face_normal([a, b, c]: [[f32; 3]; 3]) -> [f32; 3] {
+        let e1 = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+        let e2 = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+        [
+            e1[1] * e2[2] - e1[2] * e2[1],
+            e1[2] * e2[0] - e1[0] * e2[2],
+            e1[0] * e2[1] - e1[1] * e2[0],
+        ]
+    }
+
     /// Poles give no zero-area triangles: each one costs lavapipe setup for no pixels.
     #[test]
     fn no_mesh_has_degenerate_triangles() {
         let lib = MeshLibrary::build();
         for mesh in Mesh::ALL {
-            let r = lib.ranges[mesh.index()];
-            let idx =
-                &lib.indices[r.first_index as usize..(r.first_index + r.index_count) as usize];
-            for tri in idx.chunks(3) {
-                let p = |i: u16| lib.vertices[(r.base_vertex + i as i32) as usize].position;
-                let (a, b, c) = (p(tri[0]), p(tri[1]), p(tri[2]));
-                let e1 = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-                let e2 = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-                let n = [
-                    e1[1] * e2[2] - e1[2] * e2[1],
-                    e1[2] * e2[0] - e1[0] * e2[2],
-                    e1[0] * e2[1] - e1[1] * e2[0],
-                ];
+            for tri in triangles(&lib, mesh) {
+                let n = face_normal(tri);
                 let area2 = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
                 assert!(area2 > 1e-4, "{mesh:?}: triangle {tri:?} has area {area2}");
             }
@@ -389,18 +397,9 @@ mod tests {
     #[test]
     fn cube_faces_wind_outwards() {
         let lib = MeshLibrary::build();
-        let r = lib.ranges[Mesh::Cube.index()];
-        let idx = &lib.indices[r.first_index as usize..(r.first_index + r.index_count) as usize];
-        for tri in idx.chunks(3) {
-            let p = |i: u16| lib.vertices[(r.base_vertex + i as i32) as usize].position;
-            let (a, b, c) = (p(tri[0]), p(tri[1]), p(tri[2]));
-            let e1 = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-            let e2 = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-            let n = [
-                e1[1] * e2[2] - e1[2] * e2[1],
-                e1[2] * e2[0] - e1[0] * e2[2],
-                e1[0] * e2[1] - e1[1] * e2[0],
-            ];
+        for tri in triangles(&lib, Mesh::Cube) {
+            let [a, b, c] = tri;
+            let n = face_normal(tri);
             let centroid = [
                 (a[0] + b[0] + c[0]) / 3.0,
                 (a[1] + b[1] + c[1]) / 3.0,
