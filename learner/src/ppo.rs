@@ -46,8 +46,9 @@ pub struct PpoConfig {
     pub bc_coef: f64,
     /// Cloning maximises each action's whole log-likelihood (the sum over its
     /// tokens) instead of the length-normalised mean PPO uses. With the mean,
-    /// the one real choice in "ask What color is the cup?" (the category, 7
-    /// tokens) weighs a third of the one in "nav sofa". Not in the paper.
+    /// the one real choice in "ask What color is the cup?" (the category, one
+    /// of 8 tokens) weighs about a third of the one in "nav sofa". Not in the
+    /// paper.
     pub clone_sum_tokens: bool,
     /// Bootstrap an episode cut by the step limit from V(final observation)
     /// (the time limit is not part of the task). Off: the limit ends the

@@ -604,6 +604,12 @@ fn hollow_box_body(r: &ReceptacleView, p: &mut Parts, hx: f32, hy: f32, hz: f32)
     }
 }
 
+/// Height (in the receptacle frame) between a fridge's lower door and its freezer door: 68%
+/// of the way from the doors' base to the top. The doors and the seam strip both use it.
+fn fridge_split(base: f32, hz: f32) -> f32 {
+    base + (hz - base) * 0.68
+}
+
 /// Door leaves for cabinets (two, hinged at the outer edges) and fridges (freezer + main door,
 /// hinged on the right). Open doors swing out by about 100 degrees.
 fn doors(r: &ReceptacleView, p: &mut Parts, hx: f32, hy: f32, hz: f32, open: bool) {
@@ -618,7 +624,7 @@ fn doors(r: &ReceptacleView, p: &mut Parts, hx: f32, hy: f32, hz: f32, open: boo
     };
     // (hinge y, door width sign towards the free edge, z0, z1)
     let leaves: Vec<(f32, f32, f32, f32)> = if fridge {
-        let split = base + (hz - base) * 0.68;
+        let split = fridge_split(base, hz);
         vec![(hy, -1.0, base, split - 0.01), (hy, -1.0, split + 0.01, hz)]
     } else {
         vec![(-hy, 1.0, base, hz), (hy, -1.0, base, hz)]
@@ -673,7 +679,7 @@ fn doors(r: &ReceptacleView, p: &mut Parts, hx: f32, hy: f32, hz: f32, open: boo
         // A dark strip just behind the seam between closed leaves: the seam still shows, the
         // contents do not (sim's visibility treats a closed cabinet as solid).
         let (strip_min, strip_max) = if fridge {
-            let split = base + (hz - base) * 0.68;
+            let split = fridge_split(base, hz);
             (
                 [hx - 0.03, -hy, split - 0.02],
                 [hx - 0.025, hy, split + 0.02],
