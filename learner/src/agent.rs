@@ -706,6 +706,62 @@ fn last_positions(hidden: &Tensor, lens: &[i64]) -> Tensor {
         .index_select(0, &Tensor::from_slice(&idx).to_device(hidden.device()))
 }
 
+/// The decoder input that scores a stored action: its context, then its tokens but
+/// the last (each position predicts the next token).
+fn decision_row(r: &ActionRecord) -> Vec<Segment> {
+    let mut row = r.context.clone();
+    if r.tokens.len() > 1 {
+        row.push(Segment::Text(r.tokens[..r.tokens.len() - 1].to_vec()));
+    }
+    row
+}
+
+/// What fills a row's decoder positions: a token, or a frame's k visual tokens.
+#[derive(PartialEq, Eq)]
+enum Position {
+    Token(u32),
+    Frame(u64),
+}
+
+fn positions(row: &[Segment]) -> Vec<Position> {
+    let mut out = Vec::new();
+    for seg in row {
+        match seg {
+            Segment::Text(ids) => out.extend(ids.iter().map(|&id| Position::Token(id))),
+            // One entry stands for the frame's k positions: frames compare by id.
+            Segment::Frame(f) => out.push(Position::Frame(f.id)),
+        }
+    }
+    out
+}
+
+/// Packs rows that are prefixes of other rows into those rows: returns the rows to
+/// feed (indices into `rows`) and, per row, the index of the fed row that holds it.
+/// The decoder is causal and positions start at 0 in every row, so a prefix's hidden
+/// states are the same inside a longer row. A rollout's steps of one env extend each
+/// other's contexts (until truncation drops old steps), so an update that keeps an
+/// env's steps together runs each episode once instead of once per step.
+fn pack_prefixes(rows: &[Vec<Segment>]) -> (Vec<usize>, Vec<usize>) {
+    let keys: Vec<Vec<Position>> = rows.iter().map(|r| positions(r)).collect();
+    let mut by_len: Vec<usize> = (0..rows.len()).collect();
+    by_len.sort_by_key(|&i| std::cmp::Reverse(keys[i].len()));
+    let mut fed: Vec<usize> = Vec::new();
+    let mut host = vec![0usize; rows.len()];
+    for &i in &by_len {
+        let within = fed
+            .iter()
+            .position(|&f| keys[f].len() >= keys[i].len() && keys[f][..keys[i].len()] == keys[i][..]);
+        host[i] = match within {
+            Some(slot) => slot,
+            None => {
+                fed.push(i);
+                fed.len() - 1
+            }
+        };
+    }
+    (fed, host)
+}
+
 /// Re-evaluates stored actions with gradients: `(logprob [N], entropy [N], value [N])`,
 /// length-normalised exactly as at rollout time.
 pub fn evaluate(
@@ -724,28 +780,24 @@ pub fn evaluate_with(
 ) -> Result<(Tensor, Tensor, Tensor), EmbedError> {
     let device = policy.device;
     let k = policy.cfg.visual_tokens_per_frame();
-    let rows: Vec<Vec<Segment>> = records
-        .iter()
-        .map(|r| {
-            let mut row = r.context.clone();
-            if r.tokens.len() > 1 {
-                row.push(Segment::Text(r.tokens[..r.tokens.len() - 1].to_vec()));
-            }
-            row
-        })
-        .collect();
-    let (hidden, _lens) = policy.forward_rows(&rows)?;
+    let rows: Vec<Vec<Segment>> = records.iter().map(|r| decision_row(r)).collect();
+    let (packed, host) = pack_prefixes(&rows);
+    let packed_rows: Vec<Vec<Segment>> = packed.iter().map(|&i| rows[i].clone()).collect();
+    let (hidden, _lens) = policy.forward_rows(&packed_rows)?;
     let size = hidden.size();
-    let (n, t, d) = (size[0], size[1], size[2]);
-    let flat = hidden.reshape([n * t, d]);
+    let (n_rows, t, d) = (size[0], size[1], size[2]);
+    let n = records.len() as i64;
+    let flat = hidden.reshape([n_rows * t, d]);
     let ctx_lens: Vec<i64> = records
         .iter()
         .map(|r| segments_len(&r.context, k) as i64)
         .collect();
+    // Record i's positions lie in its host row, which starts with record i's own row.
+    let row_start: Vec<i64> = host.iter().map(|&h| h as i64 * t).collect();
     let value_idx: Vec<i64> = ctx_lens
         .iter()
         .enumerate()
-        .map(|(i, l)| i as i64 * t + l - 1)
+        .map(|(i, l)| row_start[i] + l - 1)
         .collect();
     let at_value = flat.index_select(0, &Tensor::from_slice(&value_idx).to_device(device));
     let value = policy.value_head.forward(&if detach_trunk {
@@ -764,7 +816,7 @@ pub fn evaluate_with(
     let mut full_choice = Vec::new();
     for (i, r) in records.iter().enumerate() {
         for (j, (tok, allowed)) in r.tokens.iter().zip(&r.allowed).enumerate() {
-            let pos = i as i64 * t + ctx_lens[i] - 1 + j as i64;
+            let pos = row_start[i] + ctx_lens[i] - 1 + j as i64;
             match allowed {
                 Allowed::Subset(s) if s.len() > 1 => {
                     sub_pos.push(pos);
@@ -884,6 +936,29 @@ mod tests {
         let logp = Vec::<f32>::try_from(&logp).unwrap();
         let ent = Vec::<f32>::try_from(&ent).unwrap();
         let value = Vec::<f32>::try_from(&value).unwrap();
+        // Evaluated together, each env's episode is one decoder row: env 0 has one
+        // episode, env 1 two, env 2 one. Truncation breaks the prefixes.
+        let rows: Vec<Vec<Segment>> = records.iter().map(decision_row).collect();
+        let (fed, host) = pack_prefixes(&rows);
+        if max_context_tokens == 512 {
+            assert_eq!(fed.len(), 4, "{host:?}");
+        } else {
+            assert!(fed.len() > 4, "{host:?}");
+        }
+        for (i, r) in records.iter().enumerate() {
+            let alone = tch::no_grad(|| evaluate(&policy, &[r]).unwrap());
+            let alone = [alone.0, alone.1, alone.2].map(|t| t.double_value(&[0]) as f32);
+            for (what, packed, alone) in [
+                ("logprob", logp[i], alone[0]),
+                ("entropy", ent[i], alone[1]),
+                ("value", value[i], alone[2]),
+            ] {
+                assert!(
+                    (packed - alone).abs() < 1e-5,
+                    "record {i} {what}: packed {packed} vs alone {alone}"
+                );
+            }
+        }
         for (i, r) in records.iter().enumerate() {
             assert!(r.tokens.last() == Some(&IM_END_ID));
             assert!(

@@ -50,6 +50,12 @@ pub struct PpoConfig {
     /// of 8 tokens) weighs about a third of the one in "nav sofa". Not in the
     /// paper.
     pub clone_sum_tokens: bool,
+    /// Minibatches take whole env segments of the rollout (shuffled by env, in
+    /// time order within one) instead of shuffled steps, as CleanRL's recurrent
+    /// PPO does. An env's steps extend each other's contexts, so the update packs
+    /// them into one decoder row each (`agent::evaluate`): the same loss, at a
+    /// fraction of the tokens. Not in the paper; off by default.
+    pub minibatch_by_env: bool,
     /// Bootstrap an episode cut by the step limit from V(final observation)
     /// (the time limit is not part of the task). Off: the limit ends the
     /// episode like a failure, with no value after it.
@@ -76,6 +82,7 @@ impl Default for PpoConfig {
             norm_adv: false,
             bc_coef: 0.0,
             clone_sum_tokens: false,
+            minibatch_by_env: false,
             bootstrap_truncated: true,
         }
     }
@@ -214,7 +221,18 @@ pub fn update(
     };
     let mut n_mb = 0usize;
     for epoch in 0..cfg.update_epochs {
-        order.shuffle(rng);
+        if cfg.minibatch_by_env {
+            let mut envs: Vec<usize> = steps.iter().map(|s| s.record.env).collect();
+            envs.sort_unstable();
+            envs.dedup();
+            envs.shuffle(rng);
+            order.clear();
+            for e in envs {
+                order.extend((0..n).filter(|&i| steps[i].record.env == e));
+            }
+        } else {
+            order.shuffle(rng);
+        }
         for (mb_idx, mb) in order.chunks(mb_size).enumerate() {
             adam.zero_grad();
             let mut mb_stats = [0f64; 7];

@@ -908,6 +908,34 @@ mod tests {
         assert!(summed > 1.5 * mean, "{summed} vs {mean}");
     }
 
+    /// `minibatch_by_env` changes which steps share a minibatch (and packs an env's
+    /// steps into one decoder row), not the loss: at lr 0 both give the same.
+    #[test]
+    fn minibatches_by_env_give_the_same_loss() {
+        let mut tcfg = crate::train::TrainerConfig::default();
+        tcfg.ppo.learning_rate = 0.0;
+        let (cfg, mut trainer, mut env) = small_trainer(tcfg);
+        let expert = crate::train::Steering {
+            expert_share: 1.0,
+            label: false,
+        };
+        let (steps, next, _) = trainer.collect_as(&mut env, expert).unwrap();
+        let (adv, ret) = crate::ppo::compute_gae(&steps, cfg.n_envs, &next, 0.99, 0.95);
+        let mut losses = Vec::new();
+        for by_env in [false, true] {
+            trainer.cfg.ppo.minibatch_by_env = by_env;
+            for objective in [crate::ppo::Objective::Clone, crate::ppo::Objective::Ppo] {
+                let s = trainer.update_on(&steps, &adv, &ret, objective).unwrap();
+                losses.push([s.policy_loss, s.value_loss, s.entropy]);
+            }
+        }
+        for (shuffled, by_env) in losses[..2].iter().zip(&losses[2..]) {
+            for (a, b) in shuffled.iter().zip(by_env) {
+                assert!((a - b).abs() < 1e-5 * a.abs().max(1.0), "{shuffled:?} vs {by_env:?}");
+            }
+        }
+    }
+
     /// The warm start acts as the expert (so its rollouts succeed) and makes the
     /// expert's actions likelier; then PPO takes over.
     #[test]
