@@ -778,6 +778,19 @@ pub fn evaluate_with(
     records: &[&ActionRecord],
     detach_trunk: bool,
 ) -> Result<(Tensor, Tensor, Tensor), EmbedError> {
+    evaluate_scored(policy, records, detach_trunk, false).map(|(l, e, v, _)| (l, e, v))
+}
+
+/// [`evaluate_with`], plus, with `context_lm`, the mean next-token NLL of every
+/// text token of the (packed) contexts: the instruction, the text lines, past
+/// actions and answers. The softmax runs over the distinct tokens of those
+/// contexts, gathered from the LM head like the trie's, not the whole vocabulary.
+pub fn evaluate_scored(
+    policy: &Policy,
+    records: &[&ActionRecord],
+    detach_trunk: bool,
+    context_lm: bool,
+) -> Result<(Tensor, Tensor, Tensor, Option<Tensor>), EmbedError> {
     let device = policy.device;
     let k = policy.cfg.visual_tokens_per_frame();
     let rows: Vec<Vec<Segment>> = records.iter().map(|r| decision_row(r)).collect();
@@ -859,7 +872,63 @@ pub fn evaluate_with(
         .map(|r| r.tokens.len().max(1) as f32)
         .collect();
     let m = Tensor::from_slice(&m).to_device(device);
-    Ok((logp_sum / &m, ent_sum / &m, value))
+    let lm = if context_lm {
+        context_nll(&flat, lm_head, &packed_rows, t, k)
+    } else {
+        None
+    };
+    Ok((logp_sum / &m, ent_sum / &m, value, lm))
+}
+
+/// Next-token NLL over the text tokens of right-padded rows (`flat` is their
+/// hidden states, `[rows * t, D]`), with the softmax over the rows' distinct
+/// tokens. None when no text token follows another position.
+fn context_nll(
+    flat: &Tensor,
+    lm_head: &Tensor,
+    rows: &[Vec<Segment>],
+    t: i64,
+    k: usize,
+) -> Option<Tensor> {
+    let mut from = Vec::new();
+    let mut target = Vec::new();
+    for (r, row) in rows.iter().enumerate() {
+        let mut p = r as i64 * t;
+        for seg in row {
+            match seg {
+                Segment::Text(ids) => {
+                    for &id in ids {
+                        if p > r as i64 * t {
+                            from.push(p - 1);
+                            target.push(id);
+                        }
+                        p += 1;
+                    }
+                }
+                Segment::Frame(_) => p += k as i64,
+            }
+        }
+    }
+    if from.is_empty() {
+        return None;
+    }
+    let mut vocab = target.clone();
+    vocab.sort_unstable();
+    vocab.dedup();
+    let choice: Vec<i64> = target
+        .iter()
+        // Cannot miss: `vocab` holds every target.
+        .map(|id| vocab.binary_search(id).unwrap_or(0) as i64)
+        .collect();
+    let device = flat.device();
+    let ids: Vec<i64> = vocab.iter().map(|&v| i64::from(v)).collect();
+    let rows = lm_head.index_select(0, &Tensor::from_slice(&ids).to_device(device));
+    let hidden = flat.index_select(0, &Tensor::from_slice(&from).to_device(device));
+    let logp = hidden.matmul(&rows.tr()).log_softmax(-1, Kind::Float);
+    let nll = -logp
+        .gather(1, &Tensor::from_slice(&choice).to_device(device).unsqueeze(1), false)
+        .mean(Kind::Float);
+    Some(nll)
 }
 
 #[cfg(test)]

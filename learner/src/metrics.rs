@@ -55,6 +55,9 @@ pub fn scalars(s: &IterationStats) -> Vec<(&'static str, f32)> {
     if u.bc_loss != 0.0 {
         v.push(("losses/bc_loss", u.bc_loss as f32));
     }
+    if u.context_lm_loss != 0.0 {
+        v.push(("losses/context_lm_loss", u.context_lm_loss as f32));
+    }
     if let (Some(ars), Some(qr)) = (r.ars, r.qr) {
         v.push(("charts/ARS", ars as f32));
         v.push(("charts/QR", qr as f32));

@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
-use crate::agent::{evaluate_with, ActionRecord};
+use crate::agent::{evaluate_scored, evaluate_with, ActionRecord};
 use crate::optim::Adam;
 use crate::policy::{EmbedError, Policy};
 
@@ -56,6 +56,12 @@ pub struct PpoConfig {
     /// them into one decoder row each (`agent::evaluate`): the same loss, at a
     /// fraction of the tokens. Not in the paper; off by default.
     pub minibatch_by_env: bool,
+    /// Weight of an auxiliary next-token loss on the contexts' text (instruction,
+    /// text lines, past actions, answers), as in the language-model pretraining the
+    /// paper's MLLM had: the repeated instruction can be predicted only by copying
+    /// it, the skill that naming the instruction's object needs. Cloning and PPO
+    /// updates; not the value phase. Not in the paper; 0 = off.
+    pub context_lm_coef: f64,
     /// Bootstrap an episode cut by the step limit from V(final observation)
     /// (the time limit is not part of the task). Off: the limit ends the
     /// episode like a failure, with no value after it.
@@ -83,6 +89,7 @@ impl Default for PpoConfig {
             bc_coef: 0.0,
             clone_sum_tokens: false,
             minibatch_by_env: false,
+            context_lm_coef: 0.0,
             bootstrap_truncated: true,
         }
     }
@@ -152,6 +159,8 @@ pub struct UpdateStats {
     pub grad_norm: f64,
     /// The expert-label NLL (cloning, or PPO's `bc_coef` term); 0 without labels.
     pub bc_loss: f64,
+    /// The auxiliary next-token NLL of the contexts' text (`context_lm_coef`); 0 when off.
+    pub context_lm_loss: f64,
     pub learning_rate: f64,
     pub minibatch_steps: usize,
 }
@@ -235,7 +244,7 @@ pub fn update(
         }
         for (mb_idx, mb) in order.chunks(mb_size).enumerate() {
             adam.zero_grad();
-            let mut mb_stats = [0f64; 7];
+            let mut mb_stats = [0f64; 8];
             let (adv_mean, adv_scale) = if cfg.norm_adv {
                 let m = mb.len() as f64;
                 let mean = mb.iter().map(|&i| f64::from(advantages[i])).sum::<f64>() / m;
@@ -271,8 +280,13 @@ pub fn update(
                 let old_value = pick(&|i| steps[i].record.value);
                 let adv = pick(&|i| (advantages[i] - adv_mean) * adv_scale);
                 let ret = pick(&|i| returns[i]);
-                let (new_logp, entropy, new_value) =
-                    evaluate_with(policy, &records, objective == Objective::Value)?;
+                let value_only = objective == Objective::Value;
+                let (new_logp, entropy, new_value, context_lm) = evaluate_scored(
+                    policy,
+                    &records,
+                    value_only,
+                    cfg.context_lm_coef > 0.0 && !value_only,
+                )?;
                 let bc_loss = match objective {
                     Objective::Clone if cfg.clone_sum_tokens => {
                         // Undo the mean over tokens: the action's summed log-prob.
@@ -331,6 +345,10 @@ pub fn update(
                             + cfg.bc_coef * &bc_loss
                     }
                 };
+                let (loss, context_lm) = match context_lm {
+                    Some(lm) => (loss + cfg.context_lm_coef * &lm, scalar(&lm)),
+                    None => (loss, 0.0),
+                };
                 let loss_value = scalar(&loss);
                 if !loss_value.is_finite() {
                     adam.zero_grad();
@@ -350,6 +368,7 @@ pub fn update(
                     kl,
                     clipfrac,
                     scalar(&bc_loss),
+                    context_lm,
                 ]) {
                     *slot += v * weight;
                 }
@@ -377,6 +396,7 @@ pub fn update(
             acc.approx_kl += mb_stats[4];
             acc.clipfrac += mb_stats[5];
             acc.bc_loss += mb_stats[6];
+            acc.context_lm_loss += mb_stats[7];
             acc.grad_norm += grad_norm;
         }
     }
@@ -389,6 +409,7 @@ pub fn update(
     acc.approx_kl /= k;
     acc.clipfrac /= k;
     acc.bc_loss /= k;
+    acc.context_lm_loss /= k;
     acc.grad_norm /= k;
     acc.minibatch_steps = n_mb;
     acc.explained_variance = explained_variance(

@@ -936,6 +936,41 @@ mod tests {
         }
     }
 
+    /// `context_lm_coef` adds a next-token loss on the contexts' text; training on
+    /// it lowers it, and without it no such loss is computed.
+    #[test]
+    fn context_lm_loss_is_reported_and_falls_when_trained() {
+        let mut tcfg = crate::train::TrainerConfig::default();
+        tcfg.ppo.learning_rate = 3e-3;
+        tcfg.ppo.minibatch_by_env = true;
+        let (cfg, mut trainer, mut env) = small_trainer(tcfg);
+        let expert = crate::train::Steering {
+            expert_share: 1.0,
+            label: false,
+        };
+        let (steps, next, _) = trainer.collect_as(&mut env, expert).unwrap();
+        let (adv, ret) = crate::ppo::compute_gae(&steps, cfg.n_envs, &next, 0.99, 0.95);
+        let off = trainer
+            .update_on(&steps, &adv, &ret, crate::ppo::Objective::Clone)
+            .unwrap();
+        assert_eq!(off.context_lm_loss, 0.0);
+        trainer.cfg.ppo.context_lm_coef = 1.0;
+        let first = trainer
+            .update_on(&steps, &adv, &ret, crate::ppo::Objective::Clone)
+            .unwrap()
+            .context_lm_loss;
+        // Near ln(distinct tokens) at the start: dozens of candidates.
+        assert!(first > 2.0, "{first}");
+        let mut last = first;
+        for _ in 0..5 {
+            last = trainer
+                .update_on(&steps, &adv, &ret, crate::ppo::Objective::Clone)
+                .unwrap()
+                .context_lm_loss;
+        }
+        assert!(last < 0.8 * first, "context NLL {first} -> {last}");
+    }
+
     /// The warm start acts as the expert (so its rollouts succeed) and makes the
     /// expert's actions likelier; then PPO takes over.
     #[test]
