@@ -748,9 +748,9 @@ fn pack_prefixes(rows: &[Vec<Segment>]) -> (Vec<usize>, Vec<usize>) {
     let mut fed: Vec<usize> = Vec::new();
     let mut host = vec![0usize; rows.len()];
     for &i in &by_len {
-        let within = fed
-            .iter()
-            .position(|&f| keys[f].len() >= keys[i].len() && keys[f][..keys[i].len()] == keys[i][..]);
+        let within = fed.iter().position(|&f| {
+            keys[f].len() >= keys[i].len() && keys[f][..keys[i].len()] == keys[i][..]
+        });
         host[i] = match within {
             Some(slot) => slot,
             None => {
@@ -926,7 +926,11 @@ fn context_nll(
     let hidden = flat.index_select(0, &Tensor::from_slice(&from).to_device(device));
     let logp = hidden.matmul(&rows.tr()).log_softmax(-1, Kind::Float);
     let nll = -logp
-        .gather(1, &Tensor::from_slice(&choice).to_device(device).unsqueeze(1), false)
+        .gather(
+            1,
+            &Tensor::from_slice(&choice).to_device(device).unsqueeze(1),
+            false,
+        )
         .mean(Kind::Float);
     Some(nll)
 }

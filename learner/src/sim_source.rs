@@ -931,7 +931,10 @@ mod tests {
         }
         for (shuffled, by_env) in losses[..2].iter().zip(&losses[2..]) {
             for (a, b) in shuffled.iter().zip(by_env) {
-                assert!((a - b).abs() < 1e-5 * a.abs().max(1.0), "{shuffled:?} vs {by_env:?}");
+                assert!(
+                    (a - b).abs() < 1e-5 * a.abs().max(1.0),
+                    "{shuffled:?} vs {by_env:?}"
+                );
             }
         }
     }
