@@ -128,6 +128,10 @@ pub struct BatchResult {
     pub decode_tokens_per_step: f64,
     pub rollout_env_steps: usize,
     pub ppo_update_s: f64,
+    /// The same update with `ppo.minibatch_by_env` (episodes packed into rows).
+    pub ppo_update_packed_s: f64,
+    /// ppo_update_s ÷ ppo_update_packed_s.
+    pub packed_speedup: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -178,12 +182,20 @@ pub fn run(
         let start = Instant::now();
         trainer.update_on(&steps, &adv, &ret, ppo::Objective::Ppo)?;
         let update_s = start.elapsed().as_secs_f64();
+        // The same update with an env's steps kept together and packed into one
+        // decoder row per episode (`ppo.minibatch_by_env`).
+        trainer.cfg.ppo.minibatch_by_env = true;
+        let start = Instant::now();
+        trainer.update_on(&steps, &adv, &ret, ppo::Objective::Ppo)?;
+        let packed_s = start.elapsed().as_secs_f64();
         results.push(BatchResult {
             batch,
             inference_steps_per_s: steps.len() as f64 / rollout_s,
             decode_tokens_per_step: tokens as f64 / steps.len().max(1) as f64,
             rollout_env_steps: steps.len(),
             ppo_update_s: update_s,
+            ppo_update_packed_s: packed_s,
+            packed_speedup: update_s / packed_s.max(1e-12),
         });
         logits.push(logits_cost(&trainer, batch, &tokenizer));
     }
@@ -256,6 +268,8 @@ mod tests {
         assert_eq!(report.batches.len(), 1);
         assert!(report.batches[0].inference_steps_per_s > 0.0);
         assert!(report.batches[0].decode_tokens_per_step >= 2.0);
+        assert!(report.batches[0].ppo_update_packed_s > 0.0);
+        assert!(report.batches[0].packed_speedup.is_finite());
         assert!(report.logits[0].allowed_tokens > 1);
         assert!(report.logits[0].speedup > 0.0);
     }

@@ -483,6 +483,17 @@ fn learner(args: &Args) -> anyhow::Result<Section> {
             "s",
             b.ppo_update_s,
         ));
+        rows.push(
+            Row::new(
+                format!(
+                    "PPO update, episodes packed (`minibatch_by_env`), batch {}",
+                    b.batch
+                ),
+                "s",
+                b.ppo_update_packed_s,
+            )
+            .vs_cost("steps shuffled, a row each", b.ppo_update_s),
+        );
     }
     for l in &r.logits {
         rows.push(
@@ -502,7 +513,8 @@ fn learner(args: &Args) -> anyhow::Result<Section> {
         target: "learner".into(),
         method: format!(
             "Policy `{}` on {}, {} torch thread(s), synthetic env: one warm-up rollout, then one \
-             timed rollout of {rollout_len} steps and one PPO update per batch size. Logits: \
+             timed rollout of {rollout_len} steps and one PPO update per batch size, then the same \
+             update with an env's steps packed into one decoder row per episode. Logits: \
              ratio = full-vocabulary cost ÷ trie-gathered cost per decoded token.",
             r.config, r.device, r.threads
         ),

@@ -49,13 +49,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         report.config, report.threads
     );
     println!(
-        "{:>6} {:>14} {:>12} {:>14}",
-        "batch", "infer steps/s", "tokens/step", "PPO update s"
+        "{:>6} {:>14} {:>12} {:>14} {:>16} {:>8}",
+        "batch", "infer steps/s", "tokens/step", "PPO update s", "packed update s", "ratio"
     );
     for b in &report.batches {
         println!(
-            "{:>6} {:>14.1} {:>12.2} {:>14.3}",
-            b.batch, b.inference_steps_per_s, b.decode_tokens_per_step, b.ppo_update_s
+            "{:>6} {:>14.1} {:>12.2} {:>14.3} {:>16.3} {:>7.2}x",
+            b.batch,
+            b.inference_steps_per_s,
+            b.decode_tokens_per_step,
+            b.ppo_update_s,
+            b.ppo_update_packed_s,
+            b.packed_speedup
         );
     }
     println!(
