@@ -6,6 +6,7 @@ Reads `eval/traces-UUUUUU.json` (written by `askact learner` at each evaluation 
 action differs from the explorer's. Usage:
 
     scripts/failures.py runs/small/eval/traces-000300.json [--show N]
+    askact learner --config C --eval-checkpoint CKPT > eval.json; scripts/failures.py eval.json
 """
 import argparse
 import collections
@@ -48,6 +49,9 @@ def main():
     args = ap.parse_args()
     with open(args.traces) as f:
         episodes = json.load(f)
+    if isinstance(episodes, dict):
+        # The summary `--eval-checkpoint` prints holds the traces.
+        episodes = episodes["traces"]
     by_class = collections.defaultdict(list)
     by_task = collections.Counter()
     solved = collections.Counter()
