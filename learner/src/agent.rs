@@ -793,9 +793,13 @@ pub fn evaluate_scored(
 ) -> Result<(Tensor, Tensor, Tensor, Option<Tensor>), EmbedError> {
     let device = policy.device;
     let k = policy.cfg.visual_tokens_per_frame();
-    let rows: Vec<Vec<Segment>> = records.iter().map(|r| decision_row(r)).collect();
+    let mut rows: Vec<Vec<Segment>> = records.iter().map(|r| decision_row(r)).collect();
     let (packed, host) = pack_prefixes(&rows);
-    let packed_rows: Vec<Vec<Segment>> = packed.iter().map(|&i| rows[i].clone()).collect();
+    // Each fed row is taken once (`packed` has no repeats); the rest are not needed.
+    let packed_rows: Vec<Vec<Segment>> = packed
+        .iter()
+        .map(|&i| std::mem::take(&mut rows[i]))
+        .collect();
     let (hidden, _lens) = policy.forward_rows(&packed_rows)?;
     let size = hidden.size();
     let (n_rows, t, d) = (size[0], size[1], size[2]);

@@ -179,6 +179,8 @@ pub fn run(
         let rollout_s = start.elapsed().as_secs_f64();
         let tokens: usize = steps.iter().map(|s| s.record.tokens.len()).sum();
         let (adv, ret) = ppo::compute_gae(&steps, batch, &next_values, 0.99, 0.95);
+        // Warm-up update, so neither timed one pays the first call's costs.
+        trainer.update_on(&steps, &adv, &ret, ppo::Objective::Ppo)?;
         let start = Instant::now();
         trainer.update_on(&steps, &adv, &ret, ppo::Objective::Ppo)?;
         let update_s = start.elapsed().as_secs_f64();

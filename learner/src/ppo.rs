@@ -229,16 +229,23 @@ pub fn update(
         ..Default::default()
     };
     let mut n_mb = 0usize;
+    // With `minibatch_by_env`: each env's steps in time order, by ascending env id.
+    let env_groups: Vec<Vec<usize>> = if cfg.minibatch_by_env {
+        let mut envs: Vec<usize> = steps.iter().map(|s| s.record.env).collect();
+        envs.sort_unstable();
+        envs.dedup();
+        envs.iter()
+            .map(|&e| (0..n).filter(|&i| steps[i].record.env == e).collect())
+            .collect()
+    } else {
+        Vec::new()
+    };
     for epoch in 0..cfg.update_epochs {
         if cfg.minibatch_by_env {
-            let mut envs: Vec<usize> = steps.iter().map(|s| s.record.env).collect();
-            envs.sort_unstable();
-            envs.dedup();
-            envs.shuffle(rng);
+            let mut groups: Vec<usize> = (0..env_groups.len()).collect();
+            groups.shuffle(rng);
             order.clear();
-            for e in envs {
-                order.extend((0..n).filter(|&i| steps[i].record.env == e));
-            }
+            order.extend(groups.iter().flat_map(|&g| env_groups[g].iter().copied()));
         } else {
             order.shuffle(rng);
         }

@@ -862,6 +862,21 @@ mod tests {
         (cfg, trainer, env)
     }
 
+    /// One rollout with the expert acting, and its GAE advantages and returns.
+    fn expert_rollout(
+        trainer: &mut crate::train::Trainer,
+        env: &mut SimVecEnv,
+        n_envs: usize,
+    ) -> (Vec<crate::ppo::Transition>, Vec<f32>, Vec<f32>) {
+        let expert = crate::train::Steering {
+            expert_share: 1.0,
+            label: false,
+        };
+        let (steps, next, _) = trainer.collect_as(env, expert).unwrap();
+        let (adv, ret) = crate::ppo::compute_gae(&steps, n_envs, &next, 0.99, 0.95);
+        (steps, adv, ret)
+    }
+
     /// `clone_sum_tokens` clones each action's summed token log-prob; without it
     /// the length-normalised mean. Measured at lr 0, so both see the same weights.
     #[test]
@@ -869,12 +884,7 @@ mod tests {
         let mut tcfg = crate::train::TrainerConfig::default();
         tcfg.ppo.learning_rate = 0.0;
         let (cfg, mut trainer, mut env) = small_trainer(tcfg);
-        let expert = crate::train::Steering {
-            expert_share: 1.0,
-            label: false,
-        };
-        let (steps, next, _) = trainer.collect_as(&mut env, expert).unwrap();
-        let (adv, ret) = crate::ppo::compute_gae(&steps, cfg.n_envs, &next, 0.99, 0.95);
+        let (steps, adv, ret) = expert_rollout(&mut trainer, &mut env, cfg.n_envs);
         let records: Vec<&crate::agent::ActionRecord> = steps.iter().map(|s| &s.record).collect();
         let (logp, _, _) =
             tch::no_grad(|| crate::agent::evaluate(&trainer.policy, &records)).unwrap();
@@ -915,12 +925,7 @@ mod tests {
         let mut tcfg = crate::train::TrainerConfig::default();
         tcfg.ppo.learning_rate = 0.0;
         let (cfg, mut trainer, mut env) = small_trainer(tcfg);
-        let expert = crate::train::Steering {
-            expert_share: 1.0,
-            label: false,
-        };
-        let (steps, next, _) = trainer.collect_as(&mut env, expert).unwrap();
-        let (adv, ret) = crate::ppo::compute_gae(&steps, cfg.n_envs, &next, 0.99, 0.95);
+        let (steps, adv, ret) = expert_rollout(&mut trainer, &mut env, cfg.n_envs);
         let mut losses = Vec::new();
         for by_env in [false, true] {
             trainer.cfg.ppo.minibatch_by_env = by_env;
@@ -947,12 +952,7 @@ mod tests {
         tcfg.ppo.learning_rate = 3e-3;
         tcfg.ppo.minibatch_by_env = true;
         let (cfg, mut trainer, mut env) = small_trainer(tcfg);
-        let expert = crate::train::Steering {
-            expert_share: 1.0,
-            label: false,
-        };
-        let (steps, next, _) = trainer.collect_as(&mut env, expert).unwrap();
-        let (adv, ret) = crate::ppo::compute_gae(&steps, cfg.n_envs, &next, 0.99, 0.95);
+        let (steps, adv, ret) = expert_rollout(&mut trainer, &mut env, cfg.n_envs);
         let off = trainer
             .update_on(&steps, &adv, &ret, crate::ppo::Objective::Clone)
             .unwrap();
@@ -983,12 +983,7 @@ mod tests {
             ..Default::default()
         });
         // Cloning raises the likelihood of the expert's actions on one rollout.
-        let expert = crate::train::Steering {
-            expert_share: 1.0,
-            label: false,
-        };
-        let (steps, next, _) = trainer.collect_as(&mut env, expert).unwrap();
-        let (adv, ret) = crate::ppo::compute_gae(&steps, cfg.n_envs, &next, 0.99, 0.95);
+        let (steps, adv, ret) = expert_rollout(&mut trainer, &mut env, cfg.n_envs);
         let before: f32 = steps.iter().map(|s| s.record.logprob).sum();
         for _ in 0..3 {
             trainer

@@ -513,7 +513,7 @@ fn learner(args: &Args) -> anyhow::Result<Section> {
         target: "learner".into(),
         method: format!(
             "Policy `{}` on {}, {} torch thread(s), synthetic env: one warm-up rollout, then one \
-             timed rollout of {rollout_len} steps and one PPO update per batch size, then the same \
+             timed rollout of {rollout_len} steps, a warm-up PPO update, one timed update, then the same \
              update with an env's steps packed into one decoder row per episode. Logits: \
              ratio = full-vocabulary cost ÷ trie-gathered cost per decoded token.",
             r.config, r.device, r.threads
