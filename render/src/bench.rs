@@ -65,8 +65,9 @@ impl Default for BenchConfig {
             hfov_deg: 90.0,
             rgb_pack: RgbPack::Auto,
             lod_px: RenderConfig::default().lod_px,
+            // The earlier renderer: readback through a texture → buffer copy, full detail.
             baseline: Some(BaselinePath {
-                rgb_pack: RgbPack::Auto,
+                rgb_pack: RgbPack::Cpu,
                 lod_px: 0.0,
             }),
         }

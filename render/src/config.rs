@@ -17,10 +17,13 @@ pub enum BackendChoice {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum RgbPack {
-    /// `Cpu` on a CPU adapter (lavapipe), `Gpu` on a real GPU: on lavapipe the "device" is
-    /// the CPU too, and its compute path measured slower than the SIMD pack.
+    /// `Direct` on lavapipe (`Cpu` on another CPU adapter), `Gpu` on a real GPU: on lavapipe
+    /// the "device" is the CPU too, and its compute path measured slower than the SIMD pack.
     #[default]
     Auto,
+    /// lavapipe only: the CPU packs straight from the mapped render target into the caller's
+    /// slice, one copy a frame (see `host_target.rs`).
+    Direct,
     /// A compute pass packs RGBA to tight RGB on the device; the CPU does one `memcpy` per
     /// frame from the mapped buffer into the caller's slice.
     Gpu,
@@ -35,7 +38,7 @@ impl RgbPack {
     /// What `Auto` means on an adapter of this type.
     pub fn resolve(self, device_type: wgpu::DeviceType) -> RgbPack {
         match (self, device_type) {
-            (RgbPack::Auto, wgpu::DeviceType::Cpu) => RgbPack::Cpu,
+            (RgbPack::Auto, wgpu::DeviceType::Cpu) => RgbPack::Direct,
             (RgbPack::Auto, _) => RgbPack::Gpu,
             (other, _) => other,
         }
@@ -44,6 +47,7 @@ impl RgbPack {
     pub fn name(self) -> &'static str {
         match self {
             RgbPack::Auto => "auto",
+            RgbPack::Direct => "direct",
             RgbPack::Gpu => "gpu",
             RgbPack::Cpu => "cpu",
             RgbPack::CpuScalar => "cpu_scalar",
@@ -57,13 +61,16 @@ impl std::str::FromStr for RgbPack {
     fn from_str(text: &str) -> Result<RgbPack, String> {
         [
             RgbPack::Auto,
+            RgbPack::Direct,
             RgbPack::Gpu,
             RgbPack::Cpu,
             RgbPack::CpuScalar,
         ]
         .into_iter()
         .find(|p| p.name() == text)
-        .ok_or_else(|| format!("unknown rgb_pack {text:?}; choose auto, gpu, cpu or cpu_scalar"))
+        .ok_or_else(|| {
+            format!("unknown rgb_pack {text:?}; choose auto, direct, gpu, cpu or cpu_scalar")
+        })
     }
 }
 
@@ -186,8 +193,11 @@ mod tests {
     }
 
     #[test]
-    fn auto_pack_is_cpu_on_lavapipe_and_gpu_elsewhere() {
-        assert_eq!(RgbPack::Auto.resolve(wgpu::DeviceType::Cpu), RgbPack::Cpu);
+    fn auto_pack_is_direct_on_lavapipe_and_gpu_elsewhere() {
+        assert_eq!(
+            RgbPack::Auto.resolve(wgpu::DeviceType::Cpu),
+            RgbPack::Direct
+        );
         assert_eq!(
             RgbPack::Auto.resolve(wgpu::DeviceType::DiscreteGpu),
             RgbPack::Gpu

@@ -8,6 +8,7 @@
 pub mod assemble;
 pub mod bench;
 pub mod config;
+mod host_target;
 pub mod math;
 pub mod meshes;
 pub mod overlay;

@@ -3,8 +3,13 @@
 //! one command and read back in one map.
 //!
 //! # Copies per frame
-//! [`RgbPack::Auto`] (the default) picks `Cpu` on lavapipe, where the compute pass measured
+//! [`RgbPack::Auto`] (the default) picks `Direct` on lavapipe, where the compute pass measured
 //! slower than the SIMD pack (the device is the CPU as well), and `Gpu` on real GPUs.
+//!
+//! With [`RgbPack::Direct`] (lavapipe): one copy. Each env draws into its own linear colour
+//! image in mapped host memory (`host_target.rs`); once the submission has finished, the CPU
+//! packs its rows to RGB straight into the caller's `&mut [u8]` (the loaned shared-memory
+//! sample), with streaming stores where the rows are 16-byte aligned.
 //!
 //! With [`RgbPack::Gpu`]:
 //! 1. GPU: a compute pass reads the RGBA render layer and writes tight RGB (three bytes a
@@ -35,12 +40,13 @@ use crate::assemble::{
     INSTANCE_BYTES, TAG_RECEPTACLE_BIT,
 };
 use crate::config::{BackendChoice, RenderConfig, RgbPack};
+use crate::host_target::{self, HostLayer};
 use crate::math::view_projection;
 use crate::meshes::{MeshLibrary, MeshRange, Vertex, MESH_COUNT, MESH_EXTENT_MARGIN};
 use crate::overlay::{self, Mark};
 use crate::scene::SceneView;
 
-const COLOUR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
+pub(crate) const COLOUR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 const TAG_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
 const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 const CLEAR_RGB: [f64; 3] = [0.78, 0.80, 0.84];
@@ -78,6 +84,11 @@ pub enum RendererInitError {
     },
     #[error("invalid render config: {0}")]
     InvalidConfig(String),
+    #[error(
+        "render.rgb_pack = \"direct\" reads lavapipe's render targets in place, and {adapter} \
+         cannot: {reason}. Use rgb_pack = \"auto\", which picks a path that works"
+    )]
+    DirectUnsupported { adapter: String, reason: String },
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -174,9 +185,12 @@ struct Slot {
 
 struct Target {
     envs: u32,
-    colour: wgpu::Texture,
+    /// The layered colour target; `None` with `RgbPack::Direct`, which draws into `host`.
+    colour: Option<wgpu::Texture>,
     /// One view per env layer.
     colour_views: Vec<wgpu::TextureView>,
+    /// `RgbPack::Direct`: one mapped colour target per env.
+    host: Vec<HostLayer>,
     /// Shared by all layers: each env's pass clears it.
     depth_view: wgpu::TextureView,
     tags: Option<(wgpu::Texture, Vec<wgpu::TextureView>, wgpu::Buffer)>,
@@ -337,7 +351,16 @@ impl Renderer {
             return Err(over("max_buffer_size", limits.max_buffer_size));
         }
         let packed_bytes = packed_frame_bytes(cfg.width, cfg.height);
-        let rgb_pack = cfg.rgb_pack.resolve(info.device_type);
+        let mut rgb_pack = cfg.rgb_pack.resolve(info.device_type);
+        if rgb_pack == RgbPack::Direct && !host_target::is_lavapipe(&info) {
+            if cfg.rgb_pack == RgbPack::Direct {
+                return Err(RendererInitError::DirectUnsupported {
+                    adapter: adapter_name,
+                    reason: "it is not lavapipe on Vulkan".into(),
+                });
+            }
+            rgb_pack = RgbPack::Cpu;
+        }
         let gpu_pack = rgb_pack == RgbPack::Gpu;
         if gpu_pack && packed_bytes > limits.max_storage_buffer_binding_size {
             return Err(over(
@@ -389,6 +412,20 @@ impl Renderer {
             adapter: adapter_name.clone(),
             source,
         })?;
+        if rgb_pack == RgbPack::Direct {
+            // Try one layer now, so a driver that refuses falls back (or errors) here, once.
+            if let Err(reason) = host_target::create_layer(&device, cfg.width, cfg.height, "probe")
+            {
+                if cfg.rgb_pack == RgbPack::Direct {
+                    return Err(RendererInitError::DirectUnsupported {
+                        adapter: adapter_name,
+                        reason,
+                    });
+                }
+                tracing::debug!(%reason, "direct readback unavailable; packing from a copy");
+                rgb_pack = RgbPack::Cpu;
+            }
+        }
         // wgpu panics on uncaptured errors by default; keep the first one and return it from
         // the next render call instead.
         let device_error: Arc<Mutex<Option<String>>> = Arc::new(Mutex::new(None));
@@ -743,13 +780,13 @@ impl Renderer {
         self.device_error.lock().ok().and_then(|mut e| e.take())
     }
 
-    fn ensure_target(&mut self, envs: u32, with_tags: bool) {
+    fn ensure_target(&mut self, envs: u32, with_tags: bool) -> Result<(), RenderError> {
         let fits = self
             .target
             .as_ref()
             .is_some_and(|t| t.envs >= envs && (!with_tags || t.tags.is_some()));
         if fits {
-            return;
+            return Ok(());
         }
         // Grow to the largest batch seen so far; keep tags once they were asked for.
         let envs = envs.max(self.target.as_ref().map_or(0, |t| t.envs));
@@ -792,7 +829,18 @@ impl Renderer {
         } else {
             attachment_copy
         };
-        let colour = texture("colour-layers", COLOUR_FORMAT, colour_usage, size);
+        let direct = self.rgb_pack == RgbPack::Direct;
+        let host = if direct {
+            (0..envs)
+                .map(|_| {
+                    host_target::create_layer(&self.device, size.width, size.height, "colour-host")
+                })
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(RenderError::Device)?
+        } else {
+            Vec::new()
+        };
+        let colour = (!direct).then(|| texture("colour-layers", COLOUR_FORMAT, colour_usage, size));
         let depth = texture(
             "depth",
             DEPTH_FORMAT,
@@ -803,7 +851,7 @@ impl Renderer {
             },
         );
         let staging_bytes = self.padded_row_bytes as u64 * (size.height * envs) as u64;
-        let staging = self.packer.is_none().then(|| {
+        let staging = (self.packer.is_none() && !direct).then(|| {
             self.device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("colour-staging"),
                 size: staging_bytes,
@@ -811,59 +859,63 @@ impl Renderer {
                 mapped_at_creation: false,
             })
         });
-        let packed = self.packer.as_ref().map(|packer| {
-            let packed_bytes = self.packed_frame_bytes * envs as u64;
-            let (storage_usage, read_back) = if packer.mappable_storage {
-                (
-                    wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::MAP_READ,
-                    None,
-                )
-            } else {
-                let read_back = self.device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("packed-rgb-staging"),
+        let packed = self
+            .packer
+            .as_ref()
+            .zip(colour.as_ref())
+            .map(|(packer, colour)| {
+                let packed_bytes = self.packed_frame_bytes * envs as u64;
+                let (storage_usage, read_back) = if packer.mappable_storage {
+                    (
+                        wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::MAP_READ,
+                        None,
+                    )
+                } else {
+                    let read_back = self.device.create_buffer(&wgpu::BufferDescriptor {
+                        label: Some("packed-rgb-staging"),
+                        size: packed_bytes,
+                        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                        mapped_at_creation: false,
+                    });
+                    (
+                        wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+                        Some(read_back),
+                    )
+                };
+                let storage = self.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("packed-rgb"),
                     size: packed_bytes,
-                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                    usage: storage_usage,
                     mapped_at_creation: false,
                 });
-                (
-                    wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
-                    Some(read_back),
-                )
-            };
-            let storage = self.device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("packed-rgb"),
-                size: packed_bytes,
-                usage: storage_usage,
-                mapped_at_creation: false,
+                let layers = colour.create_view(&wgpu::TextureViewDescriptor {
+                    dimension: Some(wgpu::TextureViewDimension::D2Array),
+                    ..Default::default()
+                });
+                let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some("pack-rgb"),
+                    layout: &packer.layout,
+                    entries: &[
+                        wgpu::BindGroupEntry {
+                            binding: 0,
+                            resource: wgpu::BindingResource::TextureView(&layers),
+                        },
+                        wgpu::BindGroupEntry {
+                            binding: 1,
+                            resource: storage.as_entire_binding(),
+                        },
+                        wgpu::BindGroupEntry {
+                            binding: 2,
+                            resource: packer.params.as_entire_binding(),
+                        },
+                    ],
+                });
+                PackedTarget {
+                    bind_group,
+                    storage,
+                    read_back,
+                }
             });
-            let layers = colour.create_view(&wgpu::TextureViewDescriptor {
-                dimension: Some(wgpu::TextureViewDimension::D2Array),
-                ..Default::default()
-            });
-            let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("pack-rgb"),
-                layout: &packer.layout,
-                entries: &[
-                    wgpu::BindGroupEntry {
-                        binding: 0,
-                        resource: wgpu::BindingResource::TextureView(&layers),
-                    },
-                    wgpu::BindGroupEntry {
-                        binding: 1,
-                        resource: storage.as_entire_binding(),
-                    },
-                    wgpu::BindGroupEntry {
-                        binding: 2,
-                        resource: packer.params.as_entire_binding(),
-                    },
-                ],
-            });
-            PackedTarget {
-                bind_group,
-                storage,
-                read_back,
-            }
-        });
         let tags = with_tags.then(|| {
             let tex = texture("tag-layers", TAG_FORMAT, attachment_copy, size);
             let views = layer_views(&tex);
@@ -876,15 +928,21 @@ impl Renderer {
             });
             (tex, views, buf)
         });
+        let colour_views = match &colour {
+            Some(colour) => layer_views(colour),
+            None => host.iter().map(|layer| layer.view.clone()).collect(),
+        };
         self.target = Some(Target {
             envs,
-            colour_views: layer_views(&colour),
+            colour_views,
             colour,
+            host,
             depth_view: depth.create_view(&Default::default()),
             tags,
             staging,
             packed,
         });
+        Ok(())
     }
 
     /// Swaps the meshes of dynamic parts that project smaller than `lod_px` for their coarse
@@ -1080,7 +1138,7 @@ impl Renderer {
         }
         let n = scenes.len() as u32;
         let with_tags = readback == Readback::ColourAndTags;
-        self.ensure_target(n, with_tags);
+        self.ensure_target(n, with_tags)?;
         let mut stats = Vec::with_capacity(scenes.len());
         for (i, scene) in scenes.iter().enumerate() {
             let (instances, static_uploaded, coarse_instances) =
@@ -1188,7 +1246,9 @@ impl Renderer {
         let packed_bytes = self.packed_frame_bytes * n as u64;
         // The buffer that holds the colour frames once mapped, and the bytes used of it.
         let mut colour: Option<(&wgpu::Buffer, u64)> = None;
-        if readback != Readback::None {
+        // `RgbPack::Direct`: the colour layers are read where they were drawn, no copy.
+        let direct = readback != Readback::None && !target.host.is_empty();
+        if readback != Readback::None && !direct {
             match (&target.packed, &self.packer, &target.staging) {
                 (Some(packed), Some(packer), _) => {
                     // Copy 1: every layer packed to tight RGB in one dispatch.
@@ -1217,9 +1277,12 @@ impl Renderer {
                     });
                 }
                 (_, _, Some(staging)) => {
+                    let Some(colour_texture) = &target.colour else {
+                        return Err(RenderError::Device("colour target missing".into()));
+                    };
                     // Copy 1: all layers in one command, layer i lands at i·H rows.
                     encoder.copy_texture_to_buffer(
-                        target.colour.as_image_copy(),
+                        colour_texture.as_image_copy(),
                         wgpu::TexelCopyBufferInfo {
                             buffer: staging,
                             layout,
@@ -1246,15 +1309,13 @@ impl Renderer {
             _ => None,
         };
         self.queue.submit(Some(encoder.finish()));
-        let Some((colour_buffer, colour_bytes)) = colour else {
+        if colour.is_none() && !direct {
             self.device.poll(wgpu::PollType::wait_indefinitely())?;
             return self.finish(stats);
-        };
+        }
 
-        let buffers: [Option<(&wgpu::Buffer, u64)>; 2] = [
-            Some((colour_buffer, colour_bytes)),
-            tag_buffer.map(|b| (b, padded_bytes)),
-        ];
+        let buffers: [Option<(&wgpu::Buffer, u64)>; 2] =
+            [colour, tag_buffer.map(|b| (b, padded_bytes))];
         let expected = buffers.iter().flatten().count();
         if let Ok(mut results) = self.map_results.lock() {
             results.clear();
@@ -1300,7 +1361,14 @@ impl Renderer {
         let padded = self.padded_row_bytes as usize;
         let row_rgba = w as usize * 4;
         let frame_rows = h as usize;
-        {
+        if direct {
+            let _span = tracing::trace_span!("readback_rgb").entered();
+            // Copy 1 (the only one): the finished layers, packed into the caller's slices.
+            let simd = true;
+            for (layer, out) in target.host.iter().zip(outs.iter_mut()) {
+                rgba_rows_to_rgb(layer.bytes(), layer.row_pitch, row_rgba, out, simd);
+            }
+        } else if let Some((colour_buffer, colour_bytes)) = colour {
             let _span = tracing::trace_span!("readback_rgb").entered();
             let view = match colour_buffer.slice(..colour_bytes).get_mapped_range() {
                 Ok(v) => v,
@@ -1562,8 +1630,8 @@ fn make_camera_buffer(
     (buffer, group)
 }
 
-/// Copy 2 of 2 on the CPU path: padded RGBA rows of the mapped staging buffer → tight RGB
-/// rows in `out`.
+/// Padded RGBA rows → tight RGB rows in `out`: copy 2 of 2 on the CPU path (from the mapped
+/// staging buffer), the only copy on the direct path (from the render target itself).
 /// `simd: false` keeps the portable word loop (the bench's baseline).
 pub(crate) fn rgba_rows_to_rgb(
     src: &[u8],
@@ -1577,6 +1645,8 @@ pub(crate) fn rgba_rows_to_rgb(
     let ssse3 = simd && std::arch::is_x86_feature_detected!("ssse3");
     #[cfg(not(target_arch = "x86_64"))]
     let _ = simd;
+    #[cfg(target_arch = "x86_64")]
+    let mut streamed = false;
     for (src_row, dst_row) in src
         .chunks_exact(padded_row)
         .zip(out.chunks_exact_mut(row_rgb))
@@ -1585,10 +1655,16 @@ pub(crate) fn rgba_rows_to_rgb(
         #[cfg(target_arch = "x86_64")]
         if ssse3 {
             // SAFETY: the CPU supports SSSE3 (checked just above).
-            unsafe { rgba_row_to_rgb_ssse3(src_row, dst_row) };
+            streamed |= unsafe { rgba_row_to_rgb_ssse3(src_row, dst_row) };
             continue;
         }
         rgba_row_to_rgb_words(src_row, dst_row);
+    }
+    // Streaming stores are weakly ordered: fence them before the frame is published.
+    #[cfg(target_arch = "x86_64")]
+    if streamed {
+        // SAFETY: SSE2 is part of the x86_64 baseline.
+        unsafe { std::arch::x86_64::_mm_sfence() };
     }
 }
 
@@ -1616,15 +1692,57 @@ fn rgba_row_to_rgb_words(src: &[u8], dst: &mut [u8]) {
     }
 }
 
-/// One `pshufb` turns four RGBA pixels into 12 RGB bytes; each 16-byte store overlaps the
-/// next one's first 4 bytes, so the last group (no 4 spare bytes after it) goes the word way.
+/// Sixteen RGBA pixels (four 16-byte loads) become 48 RGB bytes (three 16-byte stores): two
+/// `pshufb`s and an `or` per store. Where `dst` is 16-byte aligned (frames in the
+/// 64-byte-aligned shared-memory samples, widths a multiple of 16) the stores are streaming
+/// ones: the frame goes to memory for the learner to read without first pulling each
+/// destination line into this core's cache. The caller fences after the last row. Pixels
+/// left over after the last whole block take the four-pixel shuffle, then the word loop.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "ssse3")]
-fn rgba_row_to_rgb_ssse3(src: &[u8], dst: &mut [u8]) {
-    use std::arch::x86_64::{__m128i, _mm_loadu_si128, _mm_setr_epi8, _mm_shuffle_epi8};
+fn rgba_row_to_rgb_ssse3(src: &[u8], dst: &mut [u8]) -> bool {
+    use std::arch::x86_64::{
+        __m128i, _mm_loadu_si128, _mm_or_si128, _mm_setr_epi8, _mm_shuffle_epi8, _mm_storeu_si128,
+        _mm_stream_si128,
+    };
     let pixels = (dst.len() / 3).min(src.len() / 4);
-    let keep_rgb = _mm_setr_epi8(0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1);
+    // Byte i of each mask picks a source byte for output byte i (-1: zero).
+    let a_lo = _mm_setr_epi8(0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1);
+    let b_hi = _mm_setr_epi8(-1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, 0, 1, 2, 4);
+    let b_lo = _mm_setr_epi8(5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1, -1, -1, -1, -1);
+    let c_hi = _mm_setr_epi8(-1, -1, -1, -1, -1, -1, -1, -1, 0, 1, 2, 4, 5, 6, 8, 9);
+    let c_lo = _mm_setr_epi8(
+        10, 12, 13, 14, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1,
+    );
+    let d_hi = _mm_setr_epi8(-1, -1, -1, -1, 0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14);
+    let stream = dst.as_ptr().align_offset(16) == 0;
     let mut i = 0;
+    for (s, d) in src[..pixels / 16 * 64]
+        .chunks_exact(64)
+        .zip(dst.chunks_exact_mut(48))
+    {
+        // SAFETY: `s` has 64 bytes and `d` 48 (chunks_exact); loads and `storeu` accept any
+        // address, and `stream` (16-byte alignment) holds for every block of a row whose
+        // start is aligned, since blocks are 48 bytes.
+        unsafe {
+            let load = |k: usize| _mm_loadu_si128(s.as_ptr().add(16 * k).cast::<__m128i>());
+            let (a, b, c, e) = (load(0), load(1), load(2), load(3));
+            let out = [
+                _mm_or_si128(_mm_shuffle_epi8(a, a_lo), _mm_shuffle_epi8(b, b_hi)),
+                _mm_or_si128(_mm_shuffle_epi8(b, b_lo), _mm_shuffle_epi8(c, c_hi)),
+                _mm_or_si128(_mm_shuffle_epi8(c, c_lo), _mm_shuffle_epi8(e, d_hi)),
+            ];
+            for (k, v) in out.into_iter().enumerate() {
+                let q = d.as_mut_ptr().add(16 * k).cast::<__m128i>();
+                if stream {
+                    _mm_stream_si128(q, v);
+                } else {
+                    _mm_storeu_si128(q, v);
+                }
+            }
+        }
+        i += 16;
+    }
     while i + 4 <= pixels && 3 * i + 16 <= dst.len() {
         let s = &src[4 * i..4 * i + 16];
         let d = &mut dst[3 * i..3 * i + 16];
@@ -1632,12 +1750,12 @@ fn rgba_row_to_rgb_ssse3(src: &[u8], dst: &mut [u8]) {
         // stores accept any address.
         unsafe {
             let v = _mm_loadu_si128(s.as_ptr().cast::<__m128i>());
-            let rgb = _mm_shuffle_epi8(v, keep_rgb);
-            std::arch::x86_64::_mm_storeu_si128(d.as_mut_ptr().cast::<__m128i>(), rgb);
+            _mm_storeu_si128(d.as_mut_ptr().cast::<__m128i>(), _mm_shuffle_epi8(v, a_lo));
         }
         i += 4;
     }
     rgba_row_to_rgb_words(&src[4 * i..4 * pixels], &mut dst[3 * i..3 * pixels]);
+    stream && pixels >= 16
 }
 
 /// Object pixel counts from a tag buffer, sorted by object id.
@@ -1669,18 +1787,32 @@ mod tests {
 
     #[test]
     fn simd_and_word_packing_agree_on_every_row_length() {
-        for w in [1usize, 3, 4, 5, 7, 8, 15, 16, 17, 53, 224] {
-            let src: Vec<u8> = (0..w * 4).map(|i| (i * 37 % 251) as u8).collect();
-            let mut expected = vec![0u8; w * 3];
+        let widths = [
+            1usize, 3, 4, 5, 7, 8, 15, 16, 17, 20, 31, 32, 33, 53, 224, 640,
+        ];
+        for w in widths {
+            let rows = 3;
+            let src: Vec<u8> = (0..w * 4 * rows).map(|i| (i * 37 % 251) as u8).collect();
+            let mut expected = vec![0u8; w * 3 * rows];
             for (d, s) in expected.chunks_exact_mut(3).zip(src.chunks_exact(4)) {
                 d.copy_from_slice(&s[..3]);
             }
-            let mut words = vec![0u8; w * 3];
-            rgba_row_to_rgb_words(&src, &mut words);
+            let mut words = vec![0u8; w * 3 * rows];
+            for (d, s) in words.chunks_exact_mut(w * 3).zip(src.chunks_exact(w * 4)) {
+                rgba_row_to_rgb_words(s, d);
+            }
             assert_eq!(words, expected, "width {w}");
-            let mut fast = vec![0u8; w * 3];
-            rgba_rows_to_rgb(&src, w * 4, w * 4, &mut fast, true);
-            assert_eq!(fast, expected, "width {w}");
+            // Offsets 0 and 16 give 16-byte-aligned rows where w·3 is a multiple of 16
+            // (streaming stores); the others take the unaligned stores.
+            let mut buffer = vec![0u8; w * 3 * rows + 64];
+            let aligned = buffer.as_ptr().align_offset(16);
+            for offset in [0, 1, 5, 16] {
+                let start = aligned + offset;
+                let fast = &mut buffer[start..start + w * 3 * rows];
+                fast.fill(0);
+                rgba_rows_to_rgb(&src, w * 4, w * 4, fast, true);
+                assert_eq!(fast, &expected[..], "width {w}, offset {offset}");
+            }
         }
     }
 

@@ -241,10 +241,11 @@ fn batch_matches_single_renders() {
 }
 
 #[test]
-fn gpu_and_cpu_rgb_packing_give_the_same_bytes() {
+fn direct_gpu_and_cpu_rgb_packing_give_the_same_bytes() {
     // 37 × 53 has an odd pixel count (the last 4-pixel group is partial) and rows that the
-    // CPU path pads; batches of 3 check the per-layer frame offsets.
-    for (height, width) in [(37, 53), (128, 128)] {
+    // CPU path pads; batches of 3 check the per-layer frame offsets. 48 × 64 rows are whole
+    // 16-pixel blocks, which the pack writes with streaming stores.
+    for (height, width) in [(37, 53), (48, 64), (128, 128)] {
         let scenes: Vec<SceneView> = (0..3)
             .map(|i| {
                 let mut s = SceneView::demo();
@@ -265,8 +266,15 @@ fn gpu_and_cpu_rgb_packing_give_the_same_bytes() {
         };
         let (gpu_batch, gpu_single) = frames(RgbPack::Gpu);
         let (cpu_batch, cpu_single) = frames(RgbPack::Cpu);
+        // Direct reads lavapipe's render targets in place (the adapter here is lavapipe).
+        let (direct_batch, direct_single) = frames(RgbPack::Direct);
         assert!(gpu_batch == cpu_batch, "{height}x{width} batch");
         assert!(gpu_single == cpu_single, "{height}x{width} single");
+        assert!(direct_batch == cpu_batch, "{height}x{width} direct batch");
+        assert!(
+            direct_single == cpu_single,
+            "{height}x{width} direct single"
+        );
         let frame = gpu_single.len();
         assert!(gpu_single == gpu_batch[frame..2 * frame]);
         assert!(gpu_single.iter().any(|&b| b != gpu_single[0]));

@@ -386,6 +386,8 @@ impl Transport {
             .service_builder(&service_name(&name)?)
             .publish_subscribe::<[u8]>()
             .user_header::<ObsHeader>()
+            // Pixel rows start 64-byte aligned, so the renderer's pack can use streaming stores.
+            .payload_alignment(iceoryx2::prelude::Alignment::ALIGN_64)
             .enable_safe_overflow(false)
             .history_size(0)
             .max_publishers(s.max_actors)
@@ -739,6 +741,8 @@ mod tests {
         let publisher = transport.obs_publisher(&service, 12).unwrap();
         for seq in 0..2u64 {
             let mut sample = publisher.loan_slice_uninit(12).unwrap();
+            // Every sample's pixels start 64-byte aligned (the renderer streams into them).
+            assert_eq!(sample.payload_mut().as_ptr().align_offset(64), 0);
             sample.user_header_mut().seq = seq;
             for (i, byte) in sample.payload_mut().iter_mut().enumerate() {
                 byte.write(i as u8 + seq as u8);
@@ -772,6 +776,8 @@ mod tests {
             .service_builder(&name)
             .publish_subscribe::<[u8]>()
             .user_header::<ObsHeader>()
+            // The frames' alignment, so that only the QoS differs from askact's service.
+            .payload_alignment(iceoryx2::prelude::Alignment::ALIGN_64)
             .open_or_create()
             .unwrap();
         let subscriber = naive.subscriber_builder().create().unwrap();

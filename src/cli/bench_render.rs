@@ -1,6 +1,6 @@
 //! `askact bench-render`: renderer frames/s per core and CPU-ms per frame, single and batched,
 //! with the readback share measured against a draw-only baseline in the same run, and the
-//! readback path's speed against a baseline path (the earlier scalar CPU pack by default).
+//! readback path's speed against a baseline path (the earlier renderer by default).
 
 use anyhow::Context;
 
@@ -18,16 +18,16 @@ pub struct Args {
     /// Horizontal field of view, degrees.
     #[arg(long, default_value_t = 90.0)]
     pub hfov_deg: f32,
-    /// Readback path to measure: auto, gpu, cpu or cpu_scalar.
+    /// Readback path to measure: auto, direct, gpu, cpu or cpu_scalar.
     #[arg(long, default_value = "auto")]
     pub rgb_pack: render::RgbPack,
     /// Coarse meshes for parts under this projected radius in pixels (0: full detail).
     #[arg(long, default_value_t = render::RenderConfig::default().lod_px)]
     pub lod_px: f32,
     /// Path measured alongside in the same rounds, reported as a ratio: PACK/LOD_PX, e.g.
-    /// auto/0 (the default: full detail, the earlier renderer) or cpu_scalar/7.5; "none"
-    /// skips it.
-    #[arg(long, default_value = "auto/0")]
+    /// cpu/0 (the default: the earlier renderer, readback through a copy and full detail),
+    /// cpu/7.5 (the copy alone) or cpu_scalar/7.5; "none" skips it.
+    #[arg(long, default_value = "cpu/0")]
     pub baseline: String,
     /// Also write the report as JSON to this file.
     #[arg(long)]
