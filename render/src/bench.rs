@@ -6,10 +6,12 @@
 //! step (so dynamic instances are re-uploaded each frame, as in training). CPU time is the
 //! whole process's, summed over its threads' scheduler run times (see [`process_cpu_s`]), so it
 //! includes lavapipe's worker threads; "per core" divides frames by CPU seconds. The readback share is
-//! `1 − cpu(draw only) / cpu(draw + copy + RGB pack)` for the same frames.
+//! `1 − cpu(draw only) / cpu(draw + readback)` for the same frames, and a baseline's speedup
+//! `cpu(baseline) / cpu(measured)`; both are medians over 16 rounds of per-round ratios, so that
+//! load from other processes, which comes in bursts on a shared machine, moves single rounds.
 //!
-//! With `baseline` set (default: every part in full detail, `lod_px = 0`, the earlier
-//! renderer) the same frames are also rendered by a second renderer using that path, in the
+//! With `baseline` set (default: the earlier renderer, with readback through a texture →
+//! buffer copy, every part in full detail and interpolated shading everywhere) the same frames are also rendered by a second renderer using that path, in the
 //! same interleaved rounds, and the report gives the measured path's speed as a ratio against
 //! it.
 
@@ -46,12 +48,15 @@ pub struct BenchConfig {
 pub struct BaselinePath {
     pub rgb_pack: RgbPack,
     pub lod_px: f32,
+    /// `RenderConfig::flat_faceted`.
+    pub flat_faceted: bool,
 }
 
 impl BaselinePath {
     /// "cpu, lod 0 px".
     pub fn name(&self) -> String {
-        format!("{}, lod {} px", self.rgb_pack.name(), self.lod_px)
+        let shading = if self.flat_faceted { "" } else { ", smooth" };
+        format!("{}, lod {} px{shading}", self.rgb_pack.name(), self.lod_px)
     }
 }
 
@@ -69,6 +74,7 @@ impl Default for BenchConfig {
             baseline: Some(BaselinePath {
                 rgb_pack: RgbPack::Cpu,
                 lod_px: 0.0,
+                flat_faceted: false,
             }),
         }
     }
@@ -115,9 +121,11 @@ pub struct ResolutionReport {
     /// Share of drawn instances that took a coarse mesh, over the single-env case's warm-up
     /// frames.
     pub coarse_share: f64,
+    /// Triangles submitted per frame, mean over the same frames.
+    pub triangles_per_frame: f64,
     pub frame_bytes: usize,
-    /// Wall time of the CPU path's copy 2 alone (RGBA→RGB into the caller's buffer, SIMD
-    /// where available), measured directly.
+    /// Wall time of the RGBA→RGB pack alone (into the caller's buffer, SIMD where
+    /// available), measured directly: the direct path's only copy, the CPU path's second.
     pub pack_rgb_ms_per_frame: f64,
     /// The same with the portable word loop (`CpuScalar`).
     pub pack_rgb_scalar_ms_per_frame: f64,
@@ -256,6 +264,7 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
             Some(path) => Some(open(&RenderConfig {
                 rgb_pack: path.rgb_pack,
                 lod_px: path.lod_px,
+                flat_faceted: path.flat_faceted,
                 ..render_cfg.clone()
             })?),
             None => None,
@@ -268,7 +277,7 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
         };
         let mut cases = Vec::new();
         // Instances drawn and drawn coarse, over the single-env case's warm-up frames.
-        let (mut drawn, mut coarse) = (0u64, 0u64);
+        let (mut drawn, mut coarse, mut triangles, mut counted) = (0u64, 0u64, 0u64, 0u64);
         for envs in [1, cfg.batch_envs] {
             let calls = cfg.frames.div_ceil(envs);
             let warm_calls = cfg.warmup_frames.div_ceil(envs).max(1);
@@ -286,54 +295,77 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
                 if envs == 1 {
                     drawn += stats.iter().map(|s| s.instances as u64).sum::<u64>();
                     coarse += stats.iter().map(|s| s.coarse_instances as u64).sum::<u64>();
+                    triangles += stats.iter().map(|s| s.triangles as u64).sum::<u64>();
+                    counted += stats.len() as u64;
                 }
                 if let Some(b) = baseline.as_mut() {
                     b.render_batch_contiguous(scenes(step), &mut frames)
                         .map_err(render_err)?;
                 }
             }
-            // Full frames, the baseline path and the draw-only baseline alternate in rounds,
-            // so load that other processes put on the machine hits all alike.
-            let rounds = 8u32;
-            let (mut wall_s, mut cpu_s, mut draw_cpu_s, mut base_cpu_s) = (0.0, 0.0, 0.0, 0.0);
+
+            // Full frames, the baseline path and each path's draw-only frames alternate in
+            // short rounds, so load that other processes put on the machine hits all alike.
+            let rounds = 16u32.min(calls);
+            // CPU seconds per round: [full, draw only, baseline full, baseline draw only].
+            let mut per_round: Vec<[f64; 4]> = Vec::with_capacity(rounds as usize);
+            let mut wall_s = 0.0;
             for round in 0..rounds {
                 let steps_in_round = (round * calls / rounds)..((round + 1) * calls / rounds);
+                let mut cpu = [0.0; 4];
                 let meter = Meter::start();
                 for step in steps_in_round.clone() {
                     renderer
                         .render_batch_contiguous(scenes(step), &mut frames)
                         .map_err(render_err)?;
                 }
-                let (wall, cpu) = meter.stop();
+                let (wall, full) = meter.stop();
                 wall_s += wall;
-                cpu_s += cpu;
+                cpu[0] = full;
+                let meter = Meter::start();
+                for step in steps_in_round.clone() {
+                    renderer
+                        .render_batch_without_readback(scenes(step))
+                        .map_err(render_err)?;
+                }
+                cpu[1] = meter.stop().1;
                 if let Some(b) = baseline.as_mut() {
                     let meter = Meter::start();
                     for step in steps_in_round.clone() {
                         b.render_batch_contiguous(scenes(step), &mut frames)
                             .map_err(render_err)?;
                     }
-                    base_cpu_s += meter.stop().1;
+                    cpu[2] = meter.stop().1;
+                    let meter = Meter::start();
+                    for step in steps_in_round {
+                        b.render_batch_without_readback(scenes(step))
+                            .map_err(render_err)?;
+                    }
+                    cpu[3] = meter.stop().1;
                 }
-                let meter = Meter::start();
-                for step in steps_in_round {
-                    renderer
-                        .render_batch_without_readback(scenes(step))
-                        .map_err(render_err)?;
-                }
-                draw_cpu_s += meter.stop().1;
+                per_round.push(cpu);
             }
+            let total = |k: usize| per_round.iter().map(|r| r[k]).sum::<f64>();
+            let (cpu_s, base_cpu_s) = (total(0), total(2));
+            // Ratios are medians of per-round ratios: a burst of outside load that lands in
+            // one round moves that round's ratio, not the result.
+            let ratio = |f: &dyn Fn(&[f64; 4]) -> f64| median(per_round.iter().map(f).collect());
+            let readback_share = ratio(&|r| 1.0 - r[1] / r[0]).max(0.0);
+            let base_readback_share = ratio(&|r| 1.0 - r[3] / r[2]).max(0.0);
+            let speedup = ratio(&|r| r[2] / r[0]);
+            let draw_cpu_s = total(1);
             let n = (calls * envs) as f64;
             let fps_per_core = n / cpu_s;
             let baseline_report = baseline.as_ref().map(|b| BaselineReport {
                 path: BaselinePath {
                     rgb_pack: b.rgb_pack(),
                     lod_px: b.config().lod_px,
+                    flat_faceted: b.config().flat_faceted,
                 },
                 fps_per_core: n / base_cpu_s,
                 cpu_ms_per_frame: base_cpu_s * 1e3 / n,
-                readback_share: (1.0 - draw_cpu_s / base_cpu_s).max(0.0),
-                speedup: base_cpu_s / cpu_s,
+                readback_share: base_readback_share,
+                speedup,
             });
             cases.push(CaseReport {
                 mode: if envs == 1 { "single" } else { "batched" }.into(),
@@ -345,7 +377,7 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
                 fps_per_core,
                 cpu_ms_per_frame: cpu_s * 1e3 / n,
                 draw_only_cpu_ms_per_frame: draw_cpu_s * 1e3 / n,
-                readback_share: (1.0 - draw_cpu_s / cpu_s).max(0.0),
+                readback_share,
                 baseline: baseline_report,
             });
             tracing::info!(height, width, envs, fps_per_core, "render bench case");
@@ -358,6 +390,7 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
             rgb_pack: renderer.rgb_pack(),
             lod_px: cfg.lod_px,
             coarse_share: coarse as f64 / drawn.max(1) as f64,
+            triangles_per_frame: triangles as f64 / counted.max(1) as f64,
             frame_bytes: renderer.frame_bytes(),
             pack_rgb_ms_per_frame,
             pack_rgb_scalar_ms_per_frame,
@@ -368,6 +401,16 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
 }
 
 /// Copy 2 alone, on a buffer shaped like the staging buffer.
+/// The middle value (the mean of the middle two for an even count); NaN for none.
+fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    match values.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => values[n / 2],
+        n => 0.5 * (values[n / 2 - 1] + values[n / 2]),
+    }
+}
+
 fn time_pack(width: u32, height: u32, frames: u32, simd: bool) -> f64 {
     let padded = (width * 4).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT)
         * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
@@ -442,11 +485,12 @@ impl BenchReport {
                 ));
             }
             s.push_str(&format!(
-                "{:>9} CPU RGBA->RGB pack alone (cpu paths' copy 2): {:.3} ms/frame SIMD, \
-                 {:.3} scalar; {:.0}% of drawn instances coarse\n",
+                "{:>9} CPU RGBA->RGB pack alone: {:.3} ms/frame SIMD, {:.3} scalar; \
+                 {:.0} triangles a frame, {:.0}% of drawn instances coarse\n",
                 name,
                 r.pack_rgb_ms_per_frame,
                 r.pack_rgb_scalar_ms_per_frame,
+                r.triangles_per_frame,
                 r.coarse_share * 100.0
             ));
             if let Some(goal) = goal_fps(r.height, r.width) {
@@ -476,5 +520,18 @@ fn goal_fps(height: u32, width: u32) -> Option<u32> {
         (224, 224) => Some(1200),
         (480, 640) => Some(300),
         _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_takes_the_middle_and_ignores_one_outlier() {
+        assert_eq!(median(vec![3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(vec![4.0, 1.0, 3.0, 2.0]), 2.5);
+        assert_eq!(median(vec![0.1, 0.1, 0.1, 9.0, 0.1]), 0.1);
+        assert!(median(Vec::new()).is_nan());
     }
 }

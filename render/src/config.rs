@@ -102,6 +102,10 @@ pub struct RenderConfig {
     /// the true outline by under a pixel, and lavapipe sets up a third of the triangles.
     /// 0 draws every part in full detail.
     pub lod_px: f32,
+    /// Draw meshes whose triangles each have one normal (boxes) with flat interpolation: the
+    /// same pixels, and lavapipe skips interpolating their colour per pixel. `false` only
+    /// for the bench's baseline.
+    pub flat_faceted: bool,
 }
 
 impl Default for RenderConfig {
@@ -118,6 +122,7 @@ impl Default for RenderConfig {
             set_of_marks: false,
             rgb_pack: RgbPack::Auto,
             lod_px: 7.5,
+            flat_faceted: true,
         }
     }
 }

@@ -97,6 +97,9 @@ pub struct MeshRange {
     pub first_index: u32,
     pub index_count: u32,
     pub base_vertex: i32,
+    /// Every triangle's three vertices share one normal (boxes), so flat shading draws the
+    /// same pixels as interpolated shading, for less per-pixel work.
+    pub faceted: bool,
 }
 
 /// All primitive meshes, concatenated.
@@ -295,12 +298,17 @@ impl MeshLibrary {
                 Mesh::Torus => torus(&mut local, 5),
                 Mesh::TorusCoarse => torus(&mut local, 3),
             }
+            let faceted = local.indices.chunks_exact(3).all(|t| {
+                let normal = |i: u16| local.vertices[i as usize].normal;
+                normal(t[0]) == normal(t[1]) && normal(t[1]) == normal(t[2])
+            });
             b.vertices.extend_from_slice(&local.vertices);
             b.indices.extend_from_slice(&local.indices);
             ranges[mesh.index()] = MeshRange {
                 first_index: first_index as u32,
                 index_count: (b.indices.len() - first_index) as u32,
                 base_vertex: first_vertex as i32,
+                faceted,
             };
         }
         MeshLibrary {
@@ -314,6 +322,18 @@ impl MeshLibrary {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn only_boxes_are_faceted() {
+        let lib = MeshLibrary::build();
+        for mesh in Mesh::ALL {
+            assert_eq!(
+                lib.ranges[mesh.index()].faceted,
+                mesh == Mesh::Cube,
+                "{mesh:?}"
+            );
+        }
+    }
 
     #[test]
     fn every_mesh_has_triangles_and_valid_indices() {

@@ -122,6 +122,8 @@ pub struct RenderStats {
     /// Of those, drawn with a coarse mesh (see `RenderConfig::lod_px`).
     pub coarse_instances: u32,
     pub draw_calls: u32,
+    /// Triangles submitted (before back-face and frustum clipping on the device).
+    pub triangles: u32,
     /// The scene's static part was (re)uploaded for this frame.
     pub static_uploaded: bool,
     /// Set-of-Marks labels drawn on this frame (empty unless enabled).
@@ -224,8 +226,9 @@ pub struct Renderer {
     adapter_name: String,
     device: wgpu::Device,
     queue: wgpu::Queue,
-    colour_pipeline: wgpu::RenderPipeline,
-    tagged_pipeline: wgpu::RenderPipeline,
+    /// Interpolated and flat (for faceted meshes) variants: `[smooth, flat]`.
+    colour_pipelines: [wgpu::RenderPipeline; 2],
+    tagged_pipelines: [wgpu::RenderPipeline; 2],
     camera_layout: wgpu::BindGroupLayout,
     camera_buffer: wgpu::Buffer,
     camera_bind_group: wgpu::BindGroup,
@@ -487,13 +490,13 @@ impl Renderer {
             write_mask: wgpu::ColorWrites::ALL,
         });
         let make_pipeline =
-            |label: &str, entry: &str, targets: &[Option<wgpu::ColorTargetState>]| {
+            |label: &str, (vs, fs): (&str, &str), targets: &[Option<wgpu::ColorTargetState>]| {
                 device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
                     label: Some(label),
                     layout: Some(&layout),
                     vertex: wgpu::VertexState {
                         module: &shader,
-                        entry_point: Some("vs_main"),
+                        entry_point: Some(vs),
                         compilation_options: Default::default(),
                         buffers: &buffers,
                     },
@@ -514,7 +517,7 @@ impl Renderer {
                     multisample: Default::default(),
                     fragment: Some(wgpu::FragmentState {
                         module: &shader,
-                        entry_point: Some(entry),
+                        entry_point: Some(fs),
                         compilation_options: Default::default(),
                         targets,
                     }),
@@ -522,9 +525,16 @@ impl Renderer {
                     cache: None,
                 })
             };
-        let colour_pipeline =
-            make_pipeline("colour", "fs_colour", std::slice::from_ref(&colour_target));
-        let tagged_pipeline = make_pipeline("tagged", "fs_tagged", &[colour_target, tag_target]);
+        let colour_only = std::slice::from_ref(&colour_target);
+        let colour_pipelines = [
+            make_pipeline("colour", ("vs_main", "fs_colour"), colour_only),
+            make_pipeline("colour-flat", ("vs_flat", "fs_colour_flat"), colour_only),
+        ];
+        let with_tags = [colour_target, tag_target];
+        let tagged_pipelines = [
+            make_pipeline("tagged", ("vs_main", "fs_tagged"), &with_tags),
+            make_pipeline("tagged-flat", ("vs_flat", "fs_tagged_flat"), &with_tags),
+        ];
 
         let meshes = MeshLibrary::build();
         let vertex_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
@@ -561,8 +571,8 @@ impl Renderer {
             adapter_name,
             device,
             queue,
-            colour_pipeline,
-            tagged_pipeline,
+            colour_pipelines,
+            tagged_pipelines,
             camera_layout,
             camera_buffer,
             camera_bind_group,
@@ -1147,6 +1157,7 @@ impl Renderer {
                 instances,
                 coarse_instances,
                 draw_calls: 0,
+                triangles: 0,
                 static_uploaded,
                 marks: Vec::new(),
             });
@@ -1203,11 +1214,11 @@ impl Renderer {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
-            pass.set_pipeline(if with_tags {
-                &self.tagged_pipeline
+            let pipelines = if with_tags {
+                &self.tagged_pipelines
             } else {
-                &self.colour_pipeline
-            });
+                &self.colour_pipelines
+            };
             pass.set_vertex_buffer(0, self.vertex_buffer.slice(..));
             pass.set_index_buffer(self.index_buffer.slice(..), wgpu::IndexFormat::Uint16);
             let offset = (i as u64 * self.camera_stride) as u32;
@@ -1220,8 +1231,16 @@ impl Renderer {
                 .iter()
                 .flat_map(|&c| slot.static_runs[slot.cell_runs[c].clone()].iter());
             let mut draws = 0u32;
+            let mut triangles = 0u32;
+            let mut bound: Option<bool> = None;
             for run in slot.dynamic_runs.iter().chain(static_runs) {
                 let r = self.mesh_ranges[run.mesh.index()];
+                let flat = r.faceted && self.cfg.flat_faceted;
+                if bound != Some(flat) {
+                    pass.set_pipeline(&pipelines[usize::from(flat)]);
+                    bound = Some(flat);
+                }
+                triangles += r.index_count / 3 * run.instance_count;
                 pass.draw_indexed(
                     r.first_index..r.first_index + r.index_count,
                     r.base_vertex,
@@ -1230,6 +1249,7 @@ impl Renderer {
                 draws += 1;
             }
             stat.draw_calls = draws;
+            stat.triangles = triangles;
         }
         let rows = h * n;
         let copy_size = wgpu::Extent3d {

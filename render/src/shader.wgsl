@@ -23,6 +23,15 @@ struct VertexOut {
     @location(1) @interpolate(flat) tag: u32,
 };
 
+// For meshes whose triangles each have one normal (boxes): their three vertex colours are
+// equal, so flat gives the same pixels as interpolating, and lavapipe skips the per-pixel
+// interpolation (about a tenth of a frame).
+struct FlatOut {
+    @builtin(position) clip: vec4<f32>,
+    @location(0) @interpolate(flat) colour: vec3<f32>,
+    @location(1) @interpolate(flat) tag: u32,
+};
+
 // Lighting per vertex: boxes have one normal per face, so this equals per-pixel lighting
 // there, and lavapipe's per-pixel cost (the bulk of a frame) shrinks to one interpolation.
 fn lit(normal: vec3<f32>, colour: vec3<f32>) -> vec3<f32> {
@@ -33,8 +42,7 @@ fn lit(normal: vec3<f32>, colour: vec3<f32>) -> vec3<f32> {
     return min(colour * light, vec3<f32>(1.0));
 }
 
-@vertex
-fn vs_main(v: VertexIn) -> VertexOut {
+fn shade(v: VertexIn) -> VertexOut {
     let p = vec4<f32>(v.position, 1.0);
     let world = vec3<f32>(dot(v.row0, p), dot(v.row1, p), dot(v.row2, p));
     let c0 = vec3<f32>(v.row0.x, v.row1.x, v.row2.x);
@@ -49,8 +57,24 @@ fn vs_main(v: VertexIn) -> VertexOut {
     return out;
 }
 
+@vertex
+fn vs_main(v: VertexIn) -> VertexOut {
+    return shade(v);
+}
+
+@vertex
+fn vs_flat(v: VertexIn) -> FlatOut {
+    let s = shade(v);
+    return FlatOut(s.clip, s.colour, s.tag);
+}
+
 @fragment
 fn fs_colour(in: VertexOut) -> @location(0) vec4<f32> {
+    return vec4<f32>(in.colour, 1.0);
+}
+
+@fragment
+fn fs_colour_flat(in: FlatOut) -> @location(0) vec4<f32> {
     return vec4<f32>(in.colour, 1.0);
 }
 
@@ -61,6 +85,14 @@ struct TaggedOut {
 
 @fragment
 fn fs_tagged(in: VertexOut) -> TaggedOut {
+    var out: TaggedOut;
+    out.colour = vec4<f32>(in.colour, 1.0);
+    out.tag = in.tag;
+    return out;
+}
+
+@fragment
+fn fs_tagged_flat(in: FlatOut) -> TaggedOut {
     var out: TaggedOut;
     out.colour = vec4<f32>(in.colour, 1.0);
     out.tag = in.tag;

@@ -282,6 +282,30 @@ fn direct_gpu_and_cpu_rgb_packing_give_the_same_bytes() {
 }
 
 #[test]
+fn flat_shading_of_boxes_gives_the_same_bytes_as_interpolating() {
+    let scenes: Vec<SceneView> = (0..4)
+        .map(|step| render::bench::bench_scene(step, step))
+        .collect();
+    let frames = |flat_faceted| {
+        let cfg = RenderConfig {
+            flat_faceted,
+            ..RenderConfig::default().with_resolution(96, 128)
+        };
+        let mut r = Renderer::new(&cfg).unwrap();
+        let mut batch = vec![0u8; r.frame_bytes() * scenes.len()];
+        r.render_batch_contiguous(&scenes, &mut batch).unwrap();
+        batch
+    };
+    let (flat, smooth) = (frames(true), frames(false));
+    assert!(
+        flat == smooth,
+        "{} bytes differ",
+        differing_pixels(&flat, &smooth)
+    );
+    assert!(flat.iter().any(|&b| b != flat[0]));
+}
+
+#[test]
 fn contents_of_a_closed_cabinet_do_not_show_through_the_door_seam() {
     let mut r = Renderer::new(&RenderConfig::default().with_resolution(240, 320)).unwrap();
     let mut scene = room();

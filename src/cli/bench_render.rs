@@ -24,10 +24,11 @@ pub struct Args {
     /// Coarse meshes for parts under this projected radius in pixels (0: full detail).
     #[arg(long, default_value_t = render::RenderConfig::default().lod_px)]
     pub lod_px: f32,
-    /// Path measured alongside in the same rounds, reported as a ratio: PACK/LOD_PX, e.g.
-    /// cpu/0 (the default: the earlier renderer, readback through a copy and full detail),
-    /// cpu/7.5 (the copy alone) or cpu_scalar/7.5; "none" skips it.
-    #[arg(long, default_value = "cpu/0")]
+    /// Path measured alongside in the same rounds, reported as a ratio: PACK/LOD_PX[/smooth]
+    /// ("smooth": interpolated shading on boxes too), e.g. cpu/0/smooth (the default: the
+    /// earlier renderer), cpu/7.5 (readback through a copy, all else as now) or auto/7.5/smooth
+    /// (flat shading alone); "none" skips it.
+    #[arg(long, default_value = "cpu/0/smooth")]
     pub baseline: String,
     /// Also write the report as JSON to this file.
     #[arg(long)]
@@ -58,10 +59,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let baseline = match args.baseline.as_str() {
         "none" => None,
         other => {
-            let (pack, lod) = other
-                .split_once('/')
-                .with_context(|| format!("--baseline {other:?} is not PACK/LOD_PX, e.g. auto/0"))?;
+            let mut parts = other.split('/');
+            let (Some(pack), Some(lod), shading, None) =
+                (parts.next(), parts.next(), parts.next(), parts.next())
+            else {
+                anyhow::bail!(
+                    "--baseline {other:?} is not PACK/LOD_PX[/smooth], e.g. cpu/0/smooth"
+                );
+            };
+            let flat_faceted = match shading {
+                None => true,
+                Some("smooth") => false,
+                Some(x) => anyhow::bail!("--baseline: {x:?} is not \"smooth\""),
+            };
             Some(render::bench::BaselinePath {
+                flat_faceted,
                 rgb_pack: pack
                     .parse()
                     .map_err(anyhow::Error::msg)
