@@ -15,7 +15,7 @@ fn main() -> std::process::ExitCode {
     match cli::dispatch(args.command) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("error: {err:#}");
+            eprintln!("error: {}", cli::error_report(&err));
             std::process::ExitCode::FAILURE
         }
     }

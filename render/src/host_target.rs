@@ -47,11 +47,16 @@ impl HostLayer {
     }
 }
 
-/// Whether this adapter is lavapipe on Vulkan, the only driver [`create_layer`] is for.
+/// Whether this adapter is lavapipe on Vulkan, the only driver [`create_layer`] is for
+/// (llvmpipe through GL is the same rasteriser, but wgpu's GL images are not Vulkan images).
 pub(crate) fn is_lavapipe(info: &wgpu::AdapterInfo) -> bool {
-    info.backend == wgpu::Backend::Vulkan
-        && info.device_type == wgpu::DeviceType::Cpu
-        && info.name.starts_with("llvmpipe")
+    is_lavapipe_adapter(info.backend, info.device_type, &info.name)
+}
+
+fn is_lavapipe_adapter(backend: wgpu::Backend, device_type: wgpu::DeviceType, name: &str) -> bool {
+    backend == wgpu::Backend::Vulkan
+        && device_type == wgpu::DeviceType::Cpu
+        && name.starts_with("llvmpipe")
 }
 
 /// A `width` × `height` RGBA8 colour target in mapped host memory, or why not.
@@ -202,5 +207,29 @@ pub(crate) fn create_layer(
             len,
             row_pitch,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_lavapipe_on_vulkan_reads_in_place() {
+        let llvmpipe = "llvmpipe (LLVM 15.0.6, 256 bits)";
+        let cpu = wgpu::DeviceType::Cpu;
+        assert!(is_lavapipe_adapter(wgpu::Backend::Vulkan, cpu, llvmpipe));
+        assert!(!is_lavapipe_adapter(wgpu::Backend::Gl, cpu, llvmpipe));
+        assert!(!is_lavapipe_adapter(
+            wgpu::Backend::Vulkan,
+            cpu,
+            "SwiftShader Device"
+        ));
+        let gpu = wgpu::DeviceType::DiscreteGpu;
+        assert!(!is_lavapipe_adapter(
+            wgpu::Backend::Vulkan,
+            gpu,
+            "NVIDIA H100 80GB HBM3"
+        ));
     }
 }

@@ -114,6 +114,23 @@ pub fn dispatch(command: Command) -> anyhow::Result<()> {
     }
 }
 
+/// The error and its causes on one line, as `{:#}` prints them, less any cause whose text an
+/// earlier message already quotes (many library errors name their source in their own text).
+pub fn error_report(err: &anyhow::Error) -> String {
+    let mut text = String::new();
+    for cause in err.chain() {
+        let message = cause.to_string();
+        if text.contains(&message) {
+            continue;
+        }
+        if !text.is_empty() {
+            text.push_str(": ");
+        }
+        text.push_str(&message);
+    }
+    text
+}
+
 pub fn init_tracing(verbose: u8) {
     let default = match verbose {
         0 => "info",
@@ -127,4 +144,31 @@ pub fn init_tracing(verbose: u8) {
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
         .try_init();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("opening the renderer: {source}")]
+    struct Quoting {
+        source: std::io::Error,
+    }
+
+    #[test]
+    fn error_report_names_each_cause_once() {
+        let io = std::io::Error::other("no adapter");
+        let err = anyhow::Error::new(Quoting { source: io }).context("render benchmark");
+        assert_eq!(
+            format!("{err:#}"),
+            "render benchmark: opening the renderer: no adapter: no adapter"
+        );
+        assert_eq!(
+            error_report(&err),
+            "render benchmark: opening the renderer: no adapter"
+        );
+        let plain = anyhow::anyhow!("bad config").context("loading run.toml");
+        assert_eq!(error_report(&plain), "loading run.toml: bad config");
+    }
 }
