@@ -7,8 +7,10 @@
 //! whole process's, summed over its threads' scheduler run times (see [`process_cpu_s`]), so it
 //! includes lavapipe's worker threads; "per core" divides frames by CPU seconds. The readback share is
 //! `1 − cpu(draw only) / cpu(draw + readback)` for the same frames, and a baseline's speedup
-//! `cpu(baseline) / cpu(measured)`; both are medians over 16 rounds of per-round ratios, so that
-//! load from other processes, which comes in bursts on a shared machine, moves single rounds.
+//! `cpu(baseline) / cpu(measured)`; both are medians over (up to) 16 rounds of per-round ratios,
+//! so that load from other processes, which comes in bursts on a shared machine, moves single
+//! rounds. Within a round the paths run forwards over half its frames and backwards over the
+//! rest, so a steady drift in the machine's speed cancels out of each ratio.
 //!
 //! With `baseline` set (default: the earlier renderer, with readback through a texture →
 //! buffer copy, every part in full detail and interpolated shading everywhere) the same frames are also rendered by a second renderer using that path, in the
@@ -306,42 +308,44 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
 
             // Full frames, the baseline path and each path's draw-only frames alternate in
             // short rounds, so load that other processes put on the machine hits all alike.
-            let rounds = 16u32.min(calls);
+            let rounds = 16u32.min(calls / 2).max(1);
             // CPU seconds per round: [full, draw only, baseline full, baseline draw only].
             let mut per_round: Vec<[f64; 4]> = Vec::with_capacity(rounds as usize);
             let mut wall_s = 0.0;
             for round in 0..rounds {
-                let steps_in_round = (round * calls / rounds)..((round + 1) * calls / rounds);
+                let steps = (round * calls / rounds)..((round + 1) * calls / rounds);
+                let mid = steps.start + (steps.end - steps.start) / 2;
                 let mut cpu = [0.0; 4];
-                let meter = Meter::start();
-                for step in steps_in_round.clone() {
-                    renderer
-                        .render_batch_contiguous(scenes(step), &mut frames)
-                        .map_err(render_err)?;
-                }
-                let (wall, full) = meter.stop();
-                wall_s += wall;
-                cpu[0] = full;
-                let meter = Meter::start();
-                for step in steps_in_round.clone() {
-                    renderer
-                        .render_batch_without_readback(scenes(step))
-                        .map_err(render_err)?;
-                }
-                cpu[1] = meter.stop().1;
-                if let Some(b) = baseline.as_mut() {
-                    let meter = Meter::start();
-                    for step in steps_in_round.clone() {
-                        b.render_batch_contiguous(scenes(step), &mut frames)
+                // The paths run forwards over the round's first half and backwards over its
+                // second (A B C D, then D C B A), so a steady drift in the machine's speed
+                // weighs them all alike.
+                for (half, order) in [
+                    (steps.start..mid, [0, 1, 2, 3]),
+                    (mid..steps.end, [3, 2, 1, 0]),
+                ] {
+                    for k in order {
+                        let meter = Meter::start();
+                        for step in half.clone() {
+                            let scenes = scenes(step);
+                            match (k, baseline.as_mut()) {
+                                (0, _) => renderer
+                                    .render_batch_contiguous(scenes, &mut frames)
+                                    .map(drop),
+                                (1, _) => renderer.render_batch_without_readback(scenes),
+                                (2, Some(b)) => {
+                                    b.render_batch_contiguous(scenes, &mut frames).map(drop)
+                                }
+                                (_, Some(b)) => b.render_batch_without_readback(scenes),
+                                (_, None) => Ok(()),
+                            }
                             .map_err(render_err)?;
+                        }
+                        let (wall, used) = meter.stop();
+                        if k == 0 {
+                            wall_s += wall;
+                        }
+                        cpu[k] += used;
                     }
-                    cpu[2] = meter.stop().1;
-                    let meter = Meter::start();
-                    for step in steps_in_round {
-                        b.render_batch_without_readback(scenes(step))
-                            .map_err(render_err)?;
-                    }
-                    cpu[3] = meter.stop().1;
                 }
                 per_round.push(cpu);
             }
