@@ -498,13 +498,19 @@ impl BenchReport {
                 r.coarse_share * 100.0
             ));
             if let Some(goal) = goal_fps(r.height, r.width) {
-                let best = r.cases.iter().map(|c| c.fps_per_core).fold(0.0, f64::max);
+                // The fps goal is for batched calls, the way an actor renders its envs.
+                let batched = r
+                    .cases
+                    .iter()
+                    .filter(|c| c.mode == "batched")
+                    .map(|c| c.fps_per_core)
+                    .fold(0.0, f64::max);
                 let worst_share = r.cases.iter().map(|c| c.readback_share).fold(0.0, f64::max);
                 s.push_str(&format!(
-                    "{:>9} goals: fps/core >= {goal} (best {best:.0}: {}), readback < 10% \
+                    "{:>9} goals: fps/core >= {goal} batched ({batched:.0}: {}), readback < 10% \
                      (worst {:.1}%: {})\n",
                     name,
-                    if best >= goal as f64 {
+                    if batched >= goal as f64 {
                         "met"
                     } else {
                         "not met"

@@ -413,7 +413,8 @@ fn render(args: &Args) -> anyhow::Result<Section> {
                 ("batched", Some(s)) => row.vs("single env per call", s.fps_per_core),
                 _ => row.vs("draw only (no readback)", draw_fps),
             };
-            if let Some(g) = goal {
+            // The goal is for the mode actors render in: all their envs in one call.
+            if let (Some(g), "batched") = (goal, c.mode.as_str()) {
                 row = row.goal(Goal::value(Cmp::AtLeast, g));
             }
             rows.push(row);
@@ -435,10 +436,10 @@ fn render(args: &Args) -> anyhow::Result<Section> {
             rows.push(
                 Row::new(
                     format!("readback share of frame CPU, {at} {}", c.mode),
-                    "",
-                    c.readback_share,
+                    "%",
+                    c.readback_share * 100.0,
                 )
-                .goal(Goal::value(Cmp::Below, 0.10)),
+                .goal(Goal::value(Cmp::Below, 10.0)),
             );
         }
     }
@@ -446,8 +447,9 @@ fn render(args: &Args) -> anyhow::Result<Section> {
         target: "render".into(),
         method: format!(
             "Renderer on {} ({} cores): {} frames per case, single env per call and batched; CPU \
-             time from {}; readback share = 1 − draw-only CPU ÷ full CPU, measured in alternating \
-             rounds.",
+             time from {}; readback share = 1 − draw-only CPU ÷ full CPU; shares and speedups are \
+             medians over rounds that run the paths forwards, then backwards. The fps goals are \
+             for batched calls, the way an actor renders its envs.",
             r.adapter, r.cores, cfg.frames, r.cpu_time_source
         ),
         rows,
