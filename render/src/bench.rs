@@ -404,7 +404,6 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
     Ok(report)
 }
 
-/// Copy 2 alone, on a buffer shaped like the staging buffer.
 /// The middle value (the mean of the middle two for an even count); NaN for none.
 fn median(mut values: Vec<f64>) -> f64 {
     values.sort_by(f64::total_cmp);
@@ -415,6 +414,7 @@ fn median(mut values: Vec<f64>) -> f64 {
     }
 }
 
+/// The RGBA→RGB pack alone, on a buffer shaped like a padded staging buffer.
 fn time_pack(width: u32, height: u32, frames: u32, simd: bool) -> f64 {
     let padded = (width * 4).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT)
         * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;

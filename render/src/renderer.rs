@@ -113,6 +113,8 @@ pub enum RenderError {
     Map(String),
     #[error("the GPU device reported an error: {0}")]
     Device(String),
+    #[error(transparent)]
+    HostTarget(#[from] host_target::HostTargetError),
 }
 
 /// What one frame cost and showed.
@@ -415,20 +417,6 @@ impl Renderer {
             adapter: adapter_name.clone(),
             source,
         })?;
-        if rgb_pack == RgbPack::Direct {
-            // Try one layer now, so a driver that refuses falls back (or errors) here, once.
-            if let Err(reason) = host_target::create_layer(&device, cfg.width, cfg.height, "probe")
-            {
-                if cfg.rgb_pack == RgbPack::Direct {
-                    return Err(RendererInitError::DirectUnsupported {
-                        adapter: adapter_name,
-                        reason,
-                    });
-                }
-                tracing::debug!(%reason, "direct readback unavailable; packing from a copy");
-                rgb_pack = RgbPack::Cpu;
-            }
-        }
         // wgpu panics on uncaptured errors by default; keep the first one and return it from
         // the next render call instead.
         let device_error: Arc<Mutex<Option<String>>> = Arc::new(Mutex::new(None));
@@ -440,6 +428,29 @@ impl Renderer {
                 }
             }
         }));
+        if rgb_pack == RgbPack::Direct {
+            // Try one layer now (after the error sink is set, so wgpu reports rather than
+            // panics), so that a driver that refuses falls back, or errors, here and once.
+            let probe = host_target::create_layer(&device, cfg.width, cfg.height, "probe")
+                .map(drop)
+                .map_err(|e| e.to_string())
+                .and_then(
+                    |()| match device_error.lock().ok().and_then(|mut e| e.take()) {
+                        Some(error) => Err(error),
+                        None => Ok(()),
+                    },
+                );
+            if let Err(reason) = probe {
+                if cfg.rgb_pack == RgbPack::Direct {
+                    return Err(RendererInitError::DirectUnsupported {
+                        adapter: adapter_name,
+                        reason,
+                    });
+                }
+                tracing::debug!(%reason, "direct readback unavailable; packing from a copy");
+                rgb_pack = RgbPack::Cpu;
+            }
+        }
 
         let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("askact-render-shader"),
@@ -845,8 +856,7 @@ impl Renderer {
                 .map(|_| {
                     host_target::create_layer(&self.device, size.width, size.height, "colour-host")
                 })
-                .collect::<Result<Vec<_>, _>>()
-                .map_err(RenderError::Device)?
+                .collect::<Result<Vec<_>, _>>()?
         } else {
             Vec::new()
         };
@@ -1384,9 +1394,8 @@ impl Renderer {
         if direct {
             let _span = tracing::trace_span!("readback_rgb").entered();
             // Copy 1 (the only one): the finished layers, packed into the caller's slices.
-            let simd = true;
             for (layer, out) in target.host.iter().zip(outs.iter_mut()) {
-                rgba_rows_to_rgb(layer.bytes(), layer.row_pitch, row_rgba, out, simd);
+                rgba_rows_to_rgb(layer.bytes(), layer.row_pitch, row_rgba, out, true);
             }
         } else if let Some((colour_buffer, colour_bytes)) = colour {
             let _span = tracing::trace_span!("readback_rgb").entered();

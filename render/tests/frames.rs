@@ -266,15 +266,23 @@ fn direct_gpu_and_cpu_rgb_packing_give_the_same_bytes() {
         };
         let (gpu_batch, gpu_single) = frames(RgbPack::Gpu);
         let (cpu_batch, cpu_single) = frames(RgbPack::Cpu);
-        // Direct reads lavapipe's render targets in place (the adapter here is lavapipe).
-        let (direct_batch, direct_single) = frames(RgbPack::Direct);
         assert!(gpu_batch == cpu_batch, "{height}x{width} batch");
         assert!(gpu_single == cpu_single, "{height}x{width} single");
-        assert!(direct_batch == cpu_batch, "{height}x{width} direct batch");
-        assert!(
-            direct_single == cpu_single,
-            "{height}x{width} direct single"
-        );
+        // Direct reads lavapipe's render targets in place; elsewhere init refuses it.
+        let probe = RenderConfig {
+            rgb_pack: RgbPack::Direct,
+            ..RenderConfig::default().with_resolution(height, width)
+        };
+        if let Err(RendererInitError::DirectUnsupported { adapter, .. }) = Renderer::new(&probe) {
+            assert!(!adapter.contains("(Vulkan)") || !adapter.starts_with("llvmpipe"));
+        } else {
+            let (direct_batch, direct_single) = frames(RgbPack::Direct);
+            assert!(direct_batch == cpu_batch, "{height}x{width} direct batch");
+            assert!(
+                direct_single == cpu_single,
+                "{height}x{width} direct single"
+            );
+        }
         let frame = gpu_single.len();
         assert!(gpu_single == gpu_batch[frame..2 * frame]);
         assert!(gpu_single.iter().any(|&b| b != gpu_single[0]));

@@ -114,19 +114,21 @@ pub fn dispatch(command: Command) -> anyhow::Result<()> {
     }
 }
 
-/// The error and its causes on one line, as `{:#}` prints them, less any cause whose text an
-/// earlier message already quotes (many library errors name their source in their own text).
+/// The error and its causes on one line, as `{:#}` prints them, less any cause that the message
+/// before it already ends with (many library errors end their text with `: {source}`).
 pub fn error_report(err: &anyhow::Error) -> String {
     let mut text = String::new();
+    let mut last = String::new();
     for cause in err.chain() {
         let message = cause.to_string();
-        if text.contains(&message) {
+        if !last.is_empty() && last.ends_with(&message) {
             continue;
         }
         if !text.is_empty() {
             text.push_str(": ");
         }
         text.push_str(&message);
+        last = message;
     }
     text
 }
@@ -170,5 +172,8 @@ mod tests {
         );
         let plain = anyhow::anyhow!("bad config").context("loading run.toml");
         assert_eq!(error_report(&plain), "loading run.toml: bad config");
+        // A cause quoted elsewhere than at the end of its parent's message stays.
+        let mid = anyhow::anyhow!("timed out").context("connect timed out twice");
+        assert_eq!(error_report(&mid), "connect timed out twice: timed out");
     }
 }
