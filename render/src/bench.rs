@@ -96,7 +96,7 @@ pub struct CaseReport {
     pub cpu_ms_per_frame: f64,
     /// Same frames drawn without copy or map (the baseline).
     pub draw_only_cpu_ms_per_frame: f64,
-    /// Fraction of CPU time per frame spent on copy 1 + copy 2 (see `renderer`).
+    /// Fraction of CPU time per frame spent on readback (the copies listed in `renderer`).
     pub readback_share: f64,
     /// The baseline path on the same frames, when compared.
     pub baseline: Option<BaselineReport>,
