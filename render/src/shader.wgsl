@@ -85,16 +85,10 @@ struct TaggedOut {
 
 @fragment
 fn fs_tagged(in: VertexOut) -> TaggedOut {
-    var out: TaggedOut;
-    out.colour = vec4<f32>(in.colour, 1.0);
-    out.tag = in.tag;
-    return out;
+    return TaggedOut(vec4<f32>(in.colour, 1.0), in.tag);
 }
 
 @fragment
 fn fs_tagged_flat(in: FlatOut) -> TaggedOut {
-    var out: TaggedOut;
-    out.colour = vec4<f32>(in.colour, 1.0);
-    out.tag = in.tag;
-    return out;
+    return TaggedOut(vec4<f32>(in.colour, 1.0), in.tag);
 }
