@@ -100,6 +100,13 @@ pub struct CaseReport {
     pub readback_share: f64,
     /// The baseline path on the same frames, when compared.
     pub baseline: Option<BaselineReport>,
+    /// Interleaved rounds the frames were split into (16 unless too few frames).
+    #[serde(default)]
+    pub rounds: u32,
+    /// fps per core of the slowest and the quickest round: how much the machine's speed
+    /// moved during the case (a shared VM's neighbours move it).
+    #[serde(default)]
+    pub round_fps_per_core: (f64, f64),
 }
 
 /// The baseline path measured in the same rounds as a case.
@@ -229,10 +236,16 @@ pub fn bench_scene(env: u32, step: u32) -> SceneView {
 }
 
 pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
-    if cfg.frames == 0 || cfg.batch_envs == 0 {
-        return Err(BenchError::Config(
-            "frames and batch_envs must be > 0".into(),
-        ));
+    if cfg.frames == 0 {
+        return Err(BenchError::Config("frames must be > 0".into()));
+    }
+    if cfg.batch_envs < 2 {
+        // With 1 the "batched" case would repeat the single-env one, and the fps goals
+        // (for batched calls) would judge it.
+        return Err(BenchError::Config(format!(
+            "batch_envs is {}: it must be at least 2 (the single-env case is always measured)",
+            cfg.batch_envs
+        )));
     }
     let mut report = BenchReport {
         adapter: String::new(),
@@ -308,9 +321,11 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
 
             // Full frames, the baseline path and each path's draw-only frames alternate in
             // short rounds, so load that other processes put on the machine hits all alike.
-            let rounds = 16u32.min(calls / 2).max(1);
+            let rounds = ROUNDS.min(calls / 2).max(1);
             // CPU seconds per round: [full, draw only, baseline full, baseline draw only].
             let mut per_round: Vec<[f64; 4]> = Vec::with_capacity(rounds as usize);
+            // Frames per round, for each round's own fps.
+            let mut round_frames: Vec<f64> = Vec::with_capacity(rounds as usize);
             let mut wall_s = 0.0;
             for round in 0..rounds {
                 let steps = (round * calls / rounds)..((round + 1) * calls / rounds);
@@ -348,6 +363,7 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
                     }
                 }
                 per_round.push(cpu);
+                round_frames.push(f64::from((steps.end - steps.start) * envs));
             }
             let total = |k: usize| per_round.iter().map(|r| r[k]).sum::<f64>();
             let (cpu_s, base_cpu_s) = (total(0), total(2));
@@ -360,6 +376,10 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
             let draw_cpu_s = total(1);
             let n = (calls * envs) as f64;
             let fps_per_core = n / cpu_s;
+            let round_fps = per_round.iter().zip(&round_frames).map(|(r, f)| f / r[0]);
+            let round_fps_per_core = round_fps.fold((f64::INFINITY, 0.0), |(lo, hi), x| {
+                (lo.min(x), f64::max(hi, x))
+            });
             let baseline_report = baseline.as_ref().map(|b| BaselineReport {
                 path: BaselinePath {
                     rgb_pack: b.rgb_pack(),
@@ -383,6 +403,8 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
                 draw_only_cpu_ms_per_frame: draw_cpu_s * 1e3 / n,
                 readback_share,
                 baseline: baseline_report,
+                rounds,
+                round_fps_per_core,
             });
             tracing::info!(height, width, envs, fps_per_core, "render bench case");
         }
@@ -403,6 +425,9 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
     }
     Ok(report)
 }
+
+/// Rounds a case's frames are split into, when it has at least two calls a round.
+const ROUNDS: u32 = 16;
 
 /// The middle value (the mean of the middle two for an even count); NaN for none.
 fn median(mut values: Vec<f64>) -> f64 {
@@ -497,6 +522,32 @@ impl BenchReport {
                 r.triangles_per_frame,
                 r.coarse_share * 100.0
             ));
+            let spread: Vec<String> = r
+                .cases
+                .iter()
+                .map(|c| {
+                    format!(
+                        "{} {:.0}-{:.0}",
+                        c.mode, c.round_fps_per_core.0, c.round_fps_per_core.1
+                    )
+                })
+                .collect();
+            s.push_str(&format!(
+                "{:>9} fps/core of the slowest and quickest round: {}\n",
+                name,
+                spread.join(", ")
+            ));
+            for c in r.cases.iter().filter(|c| c.rounds < ROUNDS) {
+                s.push_str(&format!(
+                    "{:>9} note: the {} case had {} frames, {} round(s) of the {ROUNDS} wanted: \
+                     its ratios and goals are not robust (--frames {} or more gives {ROUNDS})\n",
+                    name,
+                    c.mode,
+                    c.frames,
+                    c.rounds,
+                    2 * ROUNDS * c.envs_per_call
+                ));
+            }
             if let Some(goal) = goal_fps(r.height, r.width) {
                 // The fps goal is for batched calls, the way an actor renders its envs.
                 let batched = r
@@ -524,8 +575,8 @@ impl BenchReport {
     }
 }
 
-/// The issue's lavapipe throughput goals, per core.
-fn goal_fps(height: u32, width: u32) -> Option<u32> {
+/// The issue's lavapipe throughput goals, per core, for batched calls.
+pub fn goal_fps(height: u32, width: u32) -> Option<u32> {
     match (height, width) {
         (224, 224) => Some(1200),
         (480, 640) => Some(300),
@@ -543,5 +594,77 @@ mod tests {
         assert_eq!(median(vec![4.0, 1.0, 3.0, 2.0]), 2.5);
         assert_eq!(median(vec![0.1, 0.1, 0.1, 9.0, 0.1]), 0.1);
         assert!(median(Vec::new()).is_nan());
+    }
+
+    #[test]
+    fn a_batch_of_one_is_refused_before_any_rendering() {
+        let cfg = BenchConfig {
+            batch_envs: 1,
+            ..BenchConfig::default()
+        };
+        let err = run(&cfg).expect_err("batch 1 would repeat the single-env case");
+        assert!(matches!(err, BenchError::Config(_)), "{err}");
+        assert!(err.to_string().contains("at least 2"), "{err}");
+    }
+
+    fn case(mode: &str, envs: u32, frames: u32, rounds: u32) -> CaseReport {
+        CaseReport {
+            mode: mode.into(),
+            envs_per_call: envs,
+            frames,
+            wall_s: 1.0,
+            cpu_s: 1.0,
+            fps_wall: 1000.0,
+            fps_per_core: 1000.0,
+            cpu_ms_per_frame: 1.0,
+            draw_only_cpu_ms_per_frame: 0.95,
+            readback_share: 0.05,
+            baseline: None,
+            rounds,
+            round_fps_per_core: (900.0, 1100.0),
+        }
+    }
+
+    fn report(cases: Vec<CaseReport>) -> BenchReport {
+        BenchReport {
+            adapter: "test".into(),
+            cores: 2,
+            cpu_time_source: "test".into(),
+            resolutions: vec![ResolutionReport {
+                height: 224,
+                width: 224,
+                rgb_pack: RgbPack::Cpu,
+                lod_px: 7.5,
+                coarse_share: 0.0,
+                triangles_per_frame: 0.0,
+                frame_bytes: 224 * 224 * 3,
+                pack_rgb_ms_per_frame: 0.0,
+                pack_rgb_scalar_ms_per_frame: 0.0,
+                cases,
+            }],
+        }
+    }
+
+    #[test]
+    fn table_prints_round_spread_and_flags_too_few_rounds() {
+        let full = report(vec![
+            case("single", 1, 960, 16),
+            case("batched", 16, 960, 16),
+        ]);
+        let text = full.table();
+        assert!(text.contains("single 900-1100, batched 900-1100"), "{text}");
+        assert!(!text.contains("not robust"), "{text}");
+        let short = report(vec![case("single", 1, 4, 2), case("batched", 16, 16, 1)]);
+        let text = short.table();
+        assert!(
+            text.contains("the single case had 4 frames, 2 round(s)"),
+            "{text}"
+        );
+        assert!(text.contains("--frames 32 or more"), "{text}");
+        assert!(
+            text.contains("the batched case had 16 frames, 1 round(s)"),
+            "{text}"
+        );
+        assert!(text.contains("--frames 512 or more"), "{text}");
     }
 }

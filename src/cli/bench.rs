@@ -385,19 +385,25 @@ fn render(args: &Args) -> anyhow::Result<Section> {
         }
     } else {
         render::bench::BenchConfig {
-            frames: 480,
+            // 32 batched calls of 16: the 16 rounds of two calls the ratios are medians over.
+            frames: 512,
             ..Default::default()
         }
     };
     let r = render::bench::run(&cfg).context("render bench")?;
     let mut rows = Vec::new();
+    let mut notes = Vec::new();
     for res in &r.resolutions {
         let at = format!("{}x{}", res.height, res.width);
-        let goal = match (res.height, res.width) {
-            (224, 224) => Some(1200.0),
-            (480, 640) => Some(300.0),
-            _ => None,
-        };
+        for c in &res.cases {
+            let (lo, hi) = c.round_fps_per_core;
+            notes.push(format!(
+                "{at} {}: fps per core ranged {lo:.0}–{hi:.0} over its {} rounds (the machine's \
+                 speed moving under outside load)",
+                c.mode, c.rounds
+            ));
+        }
+        let goal = render::bench::goal_fps(res.height, res.width).map(f64::from);
         let single = res.cases.iter().find(|c| c.mode == "single");
         for c in &res.cases {
             let draw_fps = 1000.0 / c.draw_only_cpu_ms_per_frame.max(1e-9);
@@ -453,7 +459,7 @@ fn render(args: &Args) -> anyhow::Result<Section> {
             r.adapter, r.cores, cfg.frames, r.cpu_time_source
         ),
         rows,
-        notes: vec![],
+        notes,
         raw: raw(&r),
     })
 }
