@@ -655,7 +655,7 @@ pub fn run(cfg: ActorConfig) -> Result<ActorSummary, ActorError> {
             actor_id: cfg.actor_id,
             source,
         })?;
-    let swept = shm_schema::sweep_run_resources(&t.prefix).map_err(|e| ActorError::Io {
+    let swept = shm_schema::sweep_dead_nodes(&t.prefix).map_err(|e| ActorError::Io {
         actor_id: cfg.actor_id,
         what: "sweeping stale resources",
         reason: e.to_string(),

@@ -206,7 +206,7 @@ impl std::fmt::Debug for Gather {
 
 impl Gather {
     pub fn new(cfg: GatherConfig) -> Result<Gather, GatherError> {
-        let swept = shm_schema::sweep_run_resources(&cfg.transport.prefix)
+        let swept = shm_schema::sweep_dead_nodes(&cfg.transport.prefix)
             .map_err(|e| io("sweeping stale resources", e))?;
         if swept.dead_nodes_cleaned > 0 || swept.files_removed > 0 {
             tracing::info!(?swept, "cleaned stale iceoryx2 resources");

@@ -84,10 +84,10 @@ pub struct SweepReport {
     pub files_removed: usize,
 }
 
-/// Cleans up after dead processes of the run: removes the stale iceoryx2 resources of
-/// every dead node, and when no node of the run is alive any more, also every leftover
-/// file of the run in `/dev/shm` and under its root directory. Call it at start and exit.
-pub fn sweep_run_resources(prefix: &str) -> Result<SweepReport, ConfigError> {
+/// Removes the stale iceoryx2 resources of every dead node of the run (a killed peer's
+/// ports and node files) and leaves everything else. Safe beside peers that are starting:
+/// a process that joins a running set (an actor, the learner's gather) calls this.
+pub fn sweep_dead_nodes(prefix: &str) -> Result<SweepReport, ConfigError> {
     let config = iceoryx_config(prefix)?;
     let mut report = SweepReport::default();
     let listed = Node::<Ipc>::list(&config, |state| {
@@ -109,6 +109,16 @@ pub fn sweep_run_resources(prefix: &str) -> Result<SweepReport, ConfigError> {
         // No node directory yet means nothing to sweep.
         tracing::debug!(?err, "iceoryx2 node list failed");
     }
+    Ok(report)
+}
+
+/// [`sweep_dead_nodes`], then, when no node of the run is alive, removes every leftover
+/// file of the run in `/dev/shm` and under its root directory. Only for a moment when no
+/// process of the run can be starting: a launcher before it spawns its children or after
+/// they exit, a process on its way out. A peer creating its node between the listing and
+/// the removal would lose its files (two probes starting together failed that way).
+pub fn sweep_run_resources(prefix: &str) -> Result<SweepReport, ConfigError> {
+    let mut report = sweep_dead_nodes(prefix)?;
     if report.alive_nodes == 0 {
         for path in list_run_resources(prefix) {
             let removed = if path.is_dir() {
@@ -189,5 +199,23 @@ mod tests {
         assert_ne!(a.global.root_path(), b.global.root_path());
         assert_eq!(a.global.prefix.to_string(), iox_prefix("unit-a"));
         assert_eq!(iox_prefix("unit-a"), iox_prefix("unit-a"));
+    }
+
+    #[test]
+    fn only_the_full_sweep_removes_files_no_node_owns_yet() {
+        // A file in the run's root with no live node beside it is what a peer that is still
+        // creating its node looks like: joining processes must leave it.
+        let prefix = format!("unit-sweep-{}", std::process::id());
+        let root = root_dir(&prefix);
+        std::fs::create_dir_all(&root).unwrap();
+        let pending = root.join("node-being-created");
+        std::fs::write(&pending, b"").unwrap();
+        let report = sweep_dead_nodes(&prefix).unwrap();
+        assert_eq!(report.files_removed, 0, "{report:?}");
+        assert!(pending.exists());
+        let report = sweep_run_resources(&prefix).unwrap();
+        assert_eq!(report.alive_nodes, 0, "{report:?}");
+        assert!(report.files_removed > 0, "{report:?}");
+        assert!(list_run_resources(&prefix).is_empty());
     }
 }

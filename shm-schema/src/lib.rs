@@ -13,8 +13,8 @@ pub mod names;
 pub mod services;
 
 pub use config::{
-    iceoryx_config, list_run_files, list_run_resources, sweep_run_resources, ConfigError,
-    SweepReport,
+    iceoryx_config, list_run_files, list_run_resources, sweep_dead_nodes, sweep_run_resources,
+    ConfigError, SweepReport,
 };
 pub use judge::{
     decode_judge_request, decode_judge_response, encode_judge_request, encode_judge_response,

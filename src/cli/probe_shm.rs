@@ -4,7 +4,7 @@
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use shm_schema::{iceoryx_config, sweep_run_resources, Ipc};
+use shm_schema::{iceoryx_config, sweep_dead_nodes, sweep_run_resources, Ipc};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -37,7 +37,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     use iceoryx2::port::update_connections::UpdateConnections;
     use iceoryx2::prelude::*;
     let config = iceoryx_config(&args.prefix).context("probe prefix")?;
-    sweep_run_resources(&args.prefix).context("sweeping stale probe resources")?;
+    // Its peer may be creating its node right now: only dead nodes are swept here.
+    sweep_dead_nodes(&args.prefix).context("sweeping stale probe resources")?;
     let node = NodeBuilder::new()
         .config(&config)
         .create::<Ipc>()
