@@ -660,7 +660,7 @@ pub fn run(cfg: ActorConfig) -> Result<ActorSummary, ActorError> {
         what: "sweeping stale resources",
         reason: e.to_string(),
     })?;
-    if swept.dead_nodes_cleaned > 0 || swept.files_removed > 0 {
+    if swept.dead_nodes_cleaned > 0 {
         tracing::info!(?swept, "cleaned stale iceoryx2 resources");
     }
     let node_name = format!("actor-{}", cfg.actor_id);

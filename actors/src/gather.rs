@@ -208,7 +208,7 @@ impl Gather {
     pub fn new(cfg: GatherConfig) -> Result<Gather, GatherError> {
         let swept = shm_schema::sweep_dead_nodes(&cfg.transport.prefix)
             .map_err(|e| io("sweeping stale resources", e))?;
-        if swept.dead_nodes_cleaned > 0 || swept.files_removed > 0 {
+        if swept.dead_nodes_cleaned > 0 {
             tracing::info!(?swept, "cleaned stale iceoryx2 resources");
         }
         let transport = Transport::new(&cfg.transport, "learner-gather")?;

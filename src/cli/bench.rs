@@ -395,6 +395,8 @@ fn render(args: &Args) -> anyhow::Result<Section> {
     let mut notes = Vec::new();
     for res in &r.resolutions {
         let at = format!("{}x{}", res.height, res.width);
+        let goal = render::bench::goal_fps(res.height, res.width).map(f64::from);
+        let single = res.cases.iter().find(|c| c.mode == "single");
         for c in &res.cases {
             let (lo, hi) = c.round_fps_per_core;
             notes.push(format!(
@@ -402,10 +404,6 @@ fn render(args: &Args) -> anyhow::Result<Section> {
                  speed moving under outside load)",
                 c.mode, c.rounds
             ));
-        }
-        let goal = render::bench::goal_fps(res.height, res.width).map(f64::from);
-        let single = res.cases.iter().find(|c| c.mode == "single");
-        for c in &res.cases {
             let draw_fps = 1000.0 / c.draw_only_cpu_ms_per_frame.max(1e-9);
             let mut row = Row::new(
                 format!(
