@@ -9,6 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
 use crate::policy::cache::BatchCache;
+use crate::policy::qwen2::Qwen2ForCausalLM;
 use crate::policy::{segments_len, EmbedError, Frame, Policy, Segment};
 use crate::tokenizer::{EncodeError, Tokenizer, IM_END_ID, IM_START_ID};
 pub use crate::trie::Label;
@@ -91,9 +92,12 @@ impl ActionRecord {
     }
 }
 
-#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize, PartialEq)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct AgentConfig {
+    /// Keep the tries of recent action lists instead of rebuilding each env's at every
+    /// step (the same tries; off only for the bench's baseline of the earlier path).
+    pub cache_tries: bool,
     /// Text before a free-form question; None disables free decoding.
     pub free_question_prefix: Option<String>,
     /// Argmax instead of sampling (evaluation).
@@ -105,6 +109,18 @@ pub struct AgentConfig {
     /// so the names an action must copy sit next to the decision, not only at the start of
     /// the context. Not in the paper (it gives the instruction once); off by default.
     pub repeat_instruction: bool,
+}
+
+impl Default for AgentConfig {
+    fn default() -> Self {
+        Self {
+            cache_tries: true,
+            free_question_prefix: None,
+            greedy: false,
+            action_text: ActionText::default(),
+            repeat_instruction: false,
+        }
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -145,6 +161,49 @@ pub struct Agent {
     cache: BatchCache,
     next_frame_id: u64,
     prompt: Vec<u32>,
+    /// Tries by their action list: an env's list stays the same for a whole episode
+    /// (and the world's fixed list forever), and tokenizing hundreds of actions for
+    /// every env at every step was most of a rollout's time.
+    tries: TrieCache,
+}
+
+/// The tries of the most recent distinct action lists, keyed by the list itself.
+#[derive(Default)]
+struct TrieCache {
+    entries: std::collections::HashMap<Vec<String>, (Arc<ActionTrie>, u64)>,
+    clock: u64,
+}
+
+impl TrieCache {
+    /// Room for every env's episode list plus the world's fixed list, with slack.
+    const CAPACITY: usize = 256;
+
+    fn get_or_build(
+        &mut self,
+        actions: &[String],
+        build: impl FnOnce() -> Result<ActionTrie, TrieBuildError>,
+    ) -> Result<Arc<ActionTrie>, TrieBuildError> {
+        self.clock += 1;
+        if let Some((trie, used)) = self.entries.get_mut(actions) {
+            *used = self.clock;
+            return Ok(Arc::clone(trie));
+        }
+        let trie = Arc::new(build()?);
+        if self.entries.len() >= Self::CAPACITY {
+            // Evict the least recently used list.
+            if let Some(oldest) = self
+                .entries
+                .iter()
+                .min_by_key(|(_, (_, used))| *used)
+                .map(|(k, _)| k.clone())
+            {
+                self.entries.remove(&oldest);
+            }
+        }
+        self.entries
+            .insert(actions.to_vec(), (Arc::clone(&trie), self.clock));
+        Ok(trie)
+    }
 }
 
 impl std::fmt::Debug for Agent {
@@ -160,14 +219,14 @@ impl std::fmt::Debug for Agent {
 /// log-softmax (-inf at padding).
 pub fn gathered_log_probs(
     hidden: &Tensor,
-    lm_head: &Tensor,
+    lm: &Qwen2ForCausalLM,
     ids: &Tensor,
     valid: &Tensor,
 ) -> Tensor {
     let size = ids.size();
     let (n, a) = (size[0], size[1]);
     let d = hidden.size()[1];
-    let rows = lm_head.index_select(0, &ids.flatten(0, -1)).view([n, a, d]);
+    let rows = lm.lm_head_rows(&ids.flatten(0, -1)).view([n, a, d]);
     let logits = rows.bmm(&hidden.unsqueeze(2)).squeeze_dim(2);
     logits
         .masked_fill(&valid.logical_not(), f64::NEG_INFINITY)
@@ -207,6 +266,22 @@ fn pad_subsets(subsets: &[&[u32]], device: tch::Device) -> (Tensor, Tensor) {
         Tensor::from_slice(&valid)
             .to_device(device)
             .view([n, a as i64]),
+    )
+}
+
+fn build_trie(
+    tokenizer: &Tokenizer,
+    cfg: &AgentConfig,
+    policy: &Policy,
+    valid_actions: &[String],
+) -> Result<ActionTrie, TrieBuildError> {
+    ActionTrie::build(
+        tokenizer,
+        valid_actions,
+        cfg.action_text,
+        IM_END_ID,
+        cfg.free_question_prefix.as_deref(),
+        policy.cfg.max_free_tokens,
     )
 }
 
@@ -254,6 +329,7 @@ impl Agent {
             cache: BatchCache::new(policy, n_envs),
             next_frame_id: 0,
             prompt,
+            tries: TrieCache::default(),
         })
     }
 
@@ -287,14 +363,7 @@ impl Agent {
         policy: &Policy,
         valid_actions: &[String],
     ) -> Result<ActionTrie, TrieBuildError> {
-        ActionTrie::build(
-            &self.tokenizer,
-            valid_actions,
-            self.cfg.action_text,
-            IM_END_ID,
-            self.cfg.free_question_prefix.as_deref(),
-            policy.cfg.max_free_tokens,
-        )
+        build_trie(&self.tokenizer, &self.cfg, policy, valid_actions)
     }
 
     /// Chooses one action per env (one batched forward per decoded token).
@@ -335,9 +404,14 @@ impl Agent {
         let mut new_steps: Vec<Vec<Segment>> = Vec::with_capacity(obs.len());
         let mut contexts: Vec<Vec<Segment>> = Vec::with_capacity(obs.len());
         for (b, o) in obs.iter().enumerate() {
-            let trie = self
-                .trie_for(policy, &o.valid_actions)
-                .map_err(|source| ActError::Trie { env: b, source })?;
+            let (tokenizer, cfg) = (&self.tokenizer, &self.cfg);
+            let build = || build_trie(tokenizer, cfg, policy, &o.valid_actions);
+            let trie = if cfg.cache_tries {
+                self.tries.get_or_build(&o.valid_actions, build)
+            } else {
+                build().map(Arc::new)
+            }
+            .map_err(|source| ActError::Trie { env: b, source })?;
             let encode = |text: &str| {
                 self.tokenizer
                     .encode(text)
@@ -505,7 +579,12 @@ impl Agent {
                         .collect::<Vec<_>>(),
                 )
                 .to_device(policy.device);
-                let lp = gathered_log_probs(&hidden.index_select(0, &rows), lm_head, &ids, &valid);
+                let lp = gathered_log_probs(
+                    &hidden.index_select(0, &rows),
+                    &policy.language_model,
+                    &ids,
+                    &valid,
+                );
                 let ent = entropy_of(&lp);
                 let lp_cpu = Vec::<f32>::try_from(&lp.to_device(tch::Device::Cpu).flatten(0, -1))
                     .unwrap_or_default();
@@ -856,7 +935,12 @@ pub fn evaluate_scored(
     let idx = |v: &[i64]| Tensor::from_slice(v).to_device(device);
     if !sub_pos.is_empty() {
         let (ids, valid) = pad_subsets(&sub_sets, device);
-        let lp = gathered_log_probs(&flat.index_select(0, &idx(&sub_pos)), lm_head, &ids, &valid);
+        let lp = gathered_log_probs(
+            &flat.index_select(0, &idx(&sub_pos)),
+            &policy.language_model,
+            &ids,
+            &valid,
+        );
         let chosen = lp
             .gather(1, &idx(&sub_choice).unsqueeze(1), false)
             .squeeze_dim(1);
@@ -877,7 +961,7 @@ pub fn evaluate_scored(
         .collect();
     let m = Tensor::from_slice(&m).to_device(device);
     let lm = if context_lm {
-        context_nll(&flat, lm_head, &packed_rows, t, k)
+        context_nll(&flat, &policy.language_model, &packed_rows, t, k)
     } else {
         None
     };
@@ -889,7 +973,7 @@ pub fn evaluate_scored(
 /// tokens. None when no text token follows another position.
 fn context_nll(
     flat: &Tensor,
-    lm_head: &Tensor,
+    lm: &Qwen2ForCausalLM,
     rows: &[Vec<Segment>],
     t: i64,
     k: usize,
@@ -926,7 +1010,7 @@ fn context_nll(
         .collect();
     let device = flat.device();
     let ids: Vec<i64> = vocab.iter().map(|&v| i64::from(v)).collect();
-    let rows = lm_head.index_select(0, &Tensor::from_slice(&ids).to_device(device));
+    let rows = lm.lm_head_rows(&Tensor::from_slice(&ids).to_device(device));
     let hidden = flat.index_select(0, &Tensor::from_slice(&from).to_device(device));
     let logp = hidden.matmul(&rows.tr()).log_softmax(-1, Kind::Float);
     let nll = -logp

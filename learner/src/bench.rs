@@ -9,7 +9,6 @@ use serde::Serialize;
 use tch::{Device, Kind, Tensor};
 
 use crate::agent::{full_log_probs, gathered_log_probs, Observation};
-use crate::policy::PolicyConfig;
 use crate::ppo;
 use crate::tokenizer::Tokenizer;
 use crate::train::{EnvError, StepFeedback, TrainError, Trainer, TrainerConfig, VecEnv};
@@ -71,6 +70,11 @@ pub fn synthetic_actions() -> Vec<String> {
 
 impl SyntheticEnv {
     pub fn new(n: usize, image_size: i64) -> Self {
+        Self::with_actions(n, image_size, synthetic_actions())
+    }
+
+    /// Every env offers `actions`.
+    pub fn with_actions(n: usize, image_size: i64, actions: Vec<String>) -> Self {
         let frames = crate::policy::with_torch_rng(0, || {
             (0..8)
                 .map(|_| {
@@ -82,7 +86,7 @@ impl SyntheticEnv {
             n,
             step: 0,
             image_size,
-            actions: synthetic_actions(),
+            actions,
             frames,
         }
     }
@@ -121,17 +125,48 @@ impl VecEnv for SyntheticEnv {
     }
 }
 
+/// What `run` measures: the candidate learner path, optionally beside a baseline
+/// path (today's), on a synthetic batch with the given action list.
+#[derive(Debug, Clone)]
+pub struct BenchSpec {
+    pub candidate: TrainerConfig,
+    /// Measured in the same rounds, interleaved (ABBA), so machine drift cancels.
+    pub baseline: Option<TrainerConfig>,
+    pub batches: Vec<usize>,
+    /// The valid actions every env gets (the world's action list, or `synthetic_actions`).
+    pub actions: Vec<String>,
+    /// Timed iterations (rollout + PPO update) per path and batch, after one warm-up.
+    pub rounds: usize,
+}
+
+/// One learner path at one batch size: means over the timed rounds.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct PathResult {
+    /// Env steps over the wall time of rollout plus update (what bounds training).
+    pub steps_per_s: f64,
+    pub rollout_s: f64,
+    pub update_s: f64,
+    pub act_s: f64,
+    pub bootstrap_s: f64,
+    pub update_forward_s: f64,
+    pub update_backward_s: f64,
+    pub update_optimizer_s: f64,
+    pub decode_tokens_per_step: f64,
+    /// Model FLOPs (rollout forwards, update forwards and backwards: `policy::flops`).
+    pub flops_per_env_step: f64,
+    pub achieved_gflops: f64,
+    /// achieved ÷ a 1024² sgemm timed in the same run, on the same threads.
+    pub mfu: f64,
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct BatchResult {
     pub batch: usize,
-    pub inference_steps_per_s: f64,
-    pub decode_tokens_per_step: f64,
     pub rollout_env_steps: usize,
-    pub ppo_update_s: f64,
-    /// The same update with `ppo.minibatch_by_env` (episodes packed into rows).
-    pub ppo_update_packed_s: f64,
-    /// ppo_update_s ÷ ppo_update_packed_s.
-    pub packed_speedup: f64,
+    pub candidate: PathResult,
+    pub baseline: Option<PathResult>,
+    /// Median over rounds of baseline ÷ candidate iteration time.
+    pub speedup: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -150,61 +185,154 @@ pub struct BenchReport {
     pub config: String,
     pub device: String,
     pub threads: i32,
+    pub actions: usize,
+    /// A 1024×1024 float matmul, the machine's attainable rate for the MFU.
+    pub matmul_gflops: f64,
     pub batches: Vec<BatchResult>,
     pub logits: Vec<LogitsResult>,
 }
 
-/// Runs the whole bench on the CPU (or `device`).
+/// One timed iteration: (seconds, result with this round's numbers).
+fn time_iteration(
+    trainer: &mut Trainer,
+    env: &mut SyntheticEnv,
+) -> Result<(f64, PathResult), TrainError> {
+    let start = Instant::now();
+    let flops0 = crate::policy::flops::total();
+    let (steps, next_values, rollout) = trainer.collect(env)?;
+    let rollout_s = start.elapsed().as_secs_f64();
+    let flops1 = crate::policy::flops::total();
+    let (adv, ret) = ppo::compute_gae(&steps, env.n, &next_values, 0.99, 0.95);
+    let t = Instant::now();
+    let update = trainer.update_on(&steps, &adv, &ret, ppo::Objective::Ppo)?;
+    let update_s = t.elapsed().as_secs_f64();
+    // A backward costs about two forwards.
+    let flops = (flops1 - flops0) as f64 + 3.0 * (crate::policy::flops::total() - flops1) as f64;
+    let total = start.elapsed().as_secs_f64();
+    let n = steps.len().max(1) as f64;
+    let tokens: usize = steps.iter().map(|s| s.record.tokens.len()).sum();
+    Ok((
+        total,
+        PathResult {
+            steps_per_s: n / total.max(1e-12),
+            rollout_s,
+            update_s,
+            act_s: rollout.perf.act_s,
+            bootstrap_s: rollout.perf.bootstrap_s,
+            update_forward_s: update.perf.forward_s,
+            update_backward_s: update.perf.backward_s,
+            update_optimizer_s: update.perf.optimizer_s,
+            decode_tokens_per_step: tokens as f64 / n,
+            flops_per_env_step: flops / n,
+            achieved_gflops: flops / total.max(1e-12) / 1e9,
+            mfu: 0.0,
+        },
+    ))
+}
+
+fn mean_of(rounds: &[PathResult], matmul_gflops: f64) -> PathResult {
+    let k = rounds.len().max(1) as f64;
+    let sum = |f: &dyn Fn(&PathResult) -> f64| rounds.iter().map(f).sum::<f64>() / k;
+    let rollout_s = sum(&|r| r.rollout_s);
+    let update_s = sum(&|r| r.update_s);
+    let steps = sum(&|r| r.steps_per_s * (r.rollout_s + r.update_s));
+    let flops = sum(&|r| r.flops_per_env_step);
+    let gflops = flops * steps / (rollout_s + update_s).max(1e-12) / 1e9;
+    PathResult {
+        steps_per_s: steps / (rollout_s + update_s).max(1e-12),
+        rollout_s,
+        update_s,
+        act_s: sum(&|r| r.act_s),
+        bootstrap_s: sum(&|r| r.bootstrap_s),
+        update_forward_s: sum(&|r| r.update_forward_s),
+        update_backward_s: sum(&|r| r.update_backward_s),
+        update_optimizer_s: sum(&|r| r.update_optimizer_s),
+        decode_tokens_per_step: sum(&|r| r.decode_tokens_per_step),
+        flops_per_env_step: flops,
+        achieved_gflops: gflops,
+        mfu: gflops / matmul_gflops.max(1e-12),
+    }
+}
+
+/// GFLOP/s of a 1024² float matmul on `device` (the best of a few repetitions).
+pub fn matmul_gflops(device: Device) -> f64 {
+    let _guard = tch::no_grad_guard();
+    let n = 1024i64;
+    let a = Tensor::randn([n, n], (Kind::Float, device));
+    let b = Tensor::randn([n, n], (Kind::Float, device));
+    let mut best = f64::INFINITY;
+    for _ in 0..5 {
+        let start = Instant::now();
+        let c = a.matmul(&b);
+        let _ = c.sum(Kind::Float).double_value(&[]);
+        best = best.min(start.elapsed().as_secs_f64());
+    }
+    2.0 * (n as f64).powi(3) / best / 1e9
+}
+
+/// Runs the whole bench on `device`.
 pub fn run(
-    policy: &PolicyConfig,
+    spec: &BenchSpec,
     tokenizer: Arc<Tokenizer>,
-    batches: &[usize],
-    rollout_len: usize,
     device: Device,
 ) -> Result<BenchReport, TrainError> {
+    let matmul = matmul_gflops(device);
     let mut results = Vec::new();
     let mut logits = Vec::new();
-    for &batch in batches {
-        let mut cfg = TrainerConfig {
-            policy: policy.clone(),
-            ..Default::default()
-        };
-        cfg.ppo.rollout_len = rollout_len;
-        let mut trainer = Trainer::new(cfg, tokenizer.clone(), batch, device)?;
-        let mut env = SyntheticEnv::new(batch, policy.image_size);
-        // Warm-up rollout (allocator, first-call costs) before timing.
-        let _ = trainer.collect(&mut env)?;
-        let start = Instant::now();
-        let (steps, next_values, _) = trainer.collect(&mut env)?;
-        let rollout_s = start.elapsed().as_secs_f64();
-        let tokens: usize = steps.iter().map(|s| s.record.tokens.len()).sum();
-        let (adv, ret) = ppo::compute_gae(&steps, batch, &next_values, 0.99, 0.95);
-        // Warm-up update, so neither timed one pays the first call's costs.
-        trainer.update_on(&steps, &adv, &ret, ppo::Objective::Ppo)?;
-        let start = Instant::now();
-        trainer.update_on(&steps, &adv, &ret, ppo::Objective::Ppo)?;
-        let update_s = start.elapsed().as_secs_f64();
-        // The same update with an env's steps kept together and packed into one
-        // decoder row per episode (`ppo.minibatch_by_env`).
-        trainer.cfg.ppo.minibatch_by_env = true;
-        let start = Instant::now();
-        trainer.update_on(&steps, &adv, &ret, ppo::Objective::Ppo)?;
-        let packed_s = start.elapsed().as_secs_f64();
+    let image_size = spec.candidate.policy.image_size;
+    for &batch in &spec.batches {
+        let mut paths = vec![(spec.candidate.clone(), Vec::new(), Vec::new())];
+        if let Some(b) = &spec.baseline {
+            paths.push((b.clone(), Vec::new(), Vec::new()));
+        }
+        let mut built = Vec::new();
+        for (cfg, _, _) in &paths {
+            let mut trainer = Trainer::new(cfg.clone(), tokenizer.clone(), batch, device)?;
+            let mut env = SyntheticEnv::with_actions(batch, image_size, spec.actions.clone());
+            // Warm-up (allocator, first-call costs) before timing.
+            time_iteration(&mut trainer, &mut env)?;
+            built.push((trainer, env));
+        }
+        let mut rollout_env_steps = 0;
+        for round in 0..spec.rounds.max(1) {
+            let order: Vec<usize> = if round % 2 == 0 {
+                (0..built.len()).collect()
+            } else {
+                (0..built.len()).rev().collect()
+            };
+            for i in order {
+                let (trainer, env) = &mut built[i];
+                let (secs, r) = time_iteration(trainer, env)?;
+                rollout_env_steps = trainer.cfg.ppo.rollout_len * batch;
+                paths[i].1.push(secs);
+                paths[i].2.push(r);
+            }
+        }
+        let speedup = (paths.len() > 1).then(|| {
+            let mut ratios: Vec<f64> = paths[1]
+                .1
+                .iter()
+                .zip(&paths[0].1)
+                .map(|(b, c)| b / c.max(1e-12))
+                .collect();
+            ratios.sort_by(f64::total_cmp);
+            ratios[ratios.len() / 2]
+        });
+        logits.push(logits_cost(&built[0].0, batch, &tokenizer));
         results.push(BatchResult {
             batch,
-            inference_steps_per_s: steps.len() as f64 / rollout_s,
-            decode_tokens_per_step: tokens as f64 / steps.len().max(1) as f64,
-            rollout_env_steps: steps.len(),
-            ppo_update_s: update_s,
-            ppo_update_packed_s: packed_s,
-            packed_speedup: update_s / packed_s.max(1e-12),
+            rollout_env_steps,
+            candidate: mean_of(&paths[0].2, matmul),
+            baseline: paths.get(1).map(|p| mean_of(&p.2, matmul)),
+            speedup,
         });
-        logits.push(logits_cost(&trainer, batch, &tokenizer));
     }
     Ok(BenchReport {
-        config: policy.name.clone(),
+        config: spec.candidate.policy.name.clone(),
         device: format!("{device:?}"),
         threads: tch::get_num_threads(),
+        actions: spec.actions.len(),
+        matmul_gflops: matmul,
         batches: results,
         logits,
     })
@@ -244,7 +372,7 @@ fn logits_cost(trainer: &Trainer, batch: usize, tokenizer: &Tokenizer) -> Logits
         }
         start.elapsed().as_secs_f64() * 1e6 / f64::from(reps) / batch as f64
     };
-    let gathered = time(&|| gathered_log_probs(&hidden, lm_head, &ids, &valid));
+    let gathered = time(&|| gathered_log_probs(&hidden, &policy.language_model, &ids, &valid));
     let full = time(&|| full_log_probs(&hidden, lm_head));
     LogitsResult {
         batch,
@@ -264,14 +392,24 @@ mod tests {
     fn bench_reports_every_batch_and_a_logits_ratio() {
         tch::set_num_threads(1);
         let tok = Arc::new(Tokenizer::load_default(None).expect("run `make setup`"));
-        let mut cfg = PolicyConfig::tiny();
-        cfg.image_size = 32;
-        let report = run(&cfg, tok, &[2], 2, Device::Cpu).unwrap();
+        let mut candidate = TrainerConfig::default();
+        candidate.policy.image_size = 32;
+        candidate.ppo.rollout_len = 2;
+        let spec = BenchSpec {
+            baseline: Some(candidate.todays_path()),
+            candidate,
+            batches: vec![2],
+            actions: synthetic_actions(),
+            rounds: 2,
+        };
+        let report = run(&spec, tok, Device::Cpu).unwrap();
         assert_eq!(report.batches.len(), 1);
-        assert!(report.batches[0].inference_steps_per_s > 0.0);
-        assert!(report.batches[0].decode_tokens_per_step >= 2.0);
-        assert!(report.batches[0].ppo_update_packed_s > 0.0);
-        assert!(report.batches[0].packed_speedup.is_finite());
+        let b = &report.batches[0];
+        assert!(b.candidate.steps_per_s > 0.0);
+        assert!(b.candidate.decode_tokens_per_step >= 2.0);
+        assert!(b.candidate.flops_per_env_step > 0.0 && b.candidate.mfu > 0.0);
+        assert!(b.baseline.as_ref().is_some_and(|p| p.update_s > 0.0));
+        assert!(b.speedup.is_some_and(f64::is_finite));
         assert!(report.logits[0].allowed_tokens > 1);
         assert!(report.logits[0].speedup > 0.0);
     }

@@ -39,7 +39,15 @@ pub fn scalars(s: &IterationStats) -> Vec<(&'static str, f32)> {
         ("losses/clipfrac", u.clipfrac as f32),
         ("losses/explained_variance", u.explained_variance as f32),
         ("losses/grad_norm", u.grad_norm as f32),
-        ("charts/SPS", r.sps as f32),
+        ("charts/SPS", s.sps as f32),
+        ("charts/rollout_SPS", r.sps as f32),
+        ("perf/iteration_s", s.iteration_s as f32),
+        ("perf/act_s", r.perf.act_s as f32),
+        ("perf/env_s", r.perf.env_s as f32),
+        ("perf/bootstrap_s", r.perf.bootstrap_s as f32),
+        ("perf/update_forward_s", u.perf.forward_s as f32),
+        ("perf/update_backward_s", u.perf.backward_s as f32),
+        ("perf/update_optimizer_s", u.perf.optimizer_s as f32),
     ];
     if r.episodes > 0 {
         v.push(("charts/episodic_return", r.mean_return as f32));

@@ -81,7 +81,13 @@ impl Adam {
         for slot in &self.slots {
             let g = slot.param.grad();
             if g.defined() {
-                let n = g.norm().double_value(&[]);
+                // A sparse gradient may repeat a row: they add up before squaring.
+                let n = if g.is_sparse() {
+                    g.coalesce().values().norm()
+                } else {
+                    g.norm()
+                }
+                .double_value(&[]);
                 total += n * n;
             }
         }
@@ -124,17 +130,29 @@ impl Adam {
                 continue;
             }
             let size = g.size();
-            if size.len() == 2 && self.lazy_min_rows.is_some_and(|min| size[0] >= min) {
-                let rows = g
-                    .abs()
-                    .sum_dim_intlist(1, false, tch::Kind::Float)
-                    .gt(0.0)
-                    .nonzero()
-                    .squeeze_dim(1);
+            let lazy = size.len() == 2 && self.lazy_min_rows.is_some_and(|min| size[0] >= min);
+            // A sparse gradient (`layers::rows_of`) names its rows; dense Adam densifies it.
+            let g = match (g.is_sparse(), lazy) {
+                (true, false) => g.to_dense(None, false),
+                _ => g,
+            };
+            if lazy {
+                let (rows, g) = if g.is_sparse() {
+                    let c = g.coalesce();
+                    (c.indices().select(0, 0), c.values())
+                } else {
+                    let rows = g
+                        .abs()
+                        .sum_dim_intlist(1, false, tch::Kind::Float)
+                        .gt(0.0)
+                        .nonzero()
+                        .squeeze_dim(1);
+                    let g = g.index_select(0, &rows);
+                    (rows, g)
+                };
                 if rows.size()[0] == 0 {
                     continue;
                 }
-                let g = g.index_select(0, &rows);
                 let m = slot.exp_avg.index_select(0, &rows) * self.beta1 + &g * (1.0 - self.beta1);
                 let v = slot.exp_avg_sq.index_select(0, &rows) * self.beta2
                     + &g * &g * (1.0 - self.beta2);

@@ -36,6 +36,10 @@ pub struct PpoConfig {
     /// Update the token embedding lazily (only rows with a gradient; see
     /// `optim::Adam::lazy_min_rows`). Not in the paper; off by default.
     pub lazy_embedding: bool,
+    /// Token-embedding and LM-head rows give sparse gradients (`layers::rows_of`), so
+    /// the 151,646-row vocabulary costs an update only the rows it touched. Exact: the
+    /// same gradients. Not a hyper-parameter; off only to measure the dense baseline.
+    pub sparse_embedding_grad: bool,
     /// Normalise advantages per minibatch (CleanRL's `norm_adv`). The paper's
     /// table leaves them unnormalised, so off by default.
     pub norm_adv: bool,
@@ -85,6 +89,7 @@ impl Default for PpoConfig {
             rollout_len: 24,
             micro_batch: 0,
             lazy_embedding: false,
+            sparse_embedding_grad: true,
             norm_adv: false,
             bc_coef: 0.0,
             clone_sum_tokens: false,
@@ -163,6 +168,18 @@ pub struct UpdateStats {
     pub context_lm_loss: f64,
     pub learning_rate: f64,
     pub minibatch_steps: usize,
+    /// Where the update's wall time went, in seconds.
+    pub perf: UpdatePerf,
+}
+
+/// Seconds of one update by phase (`perf/*` scalars).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct UpdatePerf {
+    /// Re-evaluating the minibatches' actions (vision, decoder, LM-head rows) and the loss.
+    pub forward_s: f64,
+    pub backward_s: f64,
+    /// Gradient norm, clipping, Adam and zeroing the gradients.
+    pub optimizer_s: f64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -250,7 +267,9 @@ pub fn update(
             order.shuffle(rng);
         }
         for (mb_idx, mb) in order.chunks(mb_size).enumerate() {
+            let t = std::time::Instant::now();
             adam.zero_grad();
+            acc.perf.optimizer_s += t.elapsed().as_secs_f64();
             let mut mb_stats = [0f64; 8];
             let (adv_mean, adv_scale) = if cfg.norm_adv {
                 let m = mb.len() as f64;
@@ -265,6 +284,7 @@ pub fn update(
                 (0.0, 1.0)
             };
             for chunk in mb.chunks(micro) {
+                let t = std::time::Instant::now();
                 let weight = chunk.len() as f64 / mb.len() as f64;
                 // Cloning trains on each step's label; only labelled steps need a copy.
                 let relabelled: Vec<Option<ActionRecord>> = chunk
@@ -366,7 +386,10 @@ pub fn update(
                         minibatch: mb_idx,
                     });
                 }
+                acc.perf.forward_s += t.elapsed().as_secs_f64();
+                let t = std::time::Instant::now();
                 (loss * weight).backward();
+                acc.perf.backward_s += t.elapsed().as_secs_f64();
                 for (slot, v) in mb_stats.iter_mut().zip([
                     scalar(&pg_loss),
                     scalar(&v_loss),
@@ -380,6 +403,7 @@ pub fn update(
                     *slot += v * weight;
                 }
             }
+            let t = std::time::Instant::now();
             let grad_norm = adam.clip_grad_norm(cfg.max_grad_norm);
             if !grad_norm.is_finite() {
                 adam.zero_grad();
@@ -395,6 +419,7 @@ pub fn update(
             } else {
                 adam.step();
             }
+            acc.perf.optimizer_s += t.elapsed().as_secs_f64();
             n_mb += 1;
             acc.policy_loss += mb_stats[0];
             acc.value_loss += mb_stats[1];

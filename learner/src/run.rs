@@ -382,7 +382,8 @@ fn train(
             steps = stats.counters.global_step,
             success = stats.rollout.successes as f64 / stats.rollout.episodes.max(1) as f64,
             value_loss = stats.update.value_loss,
-            sps = stats.rollout.sps,
+            sps = stats.sps,
+            rollout_sps = stats.rollout.sps,
             "update"
         );
         if cfg.checkpoint_every > 0 && trainer.counters.update % cfg.checkpoint_every == 0 {

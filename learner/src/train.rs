@@ -107,6 +107,19 @@ pub struct TrainerConfig {
 }
 
 impl TrainerConfig {
+    /// The learner path askact had before the throughput work, for the bench's
+    /// baseline: each env's trie rebuilt at every step, dense embedding gradients and
+    /// dense Adam on them, a decoder row per step of shuffled minibatches (the
+    /// defaults of `configs/default.toml` then).
+    pub fn todays_path(&self) -> Self {
+        let mut cfg = self.clone();
+        cfg.agent.cache_tries = false;
+        cfg.ppo.sparse_embedding_grad = false;
+        cfg.ppo.lazy_embedding = false;
+        cfg.ppo.minibatch_by_env = false;
+        cfg
+    }
+
     /// The cloning learning rate at update `u` (< `warm_start_updates`).
     pub fn warm_start_lr(&self, u: u64) -> f64 {
         let start = self
@@ -191,6 +204,19 @@ pub struct RolloutStats {
     /// Share of the policy's own (unforced) actions equal to the expert's
     /// label; None without labels.
     pub expert_agreement: Option<f64>,
+    /// Where the rollout's wall time went, in seconds.
+    pub perf: RolloutPerf,
+}
+
+/// Seconds of one rollout by phase (`perf/*` scalars).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RolloutPerf {
+    /// The policy choosing actions (tries, batched decoder steps, sampling).
+    pub act_s: f64,
+    /// `observe` and `step` of the env source (sim, actors behind the gather).
+    pub env_s: f64,
+    /// Values of final and next observations (bootstrapping).
+    pub bootstrap_s: f64,
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
@@ -198,6 +224,11 @@ pub struct IterationStats {
     pub rollout: RolloutStats,
     pub update: UpdateStats,
     pub counters: Counters,
+    /// Env steps over wall time since this trainer started (CleanRL's `SPS`: rollouts,
+    /// updates, evaluations and checkpoints all count); `rollout.sps` is the rollout alone.
+    pub sps: f64,
+    /// Seconds of the whole iteration (rollout and update).
+    pub iteration_s: f64,
 }
 
 pub struct Trainer {
@@ -213,6 +244,9 @@ pub struct Trainer {
     pub counters: Counters,
     episode_return: Vec<f64>,
     episode_len: Vec<u64>,
+    /// When this trainer started, and its step count then (a resume starts the clock anew).
+    started: std::time::Instant,
+    steps_at_start: Option<u64>,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -233,7 +267,10 @@ impl Trainer {
         device: Device,
     ) -> Result<Self, TrainError> {
         let vs = VarStore::new(device);
-        let policy = Policy::build_seeded(&vs.root(), &cfg.policy, cfg.seed as i64)?;
+        let mut policy = Policy::build_seeded(&vs.root(), &cfg.policy, cfg.seed as i64)?;
+        policy
+            .language_model
+            .set_sparse_grads(cfg.ppo.sparse_embedding_grad);
         let mut adam = Adam::new(&vs, cfg.ppo.learning_rate, cfg.ppo.adam_eps);
         if cfg.ppo.lazy_embedding {
             adam.lazy_min_rows = Some(LAZY_MIN_ROWS);
@@ -249,6 +286,8 @@ impl Trainer {
             counters: Counters::default(),
             episode_return: vec![0.0; n_envs],
             episode_len: vec![0; n_envs],
+            started: std::time::Instant::now(),
+            steps_at_start: None,
             cfg,
         })
     }
@@ -289,8 +328,12 @@ impl Trainer {
         let mut lengths = Vec::new();
         let mut scores = Vec::new();
         let (mut agreed, mut labelled) = (0usize, 0usize);
+        let mut perf = RolloutPerf::default();
+        let timed = std::time::Instant::now;
         for _ in 0..self.cfg.ppo.rollout_len {
+            let t = timed();
             let obs = env.observe()?;
+            perf.env_s += t.elapsed().as_secs_f64();
             let mut forced: Vec<Option<String>> = Vec::new();
             let mut labels: Vec<Option<String>> = Vec::new();
             if steer.expert_share > 0.0 || steer.label {
@@ -311,9 +354,11 @@ impl Trainer {
                     labels = expert.into_iter().map(Some).collect();
                 }
             }
+            let t = timed();
             let records =
                 self.agent
                     .act_as(&self.policy, &obs, &mut self.sample_rng, &forced, &labels)?;
+            perf.act_s += t.elapsed().as_secs_f64();
             for (b, r) in records.iter().enumerate() {
                 let own = forced.get(b).is_none_or(Option::is_none);
                 if let (true, Some(taken)) = (own, r.label_taken()) {
@@ -322,6 +367,7 @@ impl Trainer {
                 }
             }
             let actions: Vec<String> = records.iter().map(|r| r.text.clone()).collect();
+            let t = timed();
             let feedback = env.step(&actions)?;
             scores.extend(env.episode_scores().into_iter().flatten());
             let finals = if feedback.iter().any(|f| f.truncated) {
@@ -329,7 +375,10 @@ impl Trainer {
             } else {
                 Vec::new()
             };
+            perf.env_s += t.elapsed().as_secs_f64();
+            let t = timed();
             let boot = self.bootstrap_values(&records, &feedback, finals)?;
+            perf.bootstrap_s += t.elapsed().as_secs_f64();
             for ((record, fb), bootstrap_value) in records.into_iter().zip(&feedback).zip(boot) {
                 let b = record.env;
                 self.episode_return[b] += f64::from(fb.reward);
@@ -351,9 +400,14 @@ impl Trainer {
                 });
             }
         }
+        let t = timed();
         let next_obs = env.observe()?;
+        perf.env_s += t.elapsed().as_secs_f64();
+        let t = timed();
         let pairs: Vec<(usize, &Observation)> = next_obs.iter().enumerate().collect();
         let next_values = self.agent.peek_values(&self.policy, &pairs)?;
+        perf.bootstrap_s += t.elapsed().as_secs_f64();
+        stats.perf = perf;
         let mean = |v: &[f64]| {
             if v.is_empty() {
                 0.0
@@ -409,6 +463,11 @@ impl Trainer {
 
     /// Collects one rollout and runs the PPO update on it.
     pub fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<IterationStats, TrainError> {
+        let begun = std::time::Instant::now();
+        if self.steps_at_start.is_none() {
+            self.started = begun;
+            self.steps_at_start = Some(self.counters.global_step);
+        }
         let u = self.counters.update;
         let warm = u < self.cfg.warm_start_updates;
         let objective = if warm {
@@ -456,10 +515,14 @@ impl Trainer {
         );
         let update = self.update_on(&steps, &adv, &ret, objective)?;
         self.counters.update += 1;
+        let since = self.steps_at_start.unwrap_or(0);
         Ok(IterationStats {
             rollout,
             update,
             counters: self.counters,
+            sps: self.counters.global_step.saturating_sub(since) as f64
+                / self.started.elapsed().as_secs_f64().max(1e-9),
+            iteration_s: begun.elapsed().as_secs_f64(),
         })
     }
 

@@ -463,43 +463,67 @@ fn render(args: &Args) -> anyhow::Result<Section> {
 }
 
 fn learner(args: &Args) -> anyhow::Result<Section> {
-    let (batches, rollout_len) = if args.quick {
-        (vec![2], 4)
-    } else {
-        (vec![8, 24], 24)
-    };
     let device = if args.cuda {
         tch::Device::cuda_if_available()
     } else {
         tch::Device::Cpu
     };
-    let policy = learner::policy::PolicyConfig::tiny();
-    let tokenizer = Arc::new(learner::tokenizer::Tokenizer::load_default(None)?);
-    let r = learner::bench::run(&policy, tokenizer, &batches, rollout_len, device)
-        .context("learner bench")?;
+    // The main job's shape: its trainer config, env count and action list.
+    let cfg: crate::run_config::RunConfig = crate::config::load(args.config.as_deref(), &args.sets)?;
+    let n_envs = (cfg.train.actors * cfg.actor.n_envs) as usize;
+    let actions = match &cfg.learner.source {
+        learner::run::EnvSource::Gather(g) if !g.valid_actions.is_empty() => {
+            g.valid_actions.clone()
+        }
+        _ => sim::action_space::global_actions(&cfg.sim).context("the world's action list")?,
+    };
+    let mut candidate = cfg.learner.trainer.clone();
+    if args.quick {
+        candidate.ppo.rollout_len = 4;
+    }
+    let baseline = candidate.todays_path();
+    let spec = learner::bench::BenchSpec {
+        candidate,
+        baseline: Some(baseline),
+        batches: vec![n_envs],
+        actions,
+        rounds: if args.quick { 2 } else { 6 },
+    };
+    let tokenizer = Arc::new(learner::tokenizer::Tokenizer::load_default(
+        cfg.learner.tokenizer.as_deref(),
+    )?);
+    let r = learner::bench::run(&spec, tokenizer, device).context("learner bench")?;
     let mut rows = Vec::new();
+    let mut notes = Vec::new();
     for b in &r.batches {
-        rows.push(Row::new(
-            format!("inference steps/s, batch {}", b.batch),
+        let c = &b.candidate;
+        let mut row = Row::new(
+            format!("learner steps/s (rollout + PPO update), {} envs", b.batch),
             "steps/s",
-            b.inference_steps_per_s,
-        ));
-        rows.push(Row::new(
-            format!("PPO update, batch {} × {rollout_len} steps", b.batch),
-            "s",
-            b.ppo_update_s,
-        ));
-        rows.push(
-            Row::new(
-                format!(
-                    "PPO update, episodes packed (`minibatch_by_env`), batch {}",
-                    b.batch
-                ),
-                "s",
-                b.ppo_update_packed_s,
-            )
-            .vs_cost("steps shuffled, a row each", b.ppo_update_s),
+            c.steps_per_s,
         );
+        if let Some(base) = &b.baseline {
+            row = row.vs("the earlier learner path", base.steps_per_s);
+        }
+        rows.push(row.goal(Goal::ratio(Cmp::AtLeast, 8.0)));
+        rows.push(
+            Row::new("model FLOPs per env step", "MFLOP", c.flops_per_env_step / 1e6)
+                .vs("the earlier learner path", b.baseline.as_ref().map_or(0.0, |p| p.flops_per_env_step / 1e6)),
+        );
+        rows.push(
+            Row::new("achieved model FLOP/s", "GFLOP/s", c.achieved_gflops)
+                .vs("1024² sgemm, same run", r.matmul_gflops),
+        );
+        for (label, p) in std::iter::once(("this path", c)).chain(b.baseline.iter().map(|p| ("earlier path", p))) {
+            notes.push(format!(
+                "{label}: iteration {:.3} s = rollout {:.3} s (policy acting {:.3}, bootstrap values {:.3}) + update {:.3} s (forward {:.3}, backward {:.3}, optimizer {:.3}); {:.2} decoded tokens per step",
+                p.rollout_s + p.update_s, p.rollout_s, p.act_s, p.bootstrap_s, p.update_s,
+                p.update_forward_s, p.update_backward_s, p.update_optimizer_s, p.decode_tokens_per_step
+            ));
+        }
+        if let Some(x) = b.speedup {
+            notes.push(format!("median over rounds of (earlier ÷ this) iteration time: {x:.2}×"));
+        }
     }
     for l in &r.logits {
         rows.push(
@@ -518,14 +542,22 @@ fn learner(args: &Args) -> anyhow::Result<Section> {
     Ok(Section {
         target: "learner".into(),
         method: format!(
-            "Policy `{}` on {}, {} torch thread(s), synthetic env: one warm-up rollout, then one \
-             timed rollout of {rollout_len} steps, a warm-up PPO update, one timed update, then the same \
-             update with an env's steps packed into one decoder row per episode. Logits: \
-             ratio = full-vocabulary cost ÷ trie-gathered cost per decoded token.",
-            r.config, r.device, r.threads
+            "The main job's trainer config (policy `{}`, {} envs, rollout {}, {} valid actions \
+             per env) on {}, {} torch thread(s), synthetic frames: one warm-up iteration per \
+             path, then {} timed rounds of one rollout plus one PPO update on each path, in \
+             alternating order. Baseline: the same config on the earlier learner path \
+             (dense embedding gradients, a decoder row per step). FLOPs are counted \
+             analytically (decoder and vision; a backward counts two forwards).",
+            r.config,
+            n_envs,
+            spec.candidate.ppo.rollout_len,
+            r.actions,
+            r.device,
+            r.threads,
+            spec.rounds
         ),
         rows,
-        notes: vec![],
+        notes,
         raw: raw(&r),
     })
 }

@@ -17,6 +17,13 @@ pub struct Args {
     /// Steps per env per rollout.
     #[arg(long, default_value_t = 24)]
     pub rollout_len: usize,
+    /// Timed rounds (one rollout plus one PPO update) per path.
+    #[arg(long, default_value_t = 4)]
+    pub rounds: usize,
+    /// Also time the earlier learner path (dense embedding gradients, a decoder row
+    /// per step) in the same rounds, and print the speedup.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    pub baseline: bool,
     /// Intra-op threads for torch.
     #[arg(long, default_value_t = 1)]
     pub threads: i32,
@@ -38,30 +45,51 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         tch::Device::Cpu
     };
-    let policy = learner::policy::PolicyConfig::named(&args.config)?;
+    let mut candidate = learner::train::TrainerConfig {
+        policy: learner::policy::PolicyConfig::named(&args.config)?,
+        ..Default::default()
+    };
+    candidate.ppo.rollout_len = args.rollout_len;
+    // The CPU configs' learner path (configs/default.toml, configs/small.toml).
+    candidate.ppo.minibatch_by_env = true;
+    candidate.ppo.lazy_embedding = true;
+    let spec = learner::bench::BenchSpec {
+        baseline: args.baseline.then(|| candidate.todays_path()),
+        candidate,
+        batches: args.batch.clone(),
+        actions: learner::bench::synthetic_actions(),
+        rounds: args.rounds,
+    };
     let tokenizer = Arc::new(learner::tokenizer::Tokenizer::load_default(
         args.tokenizer.as_deref(),
     )?);
-    let report = learner::bench::run(&policy, tokenizer, &args.batch, args.rollout_len, device)
-        .context("running the learner bench")?;
+    let report =
+        learner::bench::run(&spec, tokenizer, device).context("running the learner bench")?;
     println!(
-        "learner bench: config {}, {} thread(s), device {device:?}",
-        report.config, report.threads
+        "learner bench: config {}, {} thread(s), device {device:?}, 1024² sgemm {:.1} GFLOP/s",
+        report.config, report.threads, report.matmul_gflops
     );
     println!(
-        "{:>6} {:>14} {:>12} {:>14} {:>16} {:>8}",
-        "batch", "infer steps/s", "tokens/step", "PPO update s", "packed update s", "ratio"
+        "{:>6} {:>9} {:>10} {:>10} {:>10} {:>11} {:>7} {:>9} {:>9}",
+        "batch", "path", "steps/s", "rollout s", "update s", "MFLOP/step", "MFU", "tok/step", "speedup"
     );
     for b in &report.batches {
-        println!(
-            "{:>6} {:>14.1} {:>12.2} {:>14.3} {:>16.3} {:>7.2}x",
-            b.batch,
-            b.inference_steps_per_s,
-            b.decode_tokens_per_step,
-            b.ppo_update_s,
-            b.ppo_update_packed_s,
-            b.packed_speedup
-        );
+        let rows = std::iter::once(("this", &b.candidate, b.speedup))
+            .chain(b.baseline.iter().map(|p| ("earlier", p, None)));
+        for (name, p, speedup) in rows {
+            println!(
+                "{:>6} {:>9} {:>10.1} {:>10.3} {:>10.3} {:>11.1} {:>6.1}% {:>9.2} {:>9}",
+                b.batch,
+                name,
+                p.steps_per_s,
+                p.rollout_s,
+                p.update_s,
+                p.flops_per_env_step / 1e6,
+                p.mfu * 100.0,
+                p.decode_tokens_per_step,
+                speedup.map_or(String::new(), |x| format!("{x:.2}x"))
+            );
+        }
     }
     println!(
         "logits per decoded token (vocab {}):",

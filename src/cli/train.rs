@@ -304,7 +304,8 @@ impl Progress {
     /// One line from the learner's latest iteration record.
     fn summary(&self) -> String {
         let mut parts = Vec::new();
-        if let Some(sps) = self.field("rollout", "sps") {
+        // CleanRL's SPS: env steps over wall time since training started.
+        if let Some(sps) = self.last.as_ref().and_then(|l| l.get("sps")?.as_f64()) {
             parts.push(format!("SPS {sps:.0}"));
         }
         if let Some(episodes) = self.field("counters", "episodes") {

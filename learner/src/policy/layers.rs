@@ -91,22 +91,37 @@ impl RmsNorm {
 #[derive(Debug)]
 pub struct Embedding {
     pub weight: Tensor,
+    /// Backward gives a sparse gradient holding only the looked-up rows (see [`rows_of`]).
+    pub sparse_grad: bool,
 }
 
 impl Embedding {
     pub fn load(vs: Path, vocab: i64, dim: i64) -> Self {
         Self {
             weight: vs.var("weight", &[vocab, dim], normal()),
+            sparse_grad: false,
         }
     }
 
     /// Rows for `ids` (any shape of i64); output shape `ids.shape + [hidden]`.
     pub fn forward(&self, ids: &Tensor) -> Tensor {
         let shape = ids.size();
-        let flat = self.weight.index_select(0, &ids.flatten(0, -1));
+        let flat = rows_of(&self.weight, &ids.flatten(0, -1), self.sparse_grad);
         let mut out_shape = shape;
         out_shape.push(self.weight.size()[1]);
         flat.view(out_shape.as_slice())
+    }
+}
+
+/// `weight.index_select(0, ids)` for 1-D `ids`. With `sparse_grad`, its gradient is a
+/// sparse COO tensor of the selected rows instead of a dense `[rows, D]` one: a
+/// 151,646-row vocabulary of which an update touches a few hundred rows then costs
+/// no dense zeroing, accumulation, norm or optimizer pass (the same values).
+pub fn rows_of(weight: &Tensor, ids: &Tensor, sparse_grad: bool) -> Tensor {
+    if sparse_grad {
+        Tensor::embedding(weight, ids, -1, false, true)
+    } else {
+        weight.index_select(0, ids)
     }
 }
 

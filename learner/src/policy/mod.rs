@@ -13,6 +13,7 @@
 //! truncated context (its positions restart at 0, exactly as the PPO update sees it).
 
 pub mod cache;
+pub mod flops;
 pub mod layers;
 pub mod projector;
 pub mod qwen2;
@@ -269,6 +270,7 @@ impl Policy {
 
     /// uint8 frames `[F, 3, H, W]` → visual tokens `[F, k, D]`.
     pub fn encode_frames(&self, frames_u8: &Tensor) -> Tensor {
+        flops::count_vision(&self.cfg.vision, self.cfg.image_size, frames_u8.size()[0]);
         let feats = self.vision_tower.forward(&frames_u8.to_device(self.device));
         self.resampler.forward(&self.projector.forward(&feats))
     }

@@ -326,6 +326,7 @@ pub struct Qwen2Model {
     layers: Vec<DecoderLayer>,
     norm: RmsNorm,
     rotary: Rotary,
+    cfg: Qwen2Config,
 }
 
 impl Qwen2Model {
@@ -338,6 +339,7 @@ impl Qwen2Model {
                 .collect(),
             norm: RmsNorm::load(&vs / "norm", cfg.hidden_size, cfg.rms_norm_eps),
             rotary: Rotary::new(cfg, vs.device()),
+            cfg: cfg.clone(),
         }
     }
 
@@ -354,6 +356,9 @@ impl Qwen2Model {
         mask: &Tensor,
         mut cache: Option<&mut KvCache>,
     ) -> Tensor {
+        let size = embeds.size();
+        let past = cache.as_deref().map_or(0, KvCache::len);
+        super::flops::count_decoder(&self.cfg, size[0], size[1], past);
         let (cos, sin) = self.rotary.cos_sin(positions);
         let mut xs = embeds.shallow_clone();
         for (i, layer) in self.layers.iter().enumerate() {
@@ -410,6 +415,18 @@ impl Qwen2ForCausalLM {
         self.lm_head
             .as_ref()
             .unwrap_or(&self.model.embed_tokens.weight)
+    }
+
+    /// Rows `ids` (1-D) of the output projection, with a sparse gradient when
+    /// [`Self::set_sparse_grads`] is on.
+    pub fn lm_head_rows(&self, ids: &Tensor) -> Tensor {
+        super::layers::rows_of(self.lm_head_weight(), ids, self.model.embed_tokens.sparse_grad)
+    }
+
+    /// Token-embedding and LM-head row lookups give sparse gradients (see
+    /// `layers::rows_of`); the full-vocabulary projection stays dense.
+    pub fn set_sparse_grads(&mut self, on: bool) {
+        self.model.embed_tokens.sparse_grad = on;
     }
 
     /// Full-vocabulary logits `[.., vocab]` for hidden states `[.., D]`.
