@@ -98,6 +98,10 @@ pub struct AgentConfig {
     /// Keep the tries of recent action lists instead of rebuilding each env's at every
     /// step (the same tries; off only for the bench's baseline of the earlier path).
     pub cache_tries: bool,
+    /// Feed the tokens the trie forces after a choice in the same decoder step as the
+    /// choice (the same hidden states, fewer batched forwards; off only for the bench's
+    /// baseline of the earlier path).
+    pub feed_forced_runs: bool,
     /// Text before a free-form question; None disables free decoding.
     pub free_question_prefix: Option<String>,
     /// Argmax instead of sampling (evaluation).
@@ -115,6 +119,7 @@ impl Default for AgentConfig {
     fn default() -> Self {
         Self {
             cache_tries: true,
+            feed_forced_runs: true,
             free_question_prefix: None,
             greedy: false,
             action_text: ActionText::default(),
@@ -654,10 +659,33 @@ impl Agent {
                     })?;
                 tokens[b].push(tok);
                 allowed_log[b].push(allowed[i].clone());
-                if !matches!(cursors[b], Cursor::Done { .. }) {
-                    feed[b] = vec![Segment::Text(vec![tok])];
-                    any_feed = true;
+                if matches!(cursors[b], Cursor::Done { .. }) {
+                    continue;
                 }
+                let mut run = vec![tok];
+                // Tokens the trie forces next carry no choice: emit them now and feed
+                // them in this forward, so a decoder step is spent only per decision.
+                // The terminator is never fed (it goes into the next step's chunk).
+                while self.cfg.feed_forced_runs {
+                    let next = match tries[b].allowed(cursors[b]) {
+                        Allowed::Subset(s) if s.len() == 1 => s[0],
+                        _ => break,
+                    };
+                    cursors[b] = tries[b]
+                        .step(cursors[b], next)
+                        .map_err(|e| ActError::Decode {
+                            env: b,
+                            reason: e.to_string(),
+                        })?;
+                    tokens[b].push(next);
+                    allowed_log[b].push(Allowed::Subset(vec![next]));
+                    if matches!(cursors[b], Cursor::Done { .. }) {
+                        break;
+                    }
+                    run.push(next);
+                }
+                feed[b] = vec![Segment::Text(run)];
+                any_feed = true;
             }
             if any_feed {
                 hidden = self.cache.forward_chunk(policy, &feed)?;

@@ -108,12 +108,14 @@ pub struct TrainerConfig {
 
 impl TrainerConfig {
     /// The learner path askact had before the throughput work, for the bench's
-    /// baseline: each env's trie rebuilt at every step, dense embedding gradients and
+    /// baseline: each env's trie rebuilt at every step, a decoder forward per decoded
+    /// token, dense embedding gradients and
     /// dense Adam on them, a decoder row per step of shuffled minibatches (the
     /// defaults of `configs/default.toml` then).
     pub fn todays_path(&self) -> Self {
         let mut cfg = self.clone();
         cfg.agent.cache_tries = false;
+        cfg.agent.feed_forced_runs = false;
         cfg.ppo.sparse_embedding_grad = false;
         cfg.ppo.lazy_embedding = false;
         cfg.ppo.minibatch_by_env = false;

@@ -469,7 +469,8 @@ fn learner(args: &Args) -> anyhow::Result<Section> {
         tch::Device::Cpu
     };
     // The main job's shape: its trainer config, env count and action list.
-    let cfg: crate::run_config::RunConfig = crate::config::load(args.config.as_deref(), &args.sets)?;
+    let cfg: crate::run_config::RunConfig =
+        crate::config::load(args.config.as_deref(), &args.sets)?;
     let n_envs = (cfg.train.actors * cfg.actor.n_envs) as usize;
     let actions = match &cfg.learner.source {
         learner::run::EnvSource::Gather(g) if !g.valid_actions.is_empty() => {
@@ -507,14 +508,25 @@ fn learner(args: &Args) -> anyhow::Result<Section> {
         }
         rows.push(row.goal(Goal::ratio(Cmp::AtLeast, 8.0)));
         rows.push(
-            Row::new("model FLOPs per env step", "MFLOP", c.flops_per_env_step / 1e6)
-                .vs("the earlier learner path", b.baseline.as_ref().map_or(0.0, |p| p.flops_per_env_step / 1e6)),
+            Row::new(
+                "model FLOPs per env step",
+                "MFLOP",
+                c.flops_per_env_step / 1e6,
+            )
+            .vs(
+                "the earlier learner path",
+                b.baseline
+                    .as_ref()
+                    .map_or(0.0, |p| p.flops_per_env_step / 1e6),
+            ),
         );
         rows.push(
             Row::new("achieved model FLOP/s", "GFLOP/s", c.achieved_gflops)
                 .vs("1024² sgemm, same run", r.matmul_gflops),
         );
-        for (label, p) in std::iter::once(("this path", c)).chain(b.baseline.iter().map(|p| ("earlier path", p))) {
+        for (label, p) in
+            std::iter::once(("this path", c)).chain(b.baseline.iter().map(|p| ("earlier path", p)))
+        {
             notes.push(format!(
                 "{label}: iteration {:.3} s = rollout {:.3} s (policy acting {:.3}, bootstrap values {:.3}) + update {:.3} s (forward {:.3}, backward {:.3}, optimizer {:.3}); {:.2} decoded tokens per step",
                 p.rollout_s + p.update_s, p.rollout_s, p.act_s, p.bootstrap_s, p.update_s,
@@ -522,7 +534,9 @@ fn learner(args: &Args) -> anyhow::Result<Section> {
             ));
         }
         if let Some(x) = b.speedup {
-            notes.push(format!("median over rounds of (earlier ÷ this) iteration time: {x:.2}×"));
+            notes.push(format!(
+                "median over rounds of (earlier ÷ this) iteration time: {x:.2}×"
+            ));
         }
     }
     for l in &r.logits {

@@ -71,7 +71,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     println!(
         "{:>6} {:>9} {:>10} {:>10} {:>10} {:>11} {:>7} {:>9} {:>9}",
-        "batch", "path", "steps/s", "rollout s", "update s", "MFLOP/step", "MFU", "tok/step", "speedup"
+        "batch",
+        "path",
+        "steps/s",
+        "rollout s",
+        "update s",
+        "MFLOP/step",
+        "MFU",
+        "tok/step",
+        "speedup"
     );
     for b in &report.batches {
         let rows = std::iter::once(("this", &b.candidate, b.speedup))

@@ -50,8 +50,8 @@ pub fn count_vision(cfg: &VisionConfig, image_size: i64, frames: i64) {
             let n = (image_size / s.patch_size).pow(2) as f64;
             let d = s.hidden_size as f64;
             let patch = 2.0 * n * d * (3 * s.patch_size * s.patch_size) as f64;
-            let layer = 2.0 * n * (4.0 * d * d + 2.0 * d * s.intermediate_size as f64)
-                + 4.0 * n * n * d;
+            let layer =
+                2.0 * n * (4.0 * d * d + 2.0 * d * s.intermediate_size as f64) + 4.0 * n * n * d;
             patch + s.num_hidden_layers as f64 * layer
         }
     };

@@ -420,7 +420,11 @@ impl Qwen2ForCausalLM {
     /// Rows `ids` (1-D) of the output projection, with a sparse gradient when
     /// [`Self::set_sparse_grads`] is on.
     pub fn lm_head_rows(&self, ids: &Tensor) -> Tensor {
-        super::layers::rows_of(self.lm_head_weight(), ids, self.model.embed_tokens.sparse_grad)
+        super::layers::rows_of(
+            self.lm_head_weight(),
+            ids,
+            self.model.embed_tokens.sparse_grad,
+        )
     }
 
     /// Token-embedding and LM-head row lookups give sparse gradients (see
