@@ -666,7 +666,7 @@ impl Agent {
                 // Tokens the trie forces next carry no choice: emit them now and feed
                 // them in this forward, so a decoder step is spent only per decision.
                 // The terminator is never fed (it goes into the next step's chunk).
-                while self.cfg.feed_forced_runs {
+                while self.cfg.feed_forced_runs && !matches!(cursors[b], Cursor::Done { .. }) {
                     let next = match tries[b].allowed(cursors[b]) {
                         Allowed::Subset(s) if s.len() == 1 => s[0],
                         _ => break,
@@ -679,10 +679,9 @@ impl Agent {
                         })?;
                     tokens[b].push(next);
                     allowed_log[b].push(Allowed::Subset(vec![next]));
-                    if matches!(cursors[b], Cursor::Done { .. }) {
-                        break;
+                    if !matches!(cursors[b], Cursor::Done { .. }) {
+                        run.push(next);
                     }
-                    run.push(next);
                 }
                 feed[b] = vec![Segment::Text(run)];
                 any_feed = true;
@@ -1233,7 +1232,7 @@ mod tests {
             free_question_prefix: Some("ask(".into()),
             greedy: false,
             action_text: ActionText::Words,
-            repeat_instruction: false,
+            ..AgentConfig::default()
         };
         let mut agent = Agent::new(&policy, tokenizer(), 1, agent_cfg).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(2);

@@ -217,4 +217,37 @@ mod tests {
             }
         }
     }
+
+    /// Sparse row gradients (`layers::rows_of`) move the weights exactly as dense ones,
+    /// clipped or not, with lazy and with dense Adam.
+    #[test]
+    fn sparse_row_gradients_step_like_dense_ones() {
+        let run = |sparse: bool, lazy: Option<i64>, clip: f64| {
+            let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+            let w = crate::policy::with_torch_rng(0, || vs.root().randn("w", &[8, 3], 0.0, 1.0));
+            let mut adam = Adam::new(&vs, 0.1, 1e-8);
+            adam.lazy_min_rows = lazy;
+            for ids in [[1i64, 4, 4], [4, 6, 1]] {
+                adam.zero_grad();
+                let ids = Tensor::from_slice(&ids);
+                // A row looked up twice: its two gradients add up.
+                let rows = crate::policy::layers::rows_of(&w, &ids, sparse);
+                let loss = (rows * Tensor::from_slice(&[1.0f32, -2.0, 3.0])).sum(tch::Kind::Float);
+                loss.backward();
+                let norm = adam.clip_grad_norm(clip);
+                assert!(norm > 0.0);
+                adam.step();
+            }
+            (w.detach().copy(), adam.grad_norm())
+        };
+        for lazy in [None, Some(4)] {
+            for clip in [100.0, 0.5] {
+                let (dense, dense_norm) = run(false, lazy, clip);
+                let (sparse, sparse_norm) = run(true, lazy, clip);
+                let diff = (&dense - &sparse).abs().max().double_value(&[]);
+                assert!(diff < 1e-6, "lazy {lazy:?} clip {clip}: {diff}");
+                assert!((dense_norm - sparse_norm).abs() < 1e-6);
+            }
+        }
+    }
 }

@@ -80,6 +80,9 @@ pub struct LearnerConfig {
     /// per core). Learners sharing a machine want 1 each: two processes at one
     /// per core each ran 10-20x slower here, in OpenMP's spin-waits.
     pub threads: usize,
+    /// Stop the run after this many PPO updates in a row were skipped for a non-finite
+    /// loss or gradient (0 = never): past that, the rollouts would train nothing.
+    pub max_nonfinite_updates: u64,
 }
 
 impl Default for LearnerConfig {
@@ -94,6 +97,7 @@ impl Default for LearnerConfig {
             tokenizer: None,
             cuda: true,
             threads: 0,
+            max_nonfinite_updates: 5,
         }
     }
 }
@@ -116,6 +120,12 @@ pub enum RunError {
     ActionSpace(#[from] sim::action_space::ActionSpaceError),
     #[error(transparent)]
     Sim(#[from] SimSourceError),
+    #[error("{skipped} PPO updates in a row were non-finite (the last at update {update}: {last}); stopping (learner.max_nonfinite_updates)")]
+    NonFinite {
+        skipped: u64,
+        update: u64,
+        last: String,
+    },
 }
 
 /// Final counters of a run.
@@ -346,6 +356,7 @@ fn train(
     if eval_every > 0 {
         evaluate(&trainer, &mut metrics)?;
     }
+    let (mut nonfinite_in_a_row, mut nonfinite_total) = (0u64, 0u64);
     while cfg.total_updates == 0 || trainer.counters.update < cfg.total_updates {
         if stop.load(std::sync::atomic::Ordering::Relaxed) {
             tracing::info!("stop requested: checkpointing");
@@ -364,10 +375,29 @@ fn train(
             trainer.resize_envs(env.n_envs());
         }
         let stats = match trainer.iterate(env) {
-            Ok(stats) => stats,
+            Ok(stats) => {
+                nonfinite_in_a_row = 0;
+                stats
+            }
             Err(TrainError::Update(e)) => {
-                // Reported once here; the weights are still finite, so go on.
-                tracing::error!(error = %e, "PPO update skipped");
+                // The weights are still finite, so go on, up to the configured limit.
+                nonfinite_in_a_row += 1;
+                nonfinite_total += 1;
+                tracing::error!(
+                    error = %e,
+                    update = trainer.counters.update,
+                    in_a_row = nonfinite_in_a_row,
+                    total = nonfinite_total,
+                    "PPO update skipped"
+                );
+                if cfg.max_nonfinite_updates > 0 && nonfinite_in_a_row >= cfg.max_nonfinite_updates
+                {
+                    return Err(RunError::NonFinite {
+                        skipped: nonfinite_in_a_row,
+                        update: trainer.counters.update,
+                        last: e.to_string(),
+                    });
+                }
                 continue;
             }
             Err(TrainError::Env(e)) if e.0.contains(BATCH_CHANGED) => {
@@ -685,6 +715,54 @@ impl VecEnv for GatherEnv {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The nav toy with every reward NaN: each PPO update has a non-finite loss.
+    struct NanRewards(NavToy);
+
+    impl VecEnv for NanRewards {
+        fn n_envs(&self) -> usize {
+            self.0.n_envs()
+        }
+        fn observe(&mut self) -> Result<Vec<Observation>, EnvError> {
+            self.0.observe()
+        }
+        fn step(&mut self, actions: &[String]) -> Result<Vec<StepFeedback>, EnvError> {
+            let mut fb = self.0.step(actions)?;
+            for f in &mut fb {
+                f.reward = f32::NAN;
+            }
+            Ok(fb)
+        }
+    }
+
+    #[test]
+    fn non_finite_updates_stop_the_run_after_the_limit() {
+        tch::set_num_threads(1);
+        let dir = tempfile::tempdir().unwrap();
+        let mut cfg = LearnerConfig {
+            run_dir: dir.path().to_path_buf(),
+            total_updates: 50,
+            max_nonfinite_updates: 3,
+            cuda: false,
+            ..Default::default()
+        };
+        cfg.trainer.ppo.rollout_len = 2;
+        let tok = Arc::new(Tokenizer::load_default(None).expect("run `make setup`"));
+        let mut env = NanRewards(NavToy::new(2, 0));
+        let err = train(&cfg, tok, Device::Cpu, &mut env, None).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                RunError::NonFinite {
+                    skipped: 3,
+                    update: 0,
+                    ..
+                }
+            ),
+            "{err}"
+        );
+        assert!(err.to_string().contains("update 0"), "{err}");
+    }
 
     /// The learner's shadow of an actor's episode offers exactly the actor's valid
     /// actions at every step, questions included, from the header alone.
