@@ -8,12 +8,13 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
+pub use crate::evaluate::{evaluate, evaluate_scored, evaluate_with};
 use crate::policy::cache::BatchCache;
 use crate::policy::qwen2::Qwen2ForCausalLM;
 use crate::policy::{segments_len, EmbedError, Frame, Policy, Segment};
 use crate::tokenizer::{EncodeError, Tokenizer, IM_END_ID, IM_START_ID};
 pub use crate::trie::Label;
-use crate::trie::{ActionText, ActionTrie, Allowed, Cursor, TrieBuildError};
+use crate::trie::{ActionText, ActionTrie, Allowed, Cursor, TrieBuildError, TrieCache};
 
 /// What one env shows the policy at a step.
 #[derive(Debug)]
@@ -172,45 +173,6 @@ pub struct Agent {
     tries: TrieCache,
 }
 
-/// The tries of the most recent distinct action lists, keyed by the list itself.
-#[derive(Default)]
-struct TrieCache {
-    entries: std::collections::HashMap<Vec<String>, (Arc<ActionTrie>, u64)>,
-    clock: u64,
-}
-
-impl TrieCache {
-    /// Room for every env's episode list plus the world's fixed list, with slack.
-    const CAPACITY: usize = 256;
-
-    fn get_or_build(
-        &mut self,
-        actions: &[String],
-        build: impl FnOnce() -> Result<ActionTrie, TrieBuildError>,
-    ) -> Result<Arc<ActionTrie>, TrieBuildError> {
-        self.clock += 1;
-        if let Some((trie, used)) = self.entries.get_mut(actions) {
-            *used = self.clock;
-            return Ok(Arc::clone(trie));
-        }
-        let trie = Arc::new(build()?);
-        if self.entries.len() >= Self::CAPACITY {
-            // Evict the least recently used list.
-            if let Some(oldest) = self
-                .entries
-                .iter()
-                .min_by_key(|(_, (_, used))| *used)
-                .map(|(k, _)| k.clone())
-            {
-                self.entries.remove(&oldest);
-            }
-        }
-        self.entries
-            .insert(actions.to_vec(), (Arc::clone(&trie), self.clock));
-        Ok(trie)
-    }
-}
-
 impl std::fmt::Debug for Agent {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Agent")
@@ -253,7 +215,7 @@ pub fn entropy_of(log_probs: &Tensor) -> Tensor {
 }
 
 /// Pads allowed subsets into `[N, A]` ids and a validity mask.
-fn pad_subsets(subsets: &[&[u32]], device: tch::Device) -> (Tensor, Tensor) {
+pub(crate) fn pad_subsets(subsets: &[&[u32]], device: tch::Device) -> (Tensor, Tensor) {
     let a = subsets.iter().map(|s| s.len()).max().unwrap_or(1).max(1);
     let mut ids = vec![0i64; subsets.len() * a];
     let mut valid = vec![false; subsets.len() * a];
@@ -288,6 +250,19 @@ fn build_trie(
         cfg.free_question_prefix.as_deref(),
         policy.cfg.max_free_tokens,
     )
+}
+
+/// Env `env`'s cursor after emitting `token`.
+fn step_cursor(
+    trie: &ActionTrie,
+    cursor: Cursor,
+    token: u32,
+    env: usize,
+) -> Result<Cursor, ActError> {
+    trie.step(cursor, token).map_err(|e| ActError::Decode {
+        env,
+        reason: e.to_string(),
+    })
 }
 
 fn sample(log_probs: &[f32], greedy: bool, rng: &mut ChaCha8Rng) -> usize {
@@ -651,12 +626,7 @@ impl Agent {
             let mut any_feed = false;
             for (i, &b) in active.iter().enumerate() {
                 let tok = chosen[i];
-                cursors[b] = tries[b]
-                    .step(cursors[b], tok)
-                    .map_err(|e| ActError::Decode {
-                        env: b,
-                        reason: e.to_string(),
-                    })?;
+                cursors[b] = step_cursor(&tries[b], cursors[b], tok, b)?;
                 tokens[b].push(tok);
                 allowed_log[b].push(allowed[i].clone());
                 if matches!(cursors[b], Cursor::Done { .. }) {
@@ -671,12 +641,7 @@ impl Agent {
                         Allowed::Subset(s) if s.len() == 1 => s[0],
                         _ => break,
                     };
-                    cursors[b] = tries[b]
-                        .step(cursors[b], next)
-                        .map_err(|e| ActError::Decode {
-                            env: b,
-                            reason: e.to_string(),
-                        })?;
+                    cursors[b] = step_cursor(&tries[b], cursors[b], next, b)?;
                     tokens[b].push(next);
                     allowed_log[b].push(Allowed::Subset(vec![next]));
                     if !matches!(cursors[b], Cursor::Done { .. }) {
@@ -812,247 +777,10 @@ fn last_positions(hidden: &Tensor, lens: &[i64]) -> Tensor {
         .index_select(0, &Tensor::from_slice(&idx).to_device(hidden.device()))
 }
 
-/// The decoder input that scores a stored action: its context, then its tokens but
-/// the last (each position predicts the next token).
-fn decision_row(r: &ActionRecord) -> Vec<Segment> {
-    let mut row = r.context.clone();
-    if r.tokens.len() > 1 {
-        row.push(Segment::Text(r.tokens[..r.tokens.len() - 1].to_vec()));
-    }
-    row
-}
-
-/// What fills a row's decoder positions: a token, or a frame's k visual tokens.
-#[derive(PartialEq, Eq)]
-enum Position {
-    Token(u32),
-    Frame(u64),
-}
-
-fn positions(row: &[Segment]) -> Vec<Position> {
-    let mut out = Vec::new();
-    for seg in row {
-        match seg {
-            Segment::Text(ids) => out.extend(ids.iter().map(|&id| Position::Token(id))),
-            // One entry stands for the frame's k positions: frames compare by id.
-            Segment::Frame(f) => out.push(Position::Frame(f.id)),
-        }
-    }
-    out
-}
-
-/// Packs rows that are prefixes of other rows into those rows: returns the rows to
-/// feed (indices into `rows`) and, per row, the index of the fed row that holds it.
-/// The decoder is causal and positions start at 0 in every row, so a prefix's hidden
-/// states are the same inside a longer row. A rollout's steps of one env extend each
-/// other's contexts (until truncation drops old steps), so an update that keeps an
-/// env's steps together runs each episode once instead of once per step.
-fn pack_prefixes(rows: &[Vec<Segment>]) -> (Vec<usize>, Vec<usize>) {
-    let keys: Vec<Vec<Position>> = rows.iter().map(|r| positions(r)).collect();
-    let mut by_len: Vec<usize> = (0..rows.len()).collect();
-    by_len.sort_by_key(|&i| std::cmp::Reverse(keys[i].len()));
-    let mut fed: Vec<usize> = Vec::new();
-    let mut host = vec![0usize; rows.len()];
-    for &i in &by_len {
-        let within = fed.iter().position(|&f| {
-            keys[f].len() >= keys[i].len() && keys[f][..keys[i].len()] == keys[i][..]
-        });
-        host[i] = match within {
-            Some(slot) => slot,
-            None => {
-                fed.push(i);
-                fed.len() - 1
-            }
-        };
-    }
-    (fed, host)
-}
-
-/// Re-evaluates stored actions with gradients: `(logprob [N], entropy [N], value [N])`,
-/// length-normalised exactly as at rollout time.
-pub fn evaluate(
-    policy: &Policy,
-    records: &[&ActionRecord],
-) -> Result<(Tensor, Tensor, Tensor), EmbedError> {
-    evaluate_with(policy, records, false)
-}
-
-/// [`evaluate`]; with `detach_trunk` the value's gradient stops at the value
-/// head, so fitting the critic leaves the policy as it is.
-pub fn evaluate_with(
-    policy: &Policy,
-    records: &[&ActionRecord],
-    detach_trunk: bool,
-) -> Result<(Tensor, Tensor, Tensor), EmbedError> {
-    evaluate_scored(policy, records, detach_trunk, false).map(|(l, e, v, _)| (l, e, v))
-}
-
-/// [`evaluate_with`], plus, with `context_lm`, the mean next-token NLL of every
-/// text token of the (packed) contexts: the instruction, the text lines, past
-/// actions and answers. The softmax runs over the distinct tokens of those
-/// contexts, gathered from the LM head like the trie's, not the whole vocabulary.
-pub fn evaluate_scored(
-    policy: &Policy,
-    records: &[&ActionRecord],
-    detach_trunk: bool,
-    context_lm: bool,
-) -> Result<(Tensor, Tensor, Tensor, Option<Tensor>), EmbedError> {
-    let device = policy.device;
-    let k = policy.cfg.visual_tokens_per_frame();
-    let mut rows: Vec<Vec<Segment>> = records.iter().map(|r| decision_row(r)).collect();
-    let (packed, host) = pack_prefixes(&rows);
-    // Each fed row is taken once (`packed` has no repeats); the rest are not needed.
-    let packed_rows: Vec<Vec<Segment>> = packed
-        .iter()
-        .map(|&i| std::mem::take(&mut rows[i]))
-        .collect();
-    let (hidden, _lens) = policy.forward_rows(&packed_rows)?;
-    let size = hidden.size();
-    let (n_rows, t, d) = (size[0], size[1], size[2]);
-    let n = records.len() as i64;
-    let flat = hidden.reshape([n_rows * t, d]);
-    let ctx_lens: Vec<i64> = records
-        .iter()
-        .map(|r| segments_len(&r.context, k) as i64)
-        .collect();
-    // Record i's positions lie in its host row, which starts with record i's own row.
-    let row_start: Vec<i64> = host.iter().map(|&h| h as i64 * t).collect();
-    let value_idx: Vec<i64> = ctx_lens
-        .iter()
-        .enumerate()
-        .map(|(i, l)| row_start[i] + l - 1)
-        .collect();
-    let at_value = flat.index_select(0, &Tensor::from_slice(&value_idx).to_device(device));
-    let value = policy.value_head.forward(&if detach_trunk {
-        at_value.detach()
-    } else {
-        at_value
-    });
-
-    // Positions with a real choice, split by kind.
-    let mut sub_pos = Vec::new();
-    let mut sub_row = Vec::new();
-    let mut sub_sets: Vec<&[u32]> = Vec::new();
-    let mut sub_choice = Vec::new();
-    let mut full_pos = Vec::new();
-    let mut full_row = Vec::new();
-    let mut full_choice = Vec::new();
-    for (i, r) in records.iter().enumerate() {
-        for (j, (tok, allowed)) in r.tokens.iter().zip(&r.allowed).enumerate() {
-            let pos = row_start[i] + ctx_lens[i] - 1 + j as i64;
-            match allowed {
-                Allowed::Subset(s) if s.len() > 1 => {
-                    sub_pos.push(pos);
-                    sub_row.push(i as i64);
-                    sub_choice.push(s.binary_search(tok).unwrap_or(0) as i64);
-                    sub_sets.push(s.as_slice());
-                }
-                Allowed::Subset(_) => {}
-                Allowed::Full => {
-                    full_pos.push(pos);
-                    full_row.push(i as i64);
-                    full_choice.push(i64::from(*tok));
-                }
-            }
-        }
-    }
-    let lm_head = policy.language_model.lm_head_weight();
-    let mut logp_sum = Tensor::zeros([n], (Kind::Float, device));
-    let mut ent_sum = Tensor::zeros([n], (Kind::Float, device));
-    let idx = |v: &[i64]| Tensor::from_slice(v).to_device(device);
-    if !sub_pos.is_empty() {
-        let (ids, valid) = pad_subsets(&sub_sets, device);
-        let lp = gathered_log_probs(
-            &flat.index_select(0, &idx(&sub_pos)),
-            &policy.language_model,
-            &ids,
-            &valid,
-        );
-        let chosen = lp
-            .gather(1, &idx(&sub_choice).unsqueeze(1), false)
-            .squeeze_dim(1);
-        logp_sum = logp_sum.index_add(0, &idx(&sub_row), &chosen);
-        ent_sum = ent_sum.index_add(0, &idx(&sub_row), &entropy_of(&lp));
-    }
-    if !full_pos.is_empty() {
-        let lp = full_log_probs(&flat.index_select(0, &idx(&full_pos)), lm_head);
-        let chosen = lp
-            .gather(1, &idx(&full_choice).unsqueeze(1), false)
-            .squeeze_dim(1);
-        logp_sum = logp_sum.index_add(0, &idx(&full_row), &chosen);
-        ent_sum = ent_sum.index_add(0, &idx(&full_row), &entropy_of(&lp));
-    }
-    let m: Vec<f32> = records
-        .iter()
-        .map(|r| r.tokens.len().max(1) as f32)
-        .collect();
-    let m = Tensor::from_slice(&m).to_device(device);
-    let lm = if context_lm {
-        context_nll(&flat, &policy.language_model, &packed_rows, t, k)
-    } else {
-        None
-    };
-    Ok((logp_sum / &m, ent_sum / &m, value, lm))
-}
-
-/// Next-token NLL over the text tokens of right-padded rows (`flat` is their
-/// hidden states, `[rows * t, D]`), with the softmax over the rows' distinct
-/// tokens. None when no text token follows another position.
-fn context_nll(
-    flat: &Tensor,
-    lm: &Qwen2ForCausalLM,
-    rows: &[Vec<Segment>],
-    t: i64,
-    k: usize,
-) -> Option<Tensor> {
-    let mut from = Vec::new();
-    let mut target = Vec::new();
-    for (r, row) in rows.iter().enumerate() {
-        let mut p = r as i64 * t;
-        for seg in row {
-            match seg {
-                Segment::Text(ids) => {
-                    for &id in ids {
-                        if p > r as i64 * t {
-                            from.push(p - 1);
-                            target.push(id);
-                        }
-                        p += 1;
-                    }
-                }
-                Segment::Frame(_) => p += k as i64,
-            }
-        }
-    }
-    if from.is_empty() {
-        return None;
-    }
-    let mut vocab = target.clone();
-    vocab.sort_unstable();
-    vocab.dedup();
-    let choice: Vec<i64> = target
-        .iter()
-        // Cannot miss: `vocab` holds every target.
-        .map(|id| vocab.binary_search(id).unwrap_or(0) as i64)
-        .collect();
-    let device = flat.device();
-    let ids: Vec<i64> = vocab.iter().map(|&v| i64::from(v)).collect();
-    let rows = lm.lm_head_rows(&Tensor::from_slice(&ids).to_device(device));
-    let hidden = flat.index_select(0, &Tensor::from_slice(&from).to_device(device));
-    let logp = hidden.matmul(&rows.tr()).log_softmax(-1, Kind::Float);
-    let nll = -logp
-        .gather(
-            1,
-            &Tensor::from_slice(&choice).to_device(device).unsqueeze(1),
-            false,
-        )
-        .mean(Kind::Float);
-    Some(nll)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::evaluate::{decision_row, pack_prefixes};
     use crate::policy::PolicyConfig;
     use rand::SeedableRng;
 

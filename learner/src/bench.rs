@@ -192,13 +192,10 @@ pub struct BenchReport {
     pub logits: Vec<LogitsResult>,
 }
 
-/// One timed iteration: (seconds, result with this round's numbers).
-fn time_iteration(
-    trainer: &mut Trainer,
-    env: &mut SyntheticEnv,
-) -> Result<(f64, PathResult), TrainError> {
-    let start = Instant::now();
+/// One timed iteration (a rollout, then a PPO update on it).
+fn time_iteration(trainer: &mut Trainer, env: &mut SyntheticEnv) -> Result<PathResult, TrainError> {
     let flops0 = crate::policy::flops::total();
+    let start = Instant::now();
     let (steps, next_values, rollout) = trainer.collect(env)?;
     let rollout_s = start.elapsed().as_secs_f64();
     let flops1 = crate::policy::flops::total();
@@ -208,46 +205,44 @@ fn time_iteration(
     let update_s = t.elapsed().as_secs_f64();
     // A backward costs about two forwards.
     let flops = (flops1 - flops0) as f64 + 3.0 * (crate::policy::flops::total() - flops1) as f64;
-    let total = start.elapsed().as_secs_f64();
     let n = steps.len().max(1) as f64;
     let tokens: usize = steps.iter().map(|s| s.record.tokens.len()).sum();
-    Ok((
-        total,
-        PathResult {
-            steps_per_s: n / total.max(1e-12),
-            rollout_s,
-            update_s,
-            act_s: rollout.perf.act_s,
-            bootstrap_s: rollout.perf.bootstrap_s,
-            update_forward_s: update.perf.forward_s,
-            update_backward_s: update.perf.backward_s,
-            update_optimizer_s: update.perf.optimizer_s,
-            decode_tokens_per_step: tokens as f64 / n,
-            flops_per_env_step: flops / n,
-            achieved_gflops: flops / total.max(1e-12) / 1e9,
-            mfu: 0.0,
-        },
-    ))
-}
-
-fn mean_of(rounds: &[PathResult], matmul_gflops: f64) -> PathResult {
-    let k = rounds.len().max(1) as f64;
-    let sum = |f: &dyn Fn(&PathResult) -> f64| rounds.iter().map(f).sum::<f64>() / k;
-    let rollout_s = sum(&|r| r.rollout_s);
-    let update_s = sum(&|r| r.update_s);
-    let steps = sum(&|r| r.steps_per_s * (r.rollout_s + r.update_s));
-    let flops = sum(&|r| r.flops_per_env_step);
-    let gflops = flops * steps / (rollout_s + update_s).max(1e-12) / 1e9;
-    PathResult {
-        steps_per_s: steps / (rollout_s + update_s).max(1e-12),
+    Ok(PathResult {
+        steps_per_s: n / (rollout_s + update_s).max(1e-12),
         rollout_s,
         update_s,
-        act_s: sum(&|r| r.act_s),
-        bootstrap_s: sum(&|r| r.bootstrap_s),
-        update_forward_s: sum(&|r| r.update_forward_s),
-        update_backward_s: sum(&|r| r.update_backward_s),
-        update_optimizer_s: sum(&|r| r.update_optimizer_s),
-        decode_tokens_per_step: sum(&|r| r.decode_tokens_per_step),
+        act_s: rollout.perf.act_s,
+        bootstrap_s: rollout.perf.bootstrap_s,
+        update_forward_s: update.perf.forward_s,
+        update_backward_s: update.perf.backward_s,
+        update_optimizer_s: update.perf.optimizer_s,
+        decode_tokens_per_step: tokens as f64 / n,
+        flops_per_env_step: flops / n,
+        achieved_gflops: flops / (rollout_s + update_s).max(1e-12) / 1e9,
+        mfu: 0.0,
+    })
+}
+
+/// Means over rounds of the same path (every round steps the same envs the same
+/// number of times, so steps/s is steps over the mean iteration time).
+fn mean_of(rounds: &[PathResult], matmul_gflops: f64) -> PathResult {
+    let k = rounds.len().max(1) as f64;
+    let mean = |f: &dyn Fn(&PathResult) -> f64| rounds.iter().map(f).sum::<f64>() / k;
+    let (rollout_s, update_s) = (mean(&|r| r.rollout_s), mean(&|r| r.update_s));
+    let secs = (rollout_s + update_s).max(1e-12);
+    let steps = mean(&|r| r.steps_per_s * (r.rollout_s + r.update_s));
+    let flops = mean(&|r| r.flops_per_env_step);
+    let gflops = flops * steps / secs / 1e9;
+    PathResult {
+        steps_per_s: steps / secs,
+        rollout_s,
+        update_s,
+        act_s: mean(&|r| r.act_s),
+        bootstrap_s: mean(&|r| r.bootstrap_s),
+        update_forward_s: mean(&|r| r.update_forward_s),
+        update_backward_s: mean(&|r| r.update_backward_s),
+        update_optimizer_s: mean(&|r| r.update_optimizer_s),
+        decode_tokens_per_step: mean(&|r| r.decode_tokens_per_step),
         flops_per_env_step: flops,
         achieved_gflops: gflops,
         mfu: gflops / matmul_gflops.max(1e-12),
@@ -281,39 +276,35 @@ pub fn run(
     let mut logits = Vec::new();
     let image_size = spec.candidate.policy.image_size;
     for &batch in &spec.batches {
-        let mut paths = vec![(spec.candidate.clone(), Vec::new(), Vec::new())];
-        if let Some(b) = &spec.baseline {
-            paths.push((b.clone(), Vec::new(), Vec::new()));
-        }
+        let configs: Vec<&TrainerConfig> = std::iter::once(&spec.candidate)
+            .chain(&spec.baseline)
+            .collect();
         let mut built = Vec::new();
-        for (cfg, _, _) in &paths {
-            let mut trainer = Trainer::new(cfg.clone(), tokenizer.clone(), batch, device)?;
+        for cfg in &configs {
+            let mut trainer = Trainer::new((*cfg).clone(), tokenizer.clone(), batch, device)?;
             let mut env = SyntheticEnv::with_actions(batch, image_size, spec.actions.clone());
             // Warm-up (allocator, first-call costs) before timing.
             time_iteration(&mut trainer, &mut env)?;
             built.push((trainer, env));
         }
-        let mut rollout_env_steps = 0;
+        // Per path, each round's result; rounds alternate the order (ABBA).
+        let mut rounds: Vec<Vec<PathResult>> = vec![Vec::new(); built.len()];
         for round in 0..spec.rounds.max(1) {
-            let order: Vec<usize> = if round % 2 == 0 {
-                (0..built.len()).collect()
-            } else {
-                (0..built.len()).rev().collect()
-            };
+            let mut order: Vec<usize> = (0..built.len()).collect();
+            if round % 2 == 1 {
+                order.reverse();
+            }
             for i in order {
                 let (trainer, env) = &mut built[i];
-                let (secs, r) = time_iteration(trainer, env)?;
-                rollout_env_steps = trainer.cfg.ppo.rollout_len * batch;
-                paths[i].1.push(secs);
-                paths[i].2.push(r);
+                rounds[i].push(time_iteration(trainer, env)?);
             }
         }
-        let speedup = (paths.len() > 1).then(|| {
-            let mut ratios: Vec<f64> = paths[1]
-                .1
+        let secs = |r: &PathResult| r.rollout_s + r.update_s;
+        let speedup = rounds.get(1).map(|base| {
+            let mut ratios: Vec<f64> = base
                 .iter()
-                .zip(&paths[0].1)
-                .map(|(b, c)| b / c.max(1e-12))
+                .zip(&rounds[0])
+                .map(|(b, c)| secs(b) / secs(c).max(1e-12))
                 .collect();
             ratios.sort_by(f64::total_cmp);
             ratios[ratios.len() / 2]
@@ -321,9 +312,9 @@ pub fn run(
         logits.push(logits_cost(&built[0].0, batch, &tokenizer));
         results.push(BatchResult {
             batch,
-            rollout_env_steps,
-            candidate: mean_of(&paths[0].2, matmul),
-            baseline: paths.get(1).map(|p| mean_of(&p.2, matmul)),
+            rollout_env_steps: spec.candidate.ppo.rollout_len * batch,
+            candidate: mean_of(&rounds[0], matmul),
+            baseline: rounds.get(1).map(|r| mean_of(r, matmul)),
             speedup,
         });
     }

@@ -4,6 +4,7 @@
 pub mod agent;
 pub mod bench;
 pub mod checkpoint;
+pub mod evaluate;
 pub mod metrics;
 pub mod optim;
 pub mod policy;

@@ -109,9 +109,8 @@ pub struct TrainerConfig {
 impl TrainerConfig {
     /// The learner path askact had before the throughput work, for the bench's
     /// baseline: each env's trie rebuilt at every step, a decoder forward per decoded
-    /// token, dense embedding gradients and
-    /// dense Adam on them, a decoder row per step of shuffled minibatches (the
-    /// defaults of `configs/default.toml` then).
+    /// token, dense embedding gradients with dense Adam on them, and a decoder row per
+    /// step of shuffled minibatches (the defaults of `configs/default.toml` then).
     pub fn todays_path(&self) -> Self {
         let mut cfg = self.clone();
         cfg.agent.cache_tries = false;
@@ -246,9 +245,9 @@ pub struct Trainer {
     pub counters: Counters,
     episode_return: Vec<f64>,
     episode_len: Vec<u64>,
-    /// When this trainer started, and its step count then (a resume starts the clock anew).
-    started: std::time::Instant,
-    steps_at_start: Option<u64>,
+    /// When the first iteration began, and the step count then (a resume starts the
+    /// clock anew): the origin of CleanRL's SPS.
+    clock: Option<(std::time::Instant, u64)>,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -288,8 +287,7 @@ impl Trainer {
             counters: Counters::default(),
             episode_return: vec![0.0; n_envs],
             episode_len: vec![0; n_envs],
-            started: std::time::Instant::now(),
-            steps_at_start: None,
+            clock: None,
             cfg,
         })
     }
@@ -466,10 +464,7 @@ impl Trainer {
     /// Collects one rollout and runs the PPO update on it.
     pub fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<IterationStats, TrainError> {
         let begun = std::time::Instant::now();
-        if self.steps_at_start.is_none() {
-            self.started = begun;
-            self.steps_at_start = Some(self.counters.global_step);
-        }
+        let (started, steps_then) = *self.clock.get_or_insert((begun, self.counters.global_step));
         let u = self.counters.update;
         let warm = u < self.cfg.warm_start_updates;
         let objective = if warm {
@@ -517,13 +512,12 @@ impl Trainer {
         );
         let update = self.update_on(&steps, &adv, &ret, objective)?;
         self.counters.update += 1;
-        let since = self.steps_at_start.unwrap_or(0);
         Ok(IterationStats {
             rollout,
             update,
             counters: self.counters,
-            sps: self.counters.global_step.saturating_sub(since) as f64
-                / self.started.elapsed().as_secs_f64().max(1e-9),
+            sps: self.counters.global_step.saturating_sub(steps_then) as f64
+                / started.elapsed().as_secs_f64().max(1e-9),
             iteration_s: begun.elapsed().as_secs_f64(),
         })
     }

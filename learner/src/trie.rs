@@ -412,6 +412,45 @@ impl ActionTrie {
     }
 }
 
+/// The tries of the most recent distinct action lists, keyed by the list itself.
+#[derive(Default)]
+pub(crate) struct TrieCache {
+    entries: std::collections::HashMap<Vec<String>, (std::sync::Arc<ActionTrie>, u64)>,
+    clock: u64,
+}
+
+impl TrieCache {
+    /// Room for every env's episode list plus the world's fixed list, with slack.
+    const CAPACITY: usize = 256;
+
+    pub(crate) fn get_or_build(
+        &mut self,
+        actions: &[String],
+        build: impl FnOnce() -> Result<ActionTrie, TrieBuildError>,
+    ) -> Result<std::sync::Arc<ActionTrie>, TrieBuildError> {
+        self.clock += 1;
+        if let Some((trie, used)) = self.entries.get_mut(actions) {
+            *used = self.clock;
+            return Ok(std::sync::Arc::clone(trie));
+        }
+        let trie = std::sync::Arc::new(build()?);
+        if self.entries.len() >= Self::CAPACITY {
+            // Evict the least recently used list.
+            if let Some(oldest) = self
+                .entries
+                .iter()
+                .min_by_key(|(_, (_, used))| *used)
+                .map(|(k, _)| k.clone())
+            {
+                self.entries.remove(&oldest);
+            }
+        }
+        self.entries
+            .insert(actions.to_vec(), (std::sync::Arc::clone(&trie), self.clock));
+        Ok(trie)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
