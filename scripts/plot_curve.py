@@ -4,6 +4,9 @@
 Reads the `{"eval": ..}` lines of each run's `tb/metrics.jsonl`. Usage:
 
     scripts/plot_curve.py out.svg runs/a:"label a" runs/b:"label b" [--goal 0.8]
+
+The first run's training phases (the `phase` of its update lines: clone, critic,
+ppo) are drawn as shaded bands behind the curves.
 """
 import argparse
 import json
@@ -21,6 +24,23 @@ def curve(run_dir):
             if "eval" in d:
                 points.append((d["update"], d["eval"]["success_rate"]))
     return sorted(dict(points).items())
+
+
+def phases(run_dir):
+    """[(first update, last update, phase)] of a run's update lines."""
+    spans = []
+    with open(os.path.join(run_dir, "tb", "metrics.jsonl")) as f:
+        for line in f:
+            d = json.loads(line)
+            phase = d.get("phase")
+            if phase is None or "counters" not in d:
+                continue
+            u = d["counters"]["update"]
+            if spans and spans[-1][2] == phase:
+                spans[-1][1] = u
+            else:
+                spans.append([u - 1, u, phase])
+    return spans
 
 
 def main():
@@ -45,6 +65,13 @@ def main():
         f'<rect width="{W}" height="{H}" fill="white"/>',
         f'<text x="{LEFT}" y="18">{args.title}</text>',
     ]
+    shades = {"clone": "#eef3fb", "critic": "#fdf3e6", "ppo": "#eefaf0"}
+    for start, end, phase in phases(args.runs[0].partition(":")[0]):
+        x0, x1 = x(max(start, 0)), x(min(end, x_max))
+        out.append(f'<rect x="{x0:.1f}" y="{TOP}" width="{max(x1 - x0, 1):.1f}" '
+                   f'height="{BOTTOM - TOP}" fill="{shades.get(phase, "#f4f4f4")}"/>'
+                   f'<text x="{(x0 + x1) / 2:.1f}" y="{TOP + 14}" text-anchor="middle" '
+                   f'fill="#666">{phase}</text>')
     for i in range(6):
         r = i / 5
         out.append(f'<line x1="{LEFT}" x2="{RIGHT}" y1="{y(r):.1f}" y2="{y(r):.1f}" stroke="#ddd"/>'

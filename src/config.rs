@@ -27,30 +27,68 @@ pub enum ConfigError {
     },
     #[error("invalid config ({origin}): {message}")]
     Schema { origin: String, message: String },
+    #[error("{origin}: `base` must be a file name relative to it")]
+    BaseType { origin: String },
+    #[error("{origin}: more than {MAX_BASE_DEPTH} nested `base` files (a cycle?)")]
+    BaseDepth { origin: String },
 }
 
+/// How deep `base = "…"` files may nest.
+const MAX_BASE_DEPTH: usize = 8;
+
 /// Reads a TOML file (or the embedded default when `path` is None) as a raw table.
+/// A file may start from another: `base = "default.toml"` (relative to the file) loads
+/// that one first, and this file's keys override its keys, section by section.
 pub fn load_table(path: Option<&Path>) -> Result<(toml::Table, String), ConfigError> {
-    let (text, origin) = match path {
-        Some(p) => (
-            std::fs::read_to_string(p).map_err(|source| ConfigError::Read {
-                path: p.to_path_buf(),
-                source,
-            })?,
-            p.display().to_string(),
-        ),
-        None => (
-            DEFAULT_TOML.to_owned(),
-            "embedded configs/default.toml".to_owned(),
-        ),
-    };
-    let table = text
-        .parse::<toml::Table>()
+    match path {
+        Some(p) => Ok((load_file(p, 0)?, p.display().to_string())),
+        None => {
+            let origin = "embedded configs/default.toml".to_owned();
+            Ok((parse_table(DEFAULT_TOML, &origin)?, origin))
+        }
+    }
+}
+
+fn parse_table(text: &str, origin: &str) -> Result<toml::Table, ConfigError> {
+    text.parse::<toml::Table>()
         .map_err(|e| ConfigError::Syntax {
-            origin: origin.clone(),
+            origin: origin.to_owned(),
             message: e.to_string(),
-        })?;
-    Ok((table, origin))
+        })
+}
+
+fn load_file(path: &Path, depth: usize) -> Result<toml::Table, ConfigError> {
+    let origin = path.display().to_string();
+    if depth > MAX_BASE_DEPTH {
+        return Err(ConfigError::BaseDepth { origin });
+    }
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let mut table = parse_table(&text, &origin)?;
+    let Some(base) = table.remove("base") else {
+        return Ok(table);
+    };
+    let toml::Value::String(name) = base else {
+        return Err(ConfigError::BaseType { origin });
+    };
+    let dir = path.parent().unwrap_or_else(|| Path::new("."));
+    let mut merged = load_file(&dir.join(name), depth + 1)?;
+    merge(&mut merged, table);
+    Ok(merged)
+}
+
+/// Puts `over` on top of `under`: tables merge key by key, anything else replaces.
+fn merge(under: &mut toml::Table, over: toml::Table) {
+    for (key, value) in over {
+        match (under.get_mut(&key), value) {
+            (Some(toml::Value::Table(u)), toml::Value::Table(o)) => merge(u, o),
+            (_, value) => {
+                under.insert(key, value);
+            }
+        }
+    }
 }
 
 /// Applies one `a.b.c=value` override. The value is read as a TOML literal
@@ -187,6 +225,37 @@ mod tests {
         assert!(matches!(
             apply_set(&mut t, "run.dir.x=1"),
             Err(ConfigError::SetThroughValue { .. })
+        ));
+    }
+
+    #[test]
+    fn a_base_file_is_loaded_first_and_overridden_by_section() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(
+            dir.path().join("a.toml"),
+            "[run]\ndir = \"runs/a\"\nsteps = 5\nfast = true\n",
+        )
+        .unwrap();
+        let b = dir.path().join("b.toml");
+        std::fs::write(&b, "base = \"a.toml\"\n[run]\nsteps = 7\n").unwrap();
+        let demo: Demo = load(Some(&b), &["run.dir=runs/b".into()]).unwrap();
+        assert_eq!(
+            demo.run,
+            DemoRun {
+                dir: "runs/b".into(),
+                steps: 7,
+                fast: true
+            }
+        );
+        std::fs::write(&b, "base = \"b.toml\"\n").unwrap();
+        assert!(matches!(
+            load_table(Some(&b)),
+            Err(ConfigError::BaseDepth { .. })
+        ));
+        std::fs::write(&b, "base = 3\n").unwrap();
+        assert!(matches!(
+            load_table(Some(&b)),
+            Err(ConfigError::BaseType { .. })
         ));
     }
 

@@ -295,4 +295,30 @@ mod tests {
         let err = write_role_configs(&cfg, &layout, "r1", "p1", false).unwrap_err();
         assert!(err.to_string().contains("actor.sim"), "{err}");
     }
+
+    /// Every `askact train` config resolves, and the ladder's rungs differ where they say.
+    #[test]
+    fn the_ladder_configs_resolve() {
+        let load = |name: &str| -> RunConfig {
+            let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("configs")
+                .join(name);
+            crate::config::load(Some(&path), &[]).unwrap_or_else(|e| panic!("{name}: {e}"))
+        };
+        let default = load("default.toml");
+        let embedded: RunConfig = crate::config::load(None, &[]).unwrap();
+        assert_eq!(config_hash(&default), config_hash(&embedded));
+        let l1 = load("l1.toml");
+        assert_eq!(l1.run.dir, "runs/l1");
+        assert_eq!(config_hash(&l1), config_hash(&default));
+        assert_eq!(l1.actor.height as i64, l1.learner.trainer.policy.image_size);
+        let l2 = load("l2.toml");
+        assert_eq!(l2.sim.generation.max_rooms, 2);
+        assert!(l2.sim.view.action_prefixes.is_empty());
+        assert_eq!(l2.sim.view.state_text, l1.sim.view.state_text);
+        let l3 = load("l3.toml");
+        assert!(l3.sim.generation.task_types.is_empty());
+        assert_eq!(l3.sim.generation, sim::config::GenerationConfig::default());
+        load("paper.toml");
+    }
 }

@@ -23,9 +23,10 @@ fn train(run_dir: &Path, extra: &[&str]) -> std::process::Output {
     let mut cmd = askact();
     cmd.arg("train")
         .args(["--set", &format!("run.dir={}", run_dir.display())])
-        .args(["--set", "train.total_steps=96"])
+        .args(["--set", "train.total_steps=128"])
         .args(["--set", "train.eval_episodes=2"])
         .args(["--set", "learner.checkpoint_every=1"])
+        .args(["--set", "learner.source.eval_every=0"])
         .args(extra);
     cmd.output().expect("askact runs")
 }
@@ -40,14 +41,19 @@ fn train_writes_the_run_directory_and_resumes() {
     assert!(out.status.success(), "train failed:\n{stderr}\n{stdout}");
 
     let config = std::fs::read_to_string(run_dir.join("config.toml")).unwrap();
-    assert!(config.contains("total_steps = 96"), "{config}");
+    assert!(config.contains("total_steps = 128"), "{config}");
     assert_eq!(
         files_in(&run_dir.join("checkpoints"), "checkpoint-", ".safetensors").len(),
         1
     );
     assert!(!files_in(&run_dir.join("tb"), "events.out.tfevents.", "").is_empty());
     let metrics = std::fs::read_to_string(run_dir.join("tb/metrics.jsonl")).unwrap();
-    assert!(metrics.contains("\"global_step\":96"), "{metrics}");
+    // One update of the default shape: 2 actors x 8 envs x 8 steps, cloning the
+    // expert labels the actors sent.
+    assert!(metrics.contains("\"global_step\":128"), "{metrics}");
+    assert!(metrics.contains("\"phase\":\"clone\""), "{metrics}");
+    let learner_log = std::fs::read_to_string(run_dir.join("logs/learner.log")).unwrap();
+    assert!(!learner_log.contains("refused a frame"), "{learner_log}");
     assert!(!files_in(&run_dir.join("episodes"), "", ".mcap").is_empty());
     for log in ["broker.log", "learner.log", "actor-0.log", "actor-1.log"] {
         assert!(run_dir.join("logs").join(log).is_file(), "{log} missing");
@@ -74,11 +80,14 @@ fn train_writes_the_run_directory_and_resumes() {
     let out_bad = askact().arg("replay").arg(&bad).output().unwrap();
     assert!(!out_bad.status.success());
     assert!(String::from_utf8_lossy(&out_bad.stderr).contains("not an MCAP file"));
-    // The final table is the paper's layout, for the checkpoint.
+    // The final table is the paper's layout, for the checkpoint, also kept as JSON.
     assert!(
         stdout.contains("Unseen Scenes") || stdout.contains("Unseen scenes"),
         "{stdout}"
     );
+    let json = std::fs::read_to_string(run_dir.join("eval/final.json")).unwrap();
+    let report: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(report["episodes_per_split"], 2, "{json}");
 
     // Resume continues the step counter from the checkpoint.
     let out = train(
@@ -88,7 +97,7 @@ fn train_writes_the_run_directory_and_resumes() {
             run_dir.to_str().unwrap(),
             "--no-eval",
             "--set",
-            "train.total_steps=192",
+            "train.total_steps=256",
         ],
     );
     assert!(
@@ -98,7 +107,7 @@ fn train_writes_the_run_directory_and_resumes() {
     );
     let metrics = std::fs::read_to_string(run_dir.join("tb/metrics.jsonl")).unwrap();
     let last = metrics.lines().last().unwrap();
-    assert!(last.contains("\"update\":2,\"global_step\":192"), "{last}");
+    assert!(last.contains("\"update\":2,\"global_step\":256"), "{last}");
     assert_eq!(
         files_in(&run_dir.join("checkpoints"), "checkpoint-", ".safetensors").len(),
         2
@@ -152,8 +161,9 @@ fn a_killed_actor_is_restarted_and_the_run_completes() {
     let mut child = askact()
         .arg("train")
         .args(["--set", &format!("run.dir={}", run_dir.display())])
-        .args(["--set", "train.total_steps=1440"])
+        .args(["--set", "train.total_steps=1536"])
         .args(["--set", "train.restart_backoff_ms=100"])
+        .args(["--set", "learner.source.eval_every=0"])
         .arg("--no-eval")
         .stderr(std::process::Stdio::piped())
         .spawn()
@@ -182,12 +192,12 @@ fn a_killed_actor_is_restarted_and_the_run_completes() {
     assert!(stderr.contains("actor-0 crashed"), "{stderr}");
     assert!(stderr.contains("actor restarts: 1"), "{stderr}");
     let last = std::fs::read_to_string(&metrics).unwrap();
-    // 1440 steps / (4 envs x rollout 24) = 15 updates, the kill notwithstanding.
+    // 1536 steps / (16 envs x rollout 8) = 12 updates, the kill notwithstanding.
     assert!(
         last.lines()
             .last()
             .unwrap()
-            .contains("\"counters\":{\"update\":15,"),
+            .contains("\"counters\":{\"update\":12,"),
         "{last}"
     );
 }

@@ -413,6 +413,14 @@ impl Actor<'_> {
         }
         let hint = slot.env.expert_hint();
         cut |= write_text(&mut header.hint, &mut header.hint_len, &hint);
+        let view = slot.env.policy_view();
+        header.expert_action = view.expert_action.unwrap_or(shm_schema::NO_ACTION);
+        if header.set_valid_actions(&view.valid_actions) || view.unindexed > 0 {
+            flags |= obs_flags::VALID_ACTIONS_TRUNCATED;
+        }
+        if let Some(text) = &view.text {
+            cut |= write_text(&mut header.view, &mut header.view_len, text);
+        }
         header.n_proprio = slot.env.proprio(&mut header.proprio[..MAX_PROPRIO]) as u32;
         if cut {
             flags |= obs_flags::TEXT_TRUNCATED;

@@ -91,6 +91,23 @@ pub trait ActorEnv {
     fn episode_identity(&self) -> EpisodeIdentity {
         EpisodeIdentity::default()
     }
+    /// What the policy is shown besides the frame, for the state the frame shows
+    /// (default: nothing, and the learner falls back to its own action list).
+    fn policy_view(&self) -> PolicyView {
+        PolicyView::default()
+    }
+}
+
+/// An env's valid actions, expert label and text view, as they go on the wire.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PolicyView {
+    /// Indices into the world's action space (`sim::action_space::global_actions`).
+    pub valid_actions: Vec<u16>,
+    /// Valid actions that had no index in the action space (left out of the list).
+    pub unindexed: usize,
+    /// The expert's action's index, if the env has an expert whose action is indexed.
+    pub expert_action: Option<u32>,
+    pub text: Option<String>,
 }
 
 /// A seeded stand-in env: the expert's plan is `nav`, `ask`, `pick`, `stop`; following

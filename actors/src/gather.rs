@@ -16,6 +16,8 @@ use shm_schema::{
     Transport, TransportConfig,
 };
 
+pub use crate::frame_checks::FrameChecks;
+
 type ObsSample = Sample<Ipc, [u8], ObsHeader>;
 
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -140,6 +142,10 @@ pub struct GatherStats {
     /// Episodes that ended (DONE flags seen) and those that ended in success.
     pub episodes_done: u64,
     pub episodes_succeeded: u64,
+    /// Frames refused by [`FrameChecks`]: no expert label, or an action index
+    /// outside the action space.
+    pub dropped_no_expert: u64,
+    pub dropped_bad_action_index: u64,
     pub seqs: Vec<SeqRecord>,
     #[serde(skip)]
     pub latencies_ns: Vec<u64>,
@@ -194,6 +200,7 @@ pub struct Gather {
     /// Obs whose actor has not announced yet (the announce is on another service).
     early: Vec<ObsSample>,
     stats: GatherStats,
+    checks: FrameChecks,
 }
 
 impl std::fmt::Debug for Gather {
@@ -205,6 +212,11 @@ impl std::fmt::Debug for Gather {
 }
 
 impl Gather {
+    /// Sets what every later frame must carry ([`FrameChecks`]).
+    pub fn set_frame_checks(&mut self, checks: FrameChecks) {
+        self.checks = checks;
+    }
+
     pub fn new(cfg: GatherConfig) -> Result<Gather, GatherError> {
         let swept = shm_schema::sweep_dead_nodes(&cfg.transport.prefix)
             .map_err(|e| io("sweeping stale resources", e))?;
@@ -227,6 +239,7 @@ impl Gather {
             dead_instances: HashSet::new(),
             early: Vec::new(),
             stats: GatherStats::default(),
+            checks: FrameChecks::default(),
             transport,
             cfg,
         })
@@ -446,6 +459,25 @@ impl Gather {
                 self.send_reset(header.actor_id, header.env_id, header.seq);
                 return None;
             }
+        }
+        let refused = frame_ok.then(|| self.checks.refuse(&header)).flatten();
+        if let Some(reason) = refused {
+            tracing::warn!(
+                actor_id = header.actor_id,
+                env_id,
+                seq = header.seq,
+                reason,
+                "refused a frame and reset the env"
+            );
+            if header.expert_action().is_none() && self.checks.require_expert {
+                self.stats.dropped_no_expert += 1;
+            } else {
+                self.stats.dropped_bad_action_index += 1;
+            }
+            env.expected_seq = Some(header.seq + 1);
+            drop(sample);
+            self.send_reset(header.actor_id, header.env_id, header.seq);
+            return None;
         }
         if !frame_ok || env.held.is_some() {
             tracing::warn!(actor_id = header.actor_id, env_id, seq = header.seq, held = env.held.is_some(), "dropped a malformed frame (size, text fields or a second frame in one step) and reset the env");

@@ -4,6 +4,7 @@
 
 pub mod actor;
 pub mod env_source;
+pub mod frame_checks;
 pub mod gather;
 pub mod policy;
 pub mod scene_view;

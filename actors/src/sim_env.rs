@@ -7,7 +7,9 @@ use std::rc::Rc;
 use render::{RenderConfig, Renderer, SceneView};
 use sim::{EpisodeSpec, SimConfig, Split, StepResult};
 
-use crate::env_source::{spec_hash, split_code, ActorEnv, EnvStep, EpisodeIdentity, StepInfo};
+use crate::env_source::{
+    spec_hash, split_code, ActorEnv, EnvStep, EpisodeIdentity, PolicyView, StepInfo,
+};
 use crate::scene_view::{scene_view, update_scene_view};
 
 #[derive(Debug, thiserror::Error)]
@@ -20,6 +22,8 @@ pub enum SimEnvError {
     Build(String),
     #[error("starting the renderer: {0}")]
     Renderer(String),
+    #[error("listing the world's action space: {0}")]
+    ActionSpace(String),
 }
 
 /// Episodes and the renderer an actor's envs share.
@@ -28,6 +32,8 @@ pub struct SimShared {
     pool_seed: u64,
     cfg: SimConfig,
     renderer: RefCell<Renderer>,
+    /// The world's action space (the same list the learner decodes over).
+    actions: sim::view::ActionIndex,
     /// The next env's renderer slot.
     next_slot: Cell<usize>,
 }
@@ -54,11 +60,14 @@ impl SimShared {
         };
         let renderer =
             Renderer::new(&render_cfg).map_err(|e| SimEnvError::Renderer(e.to_string()))?;
+        let space = sim::action_space::global_actions(&cfg)
+            .map_err(|e| SimEnvError::ActionSpace(e.to_string()))?;
         Ok(Rc::new(SimShared {
             pool,
             pool_seed: seed,
             cfg,
             renderer: RefCell::new(renderer),
+            actions: sim::view::ActionIndex::new(&space),
             next_slot: Cell::new(0),
         }))
     }
@@ -67,6 +76,8 @@ impl SimShared {
 pub struct SimEnv {
     shared: Rc<SimShared>,
     env: sim::Env,
+    /// Where the robot has been this episode (for the explorer and the search line).
+    view: sim::view::EpisodeView,
     /// The context of the question in flight (fallback when a verdict is unreadable).
     asking: Option<sim::JudgeContext>,
     identity: EpisodeIdentity,
@@ -84,6 +95,7 @@ impl SimEnv {
         let render_slot = shared.next_slot.get();
         shared.next_slot.set(render_slot + 1);
         Ok(SimEnv {
+            view: sim::view::EpisodeView::new(&env),
             shared,
             env,
             asking: None,
@@ -129,6 +141,7 @@ impl ActorEnv for SimEnv {
                 tracing::error!(%err, "could not build an episode; replaying the previous one")
             }
         }
+        self.view = sim::view::EpisodeView::new(&self.env);
         self.asking = None;
         self.scene = None;
     }
@@ -153,7 +166,9 @@ impl ActorEnv for SimEnv {
     }
 
     fn step(&mut self, action: &str) -> EnvStep {
-        match self.env.step(action) {
+        let result = self.env.step(action);
+        self.view.after_step(&self.env);
+        match result {
             StepResult::Done(outcome) => EnvStep::Done(info(outcome)),
             StepResult::NeedsJudge(ctx) => {
                 let json = serde_json::to_vec(&*ctx).unwrap_or_default();
@@ -223,5 +238,66 @@ impl ActorEnv for SimEnv {
 
     fn episode_identity(&self) -> EpisodeIdentity {
         self.identity
+    }
+
+    fn policy_view(&self) -> PolicyView {
+        let cfg = &self.shared.cfg;
+        let index = &self.shared.actions;
+        let mut view = PolicyView {
+            expert_action: index.get(&self.view.expert_action(&self.env, cfg)),
+            text: self.view.text(&self.env, cfg),
+            ..PolicyView::default()
+        };
+        for action in sim::view::EpisodeView::actions(&self.env, cfg) {
+            match index.get(&action).and_then(|i| u16::try_from(i).ok()) {
+                Some(i) => view.valid_actions.push(i),
+                None => view.unindexed += 1,
+            }
+        }
+        view
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The indices on the wire name exactly the episode's shown actions and the
+    /// explorer's label, through a whole expert-played episode.
+    #[test]
+    fn the_policy_view_indexes_the_shown_actions_and_the_expert() {
+        let mut cfg = SimConfig::default();
+        cfg.generation.max_rooms = 2;
+        cfg.view.action_prefixes = vec!["nav(".into(), "pick(".into(), "place(".into()];
+        cfg.view.state_text = true;
+        let space = sim::action_space::global_actions(&cfg).unwrap();
+        let shared = SimShared::new(5, 4, 16, 16, &cfg).unwrap();
+        let mut env = SimEnv::new(shared).unwrap();
+        for seed in 0..2 {
+            env.reset(seed, seed);
+            for _ in 0..cfg.max_steps {
+                let view = env.policy_view();
+                assert_eq!(view.unindexed, 0);
+                let shown: Vec<String> = view
+                    .valid_actions
+                    .iter()
+                    .map(|&i| space[usize::from(i)].clone())
+                    .collect();
+                assert_eq!(shown, sim::view::EpisodeView::actions(&env.env, &cfg));
+                let expert = space[view.expert_action.unwrap() as usize].clone();
+                assert_eq!(expert, env.view.expert_action(&env.env, &cfg));
+                assert!(view.text.unwrap().starts_with("You are "));
+                let done = match env.step(&expert) {
+                    EnvStep::Done(info) => info.done,
+                    EnvStep::NeedsJudge(ctx) => {
+                        let verdict = env.oracle_verdict(&ctx);
+                        env.complete_ask(&verdict).done
+                    }
+                };
+                if done {
+                    break;
+                }
+            }
+        }
     }
 }

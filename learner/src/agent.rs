@@ -22,7 +22,8 @@ pub struct Observation {
     /// First step of a new episode: the context restarts from the instruction.
     pub reset: bool,
     pub instruction: String,
-    /// uint8 `[3, H, W]`, or none for text-only tasks.
+    /// uint8 `[H, W, 3]`, as rendered (the model moves the channels), or none for
+    /// text-only tasks.
     pub frame: Option<Tensor>,
     /// The user's answer to the previous step's question, if it asked one.
     pub feedback: Option<String>,
@@ -796,7 +797,7 @@ mod tests {
 
     fn frame(seed: i64, size: i64) -> Tensor {
         crate::policy::with_torch_rng(seed, || {
-            Tensor::randint(256, [3, size, size], (Kind::Uint8, tch::Device::Cpu))
+            Tensor::randint(256, [size, size, 3], (Kind::Uint8, tch::Device::Cpu))
         })
     }
 
@@ -944,7 +945,7 @@ mod tests {
             .act(&policy, &[obs(0, true, 31)], &mut rng)
             .unwrap_err();
         assert!(
-            err.to_string().contains("expected uint8 [3, 32, 32]"),
+            err.to_string().contains("expected uint8 [32, 32, 3]"),
             "{err}"
         );
     }

@@ -78,7 +78,7 @@ impl SyntheticEnv {
         let frames = crate::policy::with_torch_rng(0, || {
             (0..8)
                 .map(|_| {
-                    Tensor::randint(256, [3, image_size, image_size], (Kind::Uint8, Device::Cpu))
+                    Tensor::randint(256, [image_size, image_size, 3], (Kind::Uint8, Device::Cpu))
                 })
                 .collect()
         });

@@ -70,6 +70,29 @@ pub struct PpoConfig {
     /// (the time limit is not part of the task). Off: the limit ends the
     /// episode like a failure, with no value after it.
     pub bootstrap_truncated: bool,
+    /// What PPO's probability ratio compares (see [`ActionLogprob`]).
+    pub action_logprob: ActionLogprob,
+    /// Stop an update's epochs early once an epoch's mean approximate KL passes
+    /// this (CleanRL's `target_kl`). Not in the paper; None = never.
+    pub target_kl: Option<f64>,
+    /// The PPO learning rate rises linearly from 0 over this many updates after
+    /// the cloning and critic phases (a fresh Adam takes large first steps). Not
+    /// in the paper; 0 = the full rate at once.
+    pub lr_warmup_updates: u64,
+}
+
+/// Which log-probability of an action PPO's ratio and clip act on.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActionLogprob {
+    /// The mean over the action's tokens, forced ones (log-prob 0) included: an
+    /// action of m tokens with one real choice lets that choice's ratio move by
+    /// e^(clip·m) before the clip bites.
+    #[default]
+    TokenMean,
+    /// The action's whole log-probability (the sum over its tokens): the ratio is
+    /// π_new(a)/π_old(a), as PPO defines it for one action.
+    ActionSum,
 }
 
 impl Default for PpoConfig {
@@ -96,6 +119,9 @@ impl Default for PpoConfig {
             minibatch_by_env: false,
             context_lm_coef: 0.0,
             bootstrap_truncated: true,
+            action_logprob: ActionLogprob::TokenMean,
+            target_kl: None,
+            lr_warmup_updates: 0,
         }
     }
 }
@@ -168,6 +194,8 @@ pub struct UpdateStats {
     pub context_lm_loss: f64,
     pub learning_rate: f64,
     pub minibatch_steps: usize,
+    /// Epochs run (fewer than `update_epochs` when `target_kl` stopped the update).
+    pub epochs: usize,
     /// Where the update's wall time went, in seconds.
     pub perf: UpdatePerf,
 }
@@ -258,6 +286,7 @@ pub fn update(
         Vec::new()
     };
     for epoch in 0..cfg.update_epochs {
+        let (mut epoch_kl, mut epoch_mb) = (0f64, 0usize);
         if cfg.minibatch_by_env {
             let mut groups: Vec<usize> = (0..env_groups.len()).collect();
             groups.shuffle(rng);
@@ -329,7 +358,14 @@ pub fn update(
                         .unwrap_or_else(|| new_logp.zeros_like().mean(Kind::Float)),
                     _ => new_logp.zeros_like().mean(Kind::Float),
                 };
-                let logratio = &new_logp - &old_logp;
+                let logratio = match cfg.action_logprob {
+                    ActionLogprob::TokenMean => &new_logp - &old_logp,
+                    // Undo the mean over tokens on both sides.
+                    ActionLogprob::ActionSum => {
+                        let tokens = pick(&|i| steps[i].record.tokens.len().max(1) as f32);
+                        (&new_logp - &old_logp) * tokens
+                    }
+                };
                 let ratio = logratio.exp();
                 let (old_kl, kl, clipfrac) = tch::no_grad(|| {
                     (
@@ -430,6 +466,13 @@ pub fn update(
             acc.bc_loss += mb_stats[6];
             acc.context_lm_loss += mb_stats[7];
             acc.grad_norm += grad_norm;
+            epoch_kl += mb_stats[4];
+            epoch_mb += 1;
+        }
+        acc.epochs = epoch + 1;
+        let kl = epoch_kl / epoch_mb.max(1) as f64;
+        if objective == Objective::Ppo && cfg.target_kl.is_some_and(|target| kl > target) {
+            break;
         }
     }
     adam.zero_grad();

@@ -9,7 +9,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 use shm_schema::obs_flags;
-use tch::{Device, Kind, Tensor};
+use tch::{Device, Tensor};
 
 use crate::agent::{Agent, Observation};
 use crate::checkpoint;
@@ -26,16 +26,33 @@ use crate::weights::SaveWeightsError;
 #[serde(deny_unknown_fields, default)]
 pub struct GatherSourceConfig {
     pub gather: actors::gather::GatherConfig,
-    /// The action strings the grammar allows where an env's own are unknown (empty =
-    /// the world's whole vocabulary, `sim::action_space`); actions invalid in a scene
-    /// are counted no-ops, as the sim defines.
+    /// The action strings the grammar allows for frames that list no valid actions
+    /// (empty = the world's whole action space, `sim::action_space`); actions invalid
+    /// in a scene are counted no-ops, as the sim defines. Sim actors list each
+    /// episode's own on the wire.
     pub valid_actions: Vec<String>,
-    /// Give each env its own episode's valid actions: the learner rebuilds the actor's
-    /// episode from the header's pool identity and replays the header's actions on a
-    /// shadow `sim::Env` (the world is deterministic, answers do not change it).
-    pub per_episode_actions: bool,
     /// The actors' world (`askact train` copies `[sim]` here).
     pub sim: sim::SimConfig,
+    /// Evaluate greedily in process, on held-out episodes of this world, every this
+    /// many updates (0 = never during training): TensorBoard's `eval/success_rate`.
+    pub eval_every: u64,
+    pub eval_episodes: usize,
+    pub eval_split: sim::Split,
+    pub eval_seed: u64,
+}
+
+impl GatherSourceConfig {
+    /// The in-process source that evaluates on this world.
+    fn eval_source(&self) -> SimSourceConfig {
+        SimSourceConfig {
+            sim: self.sim.clone(),
+            eval_every: self.eval_every,
+            eval_episodes: self.eval_episodes,
+            eval_split: self.eval_split,
+            eval_seed: self.eval_seed,
+            ..SimSourceConfig::default()
+        }
+    }
 }
 
 impl Default for GatherSourceConfig {
@@ -43,8 +60,11 @@ impl Default for GatherSourceConfig {
         Self {
             gather: actors::gather::GatherConfig::default(),
             valid_actions: Vec::new(),
-            per_episode_actions: true,
             sim: sim::SimConfig::default(),
+            eval_every: 0,
+            eval_episodes: 50,
+            eval_split: sim::Split::UnseenScenes,
+            eval_seed: 1,
         }
     }
 }
@@ -120,6 +140,8 @@ pub enum RunError {
     ActionSpace(#[from] sim::action_space::ActionSpaceError),
     #[error(transparent)]
     Sim(#[from] SimSourceError),
+    #[error("{0}")]
+    FrameSize(String),
     #[error("{skipped} PPO updates in a row were non-finite (the last at update {update}: {last}); stopping (learner.max_nonfinite_updates)")]
     NonFinite {
         skipped: u64,
@@ -171,30 +193,34 @@ pub fn run(cfg: LearnerConfig) -> Result<RunSummary, RunError> {
             train(&cfg, tokenizer, device, &mut env, eval)
         }
         EnvSource::Gather(g) => {
-            // An empty list means the world's fixed vocabulary (the paper's predefined
-            // skills plus templated questions): the fallback for envs whose own
-            // episode the learner cannot rebuild.
-            let valid_actions = if g.valid_actions.is_empty() {
-                sim::action_space::global_actions(&g.sim)?
+            // The table the wire's action indices point into: the actors list the
+            // same space from the same `[sim]`.
+            let space = sim::action_space::global_actions(&g.sim)?;
+            let fallback = if g.valid_actions.is_empty() {
+                space.clone()
             } else {
                 g.valid_actions.clone()
             };
-            tracing::info!(actions = valid_actions.len(), "action vocabulary");
-            let gather = actors::gather::Gather::new(g.gather.clone())?;
+            tracing::info!(actions = space.len(), "action space");
+            let mut gather = actors::gather::Gather::new(g.gather.clone())?;
+            gather.set_frame_checks(actors::gather::FrameChecks {
+                action_space: u32::try_from(space.len()).unwrap_or(u32::MAX),
+                require_expert: cfg.trainer.warm_start_updates > 0,
+            });
             // Subscribed now: tell the launcher it may start the actors (frames sent
             // before a subscriber exists are not replayed to it).
             let ready = cfg.run_dir.join(READY_FILE);
             if let Err(e) = std::fs::write(&ready, b"ready\n") {
                 tracing::warn!(path = %ready.display(), "cannot write the ready marker: {e}");
             }
-            let shadow_sim = g.per_episode_actions.then(|| g.sim.clone());
-            let mut env = GatherEnv::new(
-                gather,
-                valid_actions,
-                shadow_sim,
-                cfg.trainer.policy.image_size,
-            )?;
-            train(&cfg, tokenizer, device, &mut env, None)
+            let eval = if g.eval_every > 0 {
+                let size = u32::try_from(cfg.trainer.policy.image_size).unwrap_or(64);
+                Some(SimVecEnv::eval(&g.eval_source(), size)?)
+            } else {
+                None
+            };
+            let mut env = GatherEnv::new(gather, space, fallback, cfg.trainer.policy.image_size)?;
+            train(&cfg, tokenizer, device, &mut env, eval)
         }
     }
 }
@@ -307,7 +333,8 @@ fn train(
     };
     let eval_every = match &cfg.source {
         EnvSource::Sim(s) => s.eval_every,
-        _ => 0,
+        EnvSource::Gather(g) => g.eval_every,
+        EnvSource::Toy { .. } => 0,
     };
     let mut evaluate = |trainer: &Trainer, metrics: &mut Metrics| -> Result<(), RunError> {
         let Some(eval_env) = eval_env.as_mut() else {
@@ -442,7 +469,12 @@ const BATCH_CHANGED: &str = "env batch changed";
 /// flags of an action arrive in the header of the next observation.
 pub struct GatherEnv {
     gather: actors::gather::Gather,
-    valid_actions: Vec<String>,
+    /// The world's action space: what the wire's action indices point into.
+    space: Vec<String>,
+    /// The valid actions of a frame that lists none.
+    fallback: Vec<String>,
+    /// Each env's expert label for the held batch.
+    experts: Vec<Option<String>>,
     image_size: i64,
     /// (actor, env) → slot, fixed while the batch keeps its composition.
     keys: Vec<(u32, u32)>,
@@ -452,69 +484,6 @@ pub struct GatherEnv {
     /// Questions of each env's running episode, for ARS/QR.
     tallies: HashMap<(u32, u32), QuestionTally>,
     scores: Vec<Option<EpisodeScore>>,
-    shadows: Option<Shadows>,
-}
-
-/// The learner's copies of the actors' episodes, kept only to know each env's valid
-/// actions. An env whose episode cannot be rebuilt falls back to the global list.
-struct Shadows {
-    sim: sim::SimConfig,
-    /// (split code, pool seed, pool size) → the pool, as the actor generated it.
-    pools: HashMap<(u32, u64, u32), Vec<sim::EpisodeSpec>>,
-    envs: HashMap<(u32, u32), sim::Env>,
-    /// Why the last rebuild failed, reported once per distinct reason.
-    reported: std::collections::HashSet<String>,
-}
-
-impl Shadows {
-    /// Follows env `key` to the observation `h` and returns its valid actions.
-    fn follow(&mut self, key: (u32, u32), h: &shm_schema::ObsHeader) -> Option<Vec<String>> {
-        if h.flags & obs_flags::EPISODE_START != 0 {
-            self.envs.remove(&key);
-            match self.rebuild(h) {
-                Ok(env) => {
-                    self.envs.insert(key, env);
-                }
-                Err(reason) => {
-                    if self.reported.insert(reason.clone()) {
-                        tracing::warn!(%reason, "no per-episode actions; using the global list");
-                    }
-                    return None;
-                }
-            }
-        } else if let Some(env) = self.envs.get_mut(&key) {
-            let action = h.action().ok()?;
-            if let sim::StepResult::NeedsJudge(_) = env.step(action) {
-                let verdict = sim::Verdict {
-                    answer: h.answer().unwrap_or_default().to_owned(),
-                    useful: h.flags & obs_flags::QUESTION_USEFUL != 0,
-                };
-                env.complete_ask(&verdict);
-            }
-        }
-        let actions = self.envs.get(&key)?.valid_actions();
-        (!actions.is_empty()).then_some(actions)
-    }
-
-    fn rebuild(&mut self, h: &shm_schema::ObsHeader) -> Result<sim::Env, String> {
-        let split = actors::env_source::split_of_code(h.split)
-            .ok_or_else(|| format!("env without an episode spec (split code {})", h.split))?;
-        let pool_key = (h.split, h.pool_seed, h.pool_size);
-        if !self.pools.contains_key(&pool_key) {
-            let pool = sim::generate_episodes(split, h.pool_size as usize, h.pool_seed, &self.sim)
-                .map_err(|e| format!("regenerating the actor's pool: {e}"))?;
-            self.pools.insert(pool_key, pool);
-        }
-        let spec = self
-            .pools
-            .get(&pool_key)
-            .and_then(|pool| pool.get(h.pool_index as usize))
-            .ok_or_else(|| format!("pool entry {} of {}", h.pool_index, h.pool_size))?;
-        if actors::env_source::spec_hash(spec) != h.spec_hash {
-            return Err("the rebuilt episode differs from the actor's (is [sim] the same?)".into());
-        }
-        sim::Env::new(spec, &self.sim).map_err(|e| format!("building the episode: {e}"))
-    }
 }
 
 /// K of an env's running episode (from its first observation) and its questions so far.
@@ -536,14 +505,26 @@ impl std::fmt::Debug for GatherEnv {
 impl GatherEnv {
     pub fn new(
         mut gather: actors::gather::Gather,
-        valid_actions: Vec<String>,
-        per_episode: Option<sim::SimConfig>,
+        space: Vec<String>,
+        fallback: Vec<String>,
         image_size: i64,
     ) -> Result<Self, RunError> {
         gather.wait_step()?;
+        // Refused at start, before anything trains: no resize on the hot path.
+        if let Some(e) = gather.batch().iter().find(|e| {
+            i64::from(e.header.height) != image_size || i64::from(e.header.width) != image_size
+        }) {
+            return Err(RunError::FrameSize(frame_size_mismatch(
+                e.header.height,
+                e.header.width,
+                image_size,
+            )));
+        }
         let mut env = Self {
             gather,
-            valid_actions,
+            space,
+            fallback,
+            experts: Vec::new(),
             image_size,
             keys: Vec::new(),
             instructions: HashMap::new(),
@@ -551,12 +532,6 @@ impl GatherEnv {
             feedback: Vec::new(),
             tallies: HashMap::new(),
             scores: Vec::new(),
-            shadows: per_episode.map(|sim| Shadows {
-                sim,
-                pools: HashMap::new(),
-                envs: HashMap::new(),
-                reported: std::collections::HashSet::new(),
-            }),
         };
         env.keys = env
             .gather
@@ -583,6 +558,7 @@ impl GatherEnv {
         let mut obs = Vec::with_capacity(batch.len());
         let mut feedback = Vec::with_capacity(batch.len());
         let mut scores = Vec::with_capacity(batch.len());
+        let mut experts = Vec::with_capacity(batch.len());
         for entry in &batch {
             let h = entry.header;
             let key = (entry.actor_id, entry.env_id);
@@ -608,6 +584,21 @@ impl GatherEnv {
                 self.instructions.insert(key, text.to_owned());
             }
             let frame = frame_tensor(entry.rgb, h.height, h.width, self.image_size)?;
+            // The gather refused indices outside the space; `get` keeps that a no-op here.
+            let listed = h.valid_actions().map_err(|e| EnvError(e.to_string()))?;
+            let valid_actions = if listed.is_empty() {
+                self.fallback.clone()
+            } else {
+                listed
+                    .iter()
+                    .filter_map(|&i| self.space.get(usize::from(i)).cloned())
+                    .collect()
+            };
+            experts.push(
+                h.expert_action()
+                    .and_then(|i| self.space.get(i as usize).cloned()),
+            );
+            let view = h.view().map_err(|e| EnvError(e.to_string()))?;
             obs.push(Observation {
                 reset: has(obs_flags::EPISODE_START),
                 instruction: self.instructions.get(&key).cloned().unwrap_or_default(),
@@ -617,12 +608,8 @@ impl GatherEnv {
                 } else {
                     None
                 },
-                valid_actions: self
-                    .shadows
-                    .as_mut()
-                    .and_then(|shadows| shadows.follow(key, h))
-                    .unwrap_or_else(|| self.valid_actions.clone()),
-                perception: None,
+                valid_actions,
+                perception: (!view.is_empty()).then(|| view.to_owned()),
             });
             feedback.push(StepFeedback {
                 reward: h.reward,
@@ -634,34 +621,33 @@ impl GatherEnv {
         self.current = Some(obs);
         self.feedback = feedback;
         self.scores = scores;
+        self.experts = experts;
         Ok(())
     }
 }
 
-/// RGB `H×W×3` bytes → uint8 `[3, S, S]`, resized when the actor renders another size.
+/// RGB `H×W×3` bytes → uint8 `[S, S, 3]`: the one copy out of shared memory (the sample
+/// is released when the actions go out; stored contexts keep the frame for the update).
+/// The actors render at the policy's input size; any other size is refused, not resized.
 fn frame_tensor(rgb: &[u8], height: u32, width: u32, size: i64) -> Result<Tensor, EnvError> {
     let (h, w) = (i64::from(height), i64::from(width));
+    if h != size || w != size {
+        return Err(EnvError(frame_size_mismatch(height, width, size)));
+    }
     if rgb.len() as i64 != h * w * 3 {
         return Err(EnvError(format!(
             "frame of {} bytes for {h}×{w}×3",
             rgb.len()
         )));
     }
-    // One copy out of shared memory: the sample is released when the actions go out,
-    // and stored contexts keep the frame for the PPO update.
-    let t = Tensor::from_slice(rgb).view([h, w, 3]).permute([2, 0, 1]);
-    if h == size && w == size {
-        return Ok(t.contiguous());
-    }
-    let resized = t
-        .unsqueeze(0)
-        .to_kind(Kind::Float)
-        .upsample_bilinear2d([size, size], false, None, None)
-        .squeeze_dim(0)
-        .round()
-        .clamp(0.0, 255.0)
-        .to_kind(Kind::Uint8);
-    Ok(resized)
+    Ok(Tensor::from_slice(rgb).view([h, w, 3]))
+}
+
+fn frame_size_mismatch(height: u32, width: u32, size: i64) -> String {
+    format!(
+        "the actors render {height}×{width} frames but the policy takes {size}×{size}: set \
+         actor.height and actor.width to trainer.policy.image_size ({size})"
+    )
 }
 
 impl VecEnv for GatherEnv {
@@ -709,6 +695,11 @@ impl VecEnv for GatherEnv {
 
     fn episode_scores(&mut self) -> Vec<Option<EpisodeScore>> {
         std::mem::take(&mut self.scores)
+    }
+
+    /// The actors' expert labels of the held batch (None if any frame has none).
+    fn expert_actions(&self) -> Option<Vec<String>> {
+        self.experts.iter().cloned().collect()
     }
 }
 
@@ -762,75 +753,6 @@ mod tests {
             "{err}"
         );
         assert!(err.to_string().contains("update 0"), "{err}");
-    }
-
-    /// The learner's shadow of an actor's episode offers exactly the actor's valid
-    /// actions at every step, questions included, from the header alone.
-    #[test]
-    fn shadow_envs_follow_the_actors_episodes_exactly() {
-        let cfg = sim::SimConfig::default();
-        let pool = sim::generate_episodes(sim::Split::Train, 6, 7, &cfg).unwrap();
-        let mut shadows = Shadows {
-            sim: cfg.clone(),
-            pools: HashMap::new(),
-            envs: HashMap::new(),
-            reported: std::collections::HashSet::new(),
-        };
-        let mut asked = 0;
-        for (index, spec) in pool.iter().enumerate() {
-            let mut env = sim::Env::new(spec, &cfg).unwrap();
-            let mut h = shm_schema::ObsHeader {
-                flags: obs_flags::EPISODE_START,
-                split: actors::env_source::split_code(sim::Split::Train),
-                pool_seed: 7,
-                pool_size: 6,
-                pool_index: index as u32,
-                spec_hash: actors::env_source::spec_hash(spec),
-                ..Default::default()
-            };
-            assert_eq!(shadows.follow((0, 1), &h), Some(env.valid_actions()));
-            for _ in 0..30 {
-                let action = env.expert_action();
-                let (done, verdict) = match env.step(&action) {
-                    sim::StepResult::Done(o) => (o.done, None),
-                    sim::StepResult::NeedsJudge(ctx) => {
-                        let verdict = sim::oracle_judge(&ctx);
-                        (env.complete_ask(&verdict).done, Some(verdict))
-                    }
-                };
-                if done {
-                    break;
-                }
-                h.flags = 0;
-                shm_schema::write_text(&mut h.action, &mut h.action_len, &action);
-                if let Some(v) = verdict {
-                    asked += 1;
-                    shm_schema::write_text(&mut h.answer, &mut h.answer_len, &v.answer);
-                    if v.useful {
-                        h.flags |= obs_flags::QUESTION_USEFUL;
-                    }
-                }
-                assert_eq!(
-                    shadows.follow((0, 1), &h),
-                    Some(env.valid_actions()),
-                    "episode {index} after {action}"
-                );
-            }
-        }
-        assert!(asked > 0, "the expert asked no question in 6 episodes");
-        // An episode that does not rebuild (another world) falls back, and says why once.
-        let mut h = shm_schema::ObsHeader {
-            flags: obs_flags::EPISODE_START,
-            split: actors::env_source::split_code(sim::Split::Train),
-            pool_seed: 7,
-            pool_size: 6,
-            spec_hash: 1,
-            ..Default::default()
-        };
-        assert_eq!(shadows.follow((0, 2), &h), None);
-        h.flags = 0;
-        assert_eq!(shadows.follow((0, 2), &h), None);
-        assert_eq!(shadows.reported.len(), 1);
     }
 
     #[test]
@@ -896,12 +818,17 @@ mod tests {
     }
 
     #[test]
-    fn frames_are_resized_to_the_policy_input() {
-        let rgb = vec![200u8; 6 * 4 * 3];
-        let t = frame_tensor(&rgb, 6, 4, 8).unwrap();
-        assert_eq!(t.size(), [3, 8, 8]);
-        assert_eq!(t.kind(), Kind::Uint8);
-        assert_eq!(t.int64_value(&[0, 3, 3]), 200);
-        assert!(frame_tensor(&rgb, 5, 4, 8).is_err());
+    fn frames_of_another_size_are_refused_naming_both_sizes() {
+        let rgb: Vec<u8> = (0..8 * 8 * 3).map(|i| (i % 251) as u8).collect();
+        let t = frame_tensor(&rgb, 8, 8, 8).unwrap();
+        assert_eq!(t.size(), [8, 8, 3]);
+        assert_eq!(t.kind(), tch::Kind::Uint8);
+        // Row-major H×W×3 as rendered: pixel (1, 2), channel 1.
+        assert_eq!(t.int64_value(&[1, 2, 1]), i64::from(rgb[(8 + 2) * 3 + 1]));
+        let err = frame_tensor(&rgb[..6 * 4 * 3], 6, 4, 8)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("6×4") && err.contains("8×8"), "{err}");
+        assert!(frame_tensor(&rgb[..10], 8, 8, 8).is_err());
     }
 }

@@ -23,43 +23,15 @@ pub struct SimSourceConfig {
     /// Training episodes generated up front; resets draw from them at random.
     pub pool_size: usize,
     pub sim: sim::SimConfig,
-    /// Keep only valid actions starting with one of these (empty = all of them),
-    /// e.g. `["nav(", "pick(", "place("]` for a world with nothing to open.
-    pub action_prefixes: Vec<String>,
     /// Evaluate greedily every this many updates (0 = never during training).
     pub eval_every: u64,
     pub eval_episodes: usize,
     pub eval_split: sim::Split,
     pub eval_seed: u64,
-    /// Also show the policy, as text after each frame, the objects it has seen so
-    /// far and where (the sim's own visibility from the camera: a perfect object
-    /// detector, not the privileged scene list). Not in the paper.
-    pub perception_text: bool,
-    /// Also show, as text after each frame, where the robot stands and what it
-    /// holds ("You are at the sofa, holding nothing."): its own proprioception,
-    /// the "Robot at" and "Holding" lines of `sim`'s text view. Not in the paper.
-    pub state_text: bool,
-    /// Also show the task room's receptacles the robot has not been to yet, in
-    /// the order the explorer searches them ("Not searched yet: tv stand,
-    /// armchair."): its memory of where it has looked, and a search order it
-    /// can read instead of guessing the room's hidden one. Not in the paper.
-    pub search_text: bool,
-    /// Whose actions a warm start (`trainer.warm_start_updates`) clones.
-    pub expert: Expert,
 }
 
-/// The expert a warm start clones.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Expert {
-    /// Searches as the policy must: until a target is seen it goes to the task
-    /// room's receptacles not yet visited, open surfaces first in the room's
-    /// order, then containers (opening them); then as `privileged`.
-    #[default]
-    Explorer,
-    /// `sim`'s expert, which walks straight to where the targets are.
-    Privileged,
-}
+/// The expert a warm start clones (`sim.view.expert`).
+pub use sim::view::Expert;
 
 impl Default for SimSourceConfig {
     fn default() -> Self {
@@ -68,15 +40,10 @@ impl Default for SimSourceConfig {
             seed: 0,
             pool_size: 512,
             sim: sim::SimConfig::default(),
-            action_prefixes: Vec::new(),
             eval_every: 0,
             eval_episodes: 50,
             eval_split: sim::Split::UnseenScenes,
             eval_seed: 1,
-            perception_text: false,
-            state_text: false,
-            search_text: false,
-            expert: Expert::default(),
         }
     }
 }
@@ -106,10 +73,6 @@ enum Draw {
 pub struct SimVecEnv {
     pool: Vec<sim::EpisodeSpec>,
     cfg: sim::SimConfig,
-    prefixes: Vec<String>,
-    perception_text: bool,
-    state_text: bool,
-    search_text: bool,
     envs: Vec<sim::Env>,
     /// The episode each env plays (pool index).
     playing: Vec<usize>,
@@ -118,9 +81,8 @@ pub struct SimVecEnv {
     frame: Vec<u8>,
     draw: Draw,
     fresh: Vec<bool>,
-    /// Receptacles each env's robot has been at this episode (for the explorer).
-    visited: Vec<Vec<bool>>,
-    expert: Expert,
+    /// Each env's episode view (where its robot has been, for the explorer).
+    views: Vec<sim::view::EpisodeView>,
     answers: Vec<Option<String>>,
     current: Option<Vec<Observation>>,
     finals: Vec<Option<Observation>>,
@@ -159,87 +121,10 @@ fn generate(
     Ok(pool)
 }
 
-/// "Seen: red cup on the sofa, blue cup on the sofa": the objects seen so far,
-/// where they lie now (held ones leave the list). Names follow a space, so
-/// they are the same tokens as in the instruction and the actions.
-fn perception(env: &sim::Env) -> String {
-    let world = env.world();
-    let seen: Vec<String> = world
-        .objects
-        .iter()
-        .enumerate()
-        .filter(|(i, o)| env.seen(*i) && !o.held)
-        .map(|(_, o)| format!("{} on the {}", o.name, world.receptacles[o.receptacle].name))
-        .collect();
-    if seen.is_empty() {
-        "Seen: nothing".to_owned()
-    } else {
-        format!("Seen: {}", seen.join(", "))
-    }
-}
-
-/// "You are at the sofa, holding red cup.": where the robot stands and what
-/// it holds, names after a space as in [`perception`].
-fn robot_state(env: &sim::Env) -> String {
-    let world = env.world();
-    let at = env.at().map_or_else(
-        || "at no receptacle".to_owned(),
-        |ri| format!("at the {}", world.receptacles[ri].name),
-    );
-    let holding = world
-        .holding
-        .map_or("nothing", |h| world.objects[h as usize].name.as_str());
-    format!("You are {at}, holding {holding}.")
-}
-
 impl SimVecEnv {
     /// The text shown after env `b`'s frame, if any is configured.
     fn text_view(&self, b: usize) -> Option<String> {
-        let env = &self.envs[b];
-        let lines: Vec<String> = [
-            self.perception_text.then(|| perception(env)),
-            self.state_text.then(|| robot_state(env)),
-            self.search_text.then(|| self.not_searched(b)),
-        ]
-        .into_iter()
-        .flatten()
-        .collect();
-        (!lines.is_empty()).then(|| lines.join("\n"))
-    }
-
-    /// The task room's receptacles in the order the explorer searches them:
-    /// open surfaces, then (where `open(` is allowed) containers.
-    fn search_order(&self, b: usize) -> Vec<usize> {
-        let world = self.envs[b].world();
-        let gen = &self.cfg.generation;
-        let in_room: Vec<usize> = (0..world.receptacles.len())
-            .filter(|&ri| sim::generate::task_receptacle(world.receptacles[ri].room, gen))
-            .collect();
-        let may_open = self.prefixes.is_empty() || self.prefixes.iter().any(|p| p == "open(");
-        let surfaces = in_room
-            .iter()
-            .filter(|&&ri| !world.receptacles[ri].articulated);
-        let containers = in_room
-            .iter()
-            .filter(|&&ri| may_open && world.receptacles[ri].articulated);
-        surfaces.chain(containers).copied().collect()
-    }
-
-    /// "Not searched yet: tv stand, armchair." (or "nothing"): the explorer's
-    /// remaining queue.
-    fn not_searched(&self, b: usize) -> String {
-        let env = &self.envs[b];
-        let names: Vec<&str> = self
-            .search_order(b)
-            .into_iter()
-            .filter(|&ri| !self.visited[b][ri] && env.at() != Some(ri))
-            .map(|ri| env.world().receptacles[ri].name.as_str())
-            .collect();
-        if names.is_empty() {
-            "Not searched yet: nothing.".to_owned()
-        } else {
-            format!("Not searched yet: {}.", names.join(", "))
-        }
+        self.views[b].text(&self.envs[b], &self.cfg)
     }
 
     /// Training envs over a pool of `cfg.pool_size` train episodes.
@@ -293,16 +178,8 @@ impl SimVecEnv {
         Ok(Self {
             pool,
             cfg: cfg.sim.clone(),
-            prefixes: cfg.action_prefixes.clone(),
-            perception_text: cfg.perception_text,
-            state_text: cfg.state_text,
-            search_text: cfg.search_text,
             fresh: vec![true; n_envs],
-            visited: envs
-                .iter()
-                .map(|e: &sim::Env| vec![false; e.world().receptacles.len()])
-                .collect(),
-            expert: cfg.expert,
+            views: envs.iter().map(sim::view::EpisodeView::new).collect(),
             answers: vec![None; n_envs],
             finals: (0..n_envs).map(|_| None).collect(),
             envs,
@@ -323,31 +200,7 @@ impl SimVecEnv {
     /// The action space of env `b` now: its valid actions over the receptacles
     /// the generator may use, with the configured skills.
     pub fn actions(&self, b: usize) -> Vec<String> {
-        let env = &self.envs[b];
-        let gen = &self.cfg.generation;
-        let receptacles = &env.world().receptacles;
-        let (inside, outside): (Vec<&str>, Vec<&str>) = (
-            receptacles
-                .iter()
-                .filter(|r| sim::generate::task_receptacle(r.room, gen))
-                .map(|r| r.name.as_str())
-                .collect(),
-            receptacles
-                .iter()
-                .filter(|r| !sim::generate::task_receptacle(r.room, gen))
-                .map(|r| r.name.as_str())
-                .collect(),
-        );
-        let names_other_room = |action: &str| {
-            outside.iter().any(|o| {
-                action.contains(o) && !inside.iter().any(|i| i.contains(o) && action.contains(i))
-            })
-        };
-        env.valid_actions()
-            .into_iter()
-            .filter(|a| self.prefixes.is_empty() || self.prefixes.iter().any(|p| a.starts_with(p)))
-            .filter(|a| !names_other_room(a))
-            .collect()
+        sim::view::EpisodeView::actions(&self.envs[b], &self.cfg)
     }
 
     fn observation(&mut self, b: usize, reset: bool) -> Result<Observation, EnvError> {
@@ -356,10 +209,7 @@ impl SimVecEnv {
             .render_into(&view, &mut self.frame)
             .map_err(|e| EnvError(format!("render failed: {e}")))?;
         let s = i64::from(self.image_size);
-        let pixels = Tensor::from_slice(&self.frame)
-            .view([s, s, 3])
-            .permute([2, 0, 1])
-            .contiguous();
+        let pixels = Tensor::from_slice(&self.frame).view([s, s, 3]);
         Ok(Observation {
             reset,
             instruction: self.envs[b].instruction().to_owned(),
@@ -368,29 +218,6 @@ impl SimVecEnv {
             valid_actions: self.actions(b),
             perception: self.text_view(b),
         })
-    }
-
-    /// [`Expert::Explorer`]'s action in env `b`.
-    fn explorer_action(&self, b: usize) -> String {
-        let env = &self.envs[b];
-        let world = env.world();
-        let target_seen = env.relevant_objects().into_iter().any(|i| env.seen(i));
-        if world.holding.is_some() || target_seen {
-            return env.expert_action();
-        }
-        for ri in self.search_order(b) {
-            let r = &world.receptacles[ri];
-            if env.at() == Some(ri) {
-                if r.articulated && !r.is_open {
-                    return format!("open({})", r.name);
-                }
-                continue;
-            }
-            if !self.visited[b][ri] {
-                return format!("nav({})", r.name);
-            }
-        }
-        env.expert_action()
     }
 
     /// Starts every env's episode afresh (with `Draw::Fixed`, the same episode
@@ -412,7 +239,7 @@ impl SimVecEnv {
         self.envs[b] = build(&self.pool[idx], &self.cfg).map_err(|e| EnvError(e.to_string()))?;
         self.playing[b] = idx;
         self.fresh[b] = true;
-        self.visited[b] = vec![false; self.envs[b].world().receptacles.len()];
+        self.views[b] = sim::view::EpisodeView::new(&self.envs[b]);
         self.answers[b] = None;
         Ok(())
     }
@@ -426,10 +253,7 @@ impl VecEnv for SimVecEnv {
     fn expert_actions(&self) -> Option<Vec<String>> {
         Some(
             (0..self.envs.len())
-                .map(|b| match self.expert {
-                    Expert::Privileged => self.envs[b].expert_action(),
-                    Expert::Explorer => self.explorer_action(b),
-                })
+                .map(|b| self.views[b].expert_action(&self.envs[b], &self.cfg))
                 .collect(),
         )
     }
@@ -466,9 +290,7 @@ impl VecEnv for SimVecEnv {
         let mut out = Vec::with_capacity(actions.len());
         for (b, action) in actions.iter().enumerate() {
             let o = self.envs[b].step_with_oracle(action);
-            if let Some(ri) = self.envs[b].at() {
-                self.visited[b][ri] = true;
-            }
+            self.views[b].after_step(&self.envs[b]);
             self.fresh[b] = false;
             self.answers[b] = o.answer.clone();
             if o.truncated {
@@ -560,7 +382,9 @@ pub fn evaluate(
                 })
                 .collect();
         }
-        let expert: Vec<String> = (0..n).map(|b| env.explorer_action(b)).collect();
+        let expert: Vec<String> = (0..n)
+            .map(|b| env.views[b].explorer_action(&env.envs[b], &env.cfg))
+            .collect();
         let actions: Vec<String> = agent
             .act(policy, &obs, &mut rng)
             .map_err(|e| EnvError(e.to_string()))?
@@ -663,11 +487,13 @@ mod tests {
                 assert_eq!(o.reset, ended[b], "env {b}");
                 assert!(!o.reset || o.feedback.is_none());
                 let frame = o.frame.as_ref().unwrap();
-                assert_eq!(frame.size(), [3, 32, 32]);
+                assert_eq!(frame.size(), [32, 32, 3]);
                 assert!(frame.to_kind(tch::Kind::Float).std(true).double_value(&[]) > 1.0);
                 for a in &o.valid_actions {
                     assert!(
-                        cfg.action_prefixes
+                        cfg.sim
+                            .view
+                            .action_prefixes
                             .iter()
                             .any(|p| a.starts_with(p.as_str())),
                         "{a}"
@@ -705,8 +531,8 @@ mod tests {
     #[test]
     fn state_text_follows_the_robot() {
         let mut cfg = small();
-        cfg.perception_text = true;
-        cfg.state_text = true;
+        cfg.sim.view.perception_text = true;
+        cfg.sim.view.state_text = true;
         let mut env = SimVecEnv::train(&cfg, 16).unwrap();
         let first = env.observe().unwrap();
         let text = first[0].perception.clone().unwrap();
@@ -743,8 +569,8 @@ mod tests {
             env.step(&actions).unwrap();
         }
         assert!(navs > 0 && picks > 0, "navs {navs}, picks {picks}");
-        cfg.state_text = false;
-        cfg.perception_text = false;
+        cfg.sim.view.state_text = false;
+        cfg.sim.view.perception_text = false;
         let mut plain = SimVecEnv::train(&cfg, 16).unwrap();
         assert!(plain.observe().unwrap()[0].perception.is_none());
     }
@@ -754,9 +580,9 @@ mod tests {
     #[test]
     fn search_text_lists_the_explorers_queue() {
         let mut cfg = small();
-        cfg.perception_text = false;
-        cfg.state_text = false;
-        cfg.search_text = true;
+        cfg.sim.view.perception_text = false;
+        cfg.sim.view.state_text = false;
+        cfg.sim.view.search_text = true;
         let mut env = SimVecEnv::train(&cfg, 16).unwrap();
         let mut searched = 0;
         for _ in 0..3 * cfg.sim.max_steps {

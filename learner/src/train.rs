@@ -104,6 +104,9 @@ pub struct TrainerConfig {
     /// over `dagger_beta_updates` updates (0 = at once), and the policy acts.
     pub dagger_start_update: u64,
     pub dagger_beta_updates: u64,
+    /// Keep Adam's moments across the phase switches (cloning → critic → PPO)
+    /// instead of starting each phase with a fresh Adam.
+    pub keep_adam_moments: bool,
 }
 
 impl TrainerConfig {
@@ -230,6 +233,9 @@ pub struct IterationStats {
     pub sps: f64,
     /// Seconds of the whole iteration (rollout and update).
     pub iteration_s: f64,
+    /// The update's phase: "clone" (the expert acts and is cloned), "critic" (the
+    /// value head alone) or "ppo". While cloning, the rollout's success is the expert's.
+    pub phase: &'static str,
 }
 
 pub struct Trainer {
@@ -476,11 +482,17 @@ impl Trainer {
         };
         // Each phase starts Adam afresh, at its own learning rate.
         let ends_warm = self.cfg.warm_start_updates + self.cfg.value_warmup_updates;
-        if u > 0 && (u == self.cfg.warm_start_updates || u == ends_warm) {
+        if u > 0
+            && (u == self.cfg.warm_start_updates || u == ends_warm)
+            && !self.cfg.keep_adam_moments
+        {
             self.adam.reset_moments();
         }
         self.adam.lr = if warm {
             self.cfg.warm_start_lr(u)
+        } else if objective == ppo::Objective::Ppo && self.cfg.ppo.lr_warmup_updates > 0 {
+            let into = (u - ends_warm + 1) as f64 / self.cfg.ppo.lr_warmup_updates as f64;
+            self.cfg.ppo.learning_rate * into.min(1.0)
         } else {
             self.cfg.ppo.learning_rate
         };
@@ -519,6 +531,11 @@ impl Trainer {
             sps: self.counters.global_step.saturating_sub(steps_then) as f64
                 / started.elapsed().as_secs_f64().max(1e-9),
             iteration_s: begun.elapsed().as_secs_f64(),
+            phase: match objective {
+                ppo::Objective::Clone => "clone",
+                ppo::Objective::Value => "critic",
+                ppo::Objective::Ppo => "ppo",
+            },
         })
     }
 
@@ -631,9 +648,44 @@ mod tests {
 
     #[test]
     fn ppo_learns_the_nav_toy_task() {
+        ppo_learns_the_nav_toy_task_with(toy_config(0));
+    }
+
+    /// The same with the ratio over whole actions (`ppo.action_logprob = "action_sum"`).
+    #[test]
+    fn ppo_on_whole_action_log_probs_learns_the_nav_toy_task() {
+        let mut cfg = toy_config(0);
+        cfg.ppo.action_logprob = ppo::ActionLogprob::ActionSum;
+        ppo_learns_the_nav_toy_task_with(cfg);
+    }
+
+    /// `target_kl` ends an update after the epoch that passed it; `lr_warmup_updates`
+    /// ramps PPO's rate linearly from the phase's first update.
+    #[test]
+    fn target_kl_stops_epochs_and_the_ppo_rate_warms_up() {
+        tch::set_num_threads(1);
+        let mut cfg = toy_config(0);
+        cfg.ppo.update_epochs = 3;
+        cfg.ppo.lr_warmup_updates = 4;
+        let lr = cfg.ppo.learning_rate;
+        let mut trainer = Trainer::new(cfg.clone(), tokenizer(), 4, Device::Cpu).unwrap();
+        let mut env = NavToy::new(4, 1);
+        let first = trainer.iterate(&mut env).unwrap().update;
+        assert_eq!(first.epochs, 3);
+        assert!((first.learning_rate - lr / 4.0).abs() < 1e-12);
+        let second = trainer.iterate(&mut env).unwrap().update;
+        assert!((second.learning_rate - lr / 2.0).abs() < 1e-12);
+        cfg.ppo.target_kl = Some(0.0);
+        let mut trainer = Trainer::new(cfg, tokenizer(), 4, Device::Cpu).unwrap();
+        let stopped = trainer.iterate(&mut env).unwrap().update;
+        assert!(stopped.approx_kl > 0.0);
+        assert_eq!(stopped.epochs, 1);
+    }
+
+    fn ppo_learns_the_nav_toy_task_with(cfg: TrainerConfig) {
         tch::set_num_threads(1);
         let n_envs = 8;
-        let mut trainer = Trainer::new(toy_config(0), tokenizer(), n_envs, Device::Cpu).unwrap();
+        let mut trainer = Trainer::new(cfg, tokenizer(), n_envs, Device::Cpu).unwrap();
         let mut env = NavToy::new(n_envs, 7);
         let mut curve = Vec::new();
         for _ in 0..80 {

@@ -12,7 +12,7 @@ use crate::{Ipc, LAYOUT_VERSION};
 
 /// Header of one judge request; the payload is `json_len` bytes of JSON.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("askact.JudgeRequestHeader.v2")]
+#[type_name("askact.JudgeRequestHeader.v3")]
 #[repr(C)]
 pub struct JudgeRequestHeader {
     pub layout_version: u32,
@@ -53,7 +53,7 @@ pub mod judge_flags {
 
 /// Header of one judge response; the payload is `json_len` bytes of JSON.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("askact.JudgeResponseHeader.v2")]
+#[type_name("askact.JudgeResponseHeader.v3")]
 #[repr(C)]
 pub struct JudgeResponseHeader {
     pub layout_version: u32,

@@ -27,7 +27,8 @@ pub use services::*;
 /// Bumped whenever any payload layout changes; a process built against another
 /// layout refuses to talk (see [`services::OpenServiceError::LayoutMismatch`]).
 /// v2: the obs header carries the episode spec identity, K and the reward terms.
-pub const LAYOUT_VERSION: u32 = 2;
+/// v3: and the expert's action, the valid actions (indices) and the text view.
+pub const LAYOUT_VERSION: u32 = 3;
 
 /// The iceoryx2 service flavour every askact process uses (inter-process, single-threaded ports).
 pub type Ipc = iceoryx2::service::ipc::Service;

@@ -19,6 +19,12 @@ pub const MAX_TEXT_BYTES: usize = 256;
 pub const MAX_ACTION_TOKENS: usize = 64;
 /// Bytes of one decoded action string.
 pub const MAX_ACTION_BYTES: usize = 256;
+/// Valid actions one frame may list (indices into the world's action space).
+pub const MAX_VALID_ACTIONS: usize = 1024;
+/// Bytes of the text view shown after the frame (`sim.view`'s lines).
+pub const MAX_VIEW_BYTES: usize = 768;
+/// [`ObsHeader::expert_action`] when the env has no expert.
+pub const NO_ACTION: u32 = u32::MAX;
 /// Actors one run supports (publishers on the obs service).
 pub const MAX_ACTORS: usize = 64;
 /// Envs one actor may run (sizes each publisher's queue and loan pool).
@@ -52,6 +58,9 @@ pub mod obs_flags {
     /// started late or restarted) that may have missed it. A reader that already has this
     /// `seq` drops it without counting a duplicate.
     pub const RESENT: u32 = 1 << 11;
+    /// The episode has more valid actions than [`MAX_VALID_ACTIONS`](super::MAX_VALID_ACTIONS),
+    /// or some are outside the action space: the list holds those that fit.
+    pub const VALID_ACTIONS_TRUNCATED: u32 = 1 << 12;
 }
 
 /// Values of [`ObsHeader::split`]: which task split the episode was drawn from.
@@ -153,7 +162,7 @@ pub fn read_tokens<'a, const N: usize>(
 /// observation that ends one episode: the actor resets before it renders, so the frame,
 /// ids and spec fields already belong to the next episode.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("askact.ObsHeader.v2")]
+#[type_name("askact.ObsHeader.v3")]
 #[repr(C)]
 pub struct ObsHeader {
     pub layout_version: u32,
@@ -215,7 +224,17 @@ pub struct ObsHeader {
     /// a log holds exactly what was simulated without matching the action stream.
     pub action_len: u32,
     pub action: [u8; MAX_ACTION_BYTES],
-    pub reserved: u32,
+    /// The expert's action in the state this frame shows (`sim.view.expert`), as an
+    /// index into the world's action space (`sim::action_space::global_actions`);
+    /// [`NO_ACTION`] where the env has none. The label a cloning warm start trains on.
+    pub expert_action: u32,
+    /// The episode's valid actions now, as indices into the same action space (0 = the
+    /// env does not say: the learner falls back to the whole space).
+    pub n_valid_actions: u32,
+    pub valid_actions: [u16; MAX_VALID_ACTIONS],
+    /// The text shown after the frame (`sim.view`'s perception, state and search lines).
+    pub view_len: u32,
+    pub view: [u8; MAX_VIEW_BYTES],
 }
 
 impl Default for ObsHeader {
@@ -261,12 +280,16 @@ impl Default for ObsHeader {
             hint: [0; MAX_TEXT_BYTES],
             action_len: 0,
             action: [0; MAX_ACTION_BYTES],
-            reserved: 0,
+            expert_action: NO_ACTION,
+            n_valid_actions: 0,
+            valid_actions: [0; MAX_VALID_ACTIONS],
+            view_len: 0,
+            view: [0; MAX_VIEW_BYTES],
         }
     }
 }
 
-const _: () = assert!(std::mem::size_of::<ObsHeader>() == 2040);
+const _: () = assert!(std::mem::size_of::<ObsHeader>() == 4864);
 const _: () = assert!(std::mem::align_of::<ObsHeader>() == 8);
 
 impl ObsHeader {
@@ -284,6 +307,29 @@ impl ObsHeader {
     }
     pub fn action(&self) -> Result<&str, FieldError> {
         read_text(&self.action, self.action_len, "action")
+    }
+    pub fn view(&self) -> Result<&str, FieldError> {
+        read_text(&self.view, self.view_len, "view")
+    }
+    /// The expert's action index, if the env has an expert.
+    pub fn expert_action(&self) -> Option<u32> {
+        (self.expert_action != NO_ACTION).then_some(self.expert_action)
+    }
+    pub fn valid_actions(&self) -> Result<&[u16], FieldError> {
+        self.valid_actions
+            .get(..self.n_valid_actions as usize)
+            .ok_or(FieldError::LengthOutOfRange {
+                field: "valid_actions",
+                len: self.n_valid_actions as usize,
+                capacity: MAX_VALID_ACTIONS,
+            })
+    }
+    /// Fills the valid-action indices; returns true if some did not fit.
+    pub fn set_valid_actions(&mut self, indices: &[u16]) -> bool {
+        let n = indices.len().min(MAX_VALID_ACTIONS);
+        self.valid_actions[..n].copy_from_slice(&indices[..n]);
+        self.n_valid_actions = n as u32;
+        n < indices.len()
     }
     pub fn proprio(&self) -> Result<&[f32], FieldError> {
         self.proprio
@@ -310,6 +356,8 @@ impl ObsHeader {
         self.instruction()?;
         self.hint()?;
         self.action()?;
+        self.view()?;
+        self.valid_actions()?;
         self.proprio()?;
         self.answer_tokens()?;
         self.instruction_tokens()?;
@@ -327,7 +375,7 @@ pub mod action_flags {
 
 /// One env's action: the generated token ids and the decoded action string.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("askact.ActionMsg.v2")]
+#[type_name("askact.ActionMsg.v3")]
 #[repr(C)]
 pub struct ActionMsg {
     pub layout_version: u32,
@@ -388,7 +436,7 @@ pub mod announce_kind {
 
 /// An actor's announcement of itself: who it is, how many envs, which frame layout.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("askact.Announce.v2")]
+#[type_name("askact.Announce.v3")]
 #[repr(C)]
 pub struct Announce {
     pub layout_version: u32,

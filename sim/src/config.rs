@@ -81,6 +81,8 @@ pub struct SimConfig {
     pub settle_steps: u32,
     /// Restrictions on what the task generator draws (small curricula).
     pub generation: GenerationConfig,
+    /// What the policy is shown besides its frame, and whose actions label steps.
+    pub view: crate::view::ViewConfig,
 }
 
 /// Limits on generated episodes; the defaults draw everything the paper has.
@@ -131,6 +133,7 @@ impl Default for SimConfig {
             max_view_distance_m: 6.0,
             settle_steps: 20,
             generation: GenerationConfig::default(),
+            view: crate::view::ViewConfig::default(),
         }
     }
 }

@@ -174,6 +174,9 @@ fn fetch_target(
     let mut spots: Vec<&str> = surface_receptacles(scene);
     spots.shuffle(rng);
     let home = any_receptacle(scene, rng, gen.open_surfaces_only);
+    // A room with fewer than two surfaces cannot tell objects apart by place: they
+    // share one, the K check below refuses the episode and another scene is drawn.
+    let spot = |i: usize| spots.get(i % spots.len().max(1)).copied().unwrap_or(home);
     let first = objects.len();
     // (objects, description words in the instruction)
     let described = match kind {
@@ -205,7 +208,7 @@ fn fetch_target(
                     (Size::Large, 1),
                 ];
                 for (s, r) in combos.iter().take(n) {
-                    objects.push(obj(cat, cols[0], *s, spots[*r]));
+                    objects.push(obj(cat, cols[0], *s, spot(*r)));
                 }
             } else {
                 objects.push(obj(cat, cols[0], Size::Small, home));
@@ -241,7 +244,7 @@ fn fetch_target(
             };
             for v in combos.iter().take(n) {
                 let size = if v[1] == 0 { Size::Small } else { Size::Large };
-                objects.push(obj(cat, cols[v[0]], size, spots[v[2]]));
+                objects.push(obj(cat, cols[v[0]], size, spot(v[2])));
             }
             if varying.contains(&0) {
                 cat.to_string()

@@ -18,6 +18,7 @@ pub mod question;
 pub mod scene;
 pub mod solver;
 pub mod stats;
+pub mod view;
 pub mod world;
 
 pub use config::{BudgetMode, RewardConfig, SimConfig};

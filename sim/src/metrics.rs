@@ -25,11 +25,17 @@ pub struct Summary {
     pub mean_k: f32,
     pub mean_questions: f32,
     pub mean_steps: f32,
+    /// Sample standard deviation of the episodes' ARS (for its confidence interval;
+    /// SR's follows from `sr` and `episodes`).
+    #[serde(default)]
+    pub ars_sd: f32,
 }
 
 fn summarize<'a>(items: impl Iterator<Item = &'a EpisodeMetrics>) -> Summary {
     let mut s = Summary::default();
+    let mut ars_sq = 0f64;
     for m in items {
+        ars_sq += f64::from(m.ars) * f64::from(m.ars);
         s.episodes += 1;
         s.sr += f32::from(u8::from(m.success));
         s.ars += m.ars;
@@ -49,6 +55,12 @@ fn summarize<'a>(items: impl Iterator<Item = &'a EpisodeMetrics>) -> Summary {
             &mut s.mean_steps,
         ] {
             *v /= n;
+        }
+        let n = f64::from(s.episodes);
+        let mean = f64::from(s.ars);
+        if s.episodes > 1 {
+            let var = (ars_sq - n * mean * mean) / (n - 1.0);
+            s.ars_sd = var.max(0.0).sqrt() as f32;
         }
     }
     s

@@ -628,6 +628,7 @@ fn e2e(args: &Args) -> anyhow::Result<Section> {
                 "actor.n_envs=2",
                 "actor.height=32",
                 "actor.width=32",
+                "learner.trainer.policy.image_size=32",
                 "learner.trainer.ppo.rollout_len=4",
             ]
             .map(String::from),

@@ -142,21 +142,30 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
 }
 
 /// A stand-in for the gathered batch: frames already at the policy's input size,
-/// the world's action vocabulary, fixed-length episodes, an answer every third step.
+/// the world's action vocabulary, fixed-length episodes, an answer every third step,
+/// a text view where the run's `[sim.view]` has one, and expert labels (a cloning
+/// phase does the same work as on real frames).
 struct SyntheticBatch {
     n: usize,
     step: usize,
     episode_steps: usize,
     actions: Vec<String>,
     frames: Vec<Tensor>,
+    view: Option<String>,
 }
 
 impl SyntheticBatch {
-    fn new(n: usize, image_size: i64, episode_steps: usize, actions: Vec<String>) -> Self {
+    fn new(
+        n: usize,
+        image_size: i64,
+        episode_steps: usize,
+        actions: Vec<String>,
+        view: &sim::view::ViewConfig,
+    ) -> Self {
         let frames = learner::policy::with_torch_rng(0, || {
             (0..8)
                 .map(|_| {
-                    Tensor::randint(256, [3, image_size, image_size], (Kind::Uint8, Device::Cpu))
+                    Tensor::randint(256, [image_size, image_size, 3], (Kind::Uint8, Device::Cpu))
                 })
                 .collect()
         });
@@ -166,6 +175,10 @@ impl SyntheticBatch {
             episode_steps: episode_steps.max(1),
             actions,
             frames,
+            view: (view.perception_text || view.state_text).then(|| {
+                "Seen: red cup on the sofa, blue cup on the sofa\nYou are at the sofa, holding nothing."
+                    .to_owned()
+            }),
         }
     }
 }
@@ -183,9 +196,18 @@ impl learner::train::VecEnv for SyntheticBatch {
                 frame: Some(self.frames[(self.step + b) % self.frames.len()].shallow_clone()),
                 feedback: (self.step % 3 == 2).then(|| "yes".to_string()),
                 valid_actions: self.actions.clone(),
-                perception: None,
+                perception: self.view.clone(),
             })
             .collect())
+    }
+
+    fn expert_actions(&self) -> Option<Vec<String>> {
+        let n = self.actions.len().max(1);
+        Some(
+            (0..self.n)
+                .map(|b| self.actions[(self.step * 7 + b) % n].clone())
+                .collect(),
+        )
     }
 
     fn step(
@@ -224,7 +246,7 @@ fn learner_alone(
     let image_size = trainer_cfg.policy.image_size;
     let mut trainer = learner::train::Trainer::new(trainer_cfg, tokenizer, n_envs, device)
         .context("building the learner")?;
-    let mut env = SyntheticBatch::new(n_envs, image_size, s.episode_steps, actions);
+    let mut env = SyntheticBatch::new(n_envs, image_size, s.episode_steps, actions, &cfg.sim.view);
     trainer.iterate(&mut env).context("warm-up iteration")?;
     let start = Instant::now();
     let mut steps = 0u64;
@@ -380,7 +402,10 @@ fn pipeline(
         .arg("--set")
         .arg(format!("train.total_steps={total_steps}"))
         .arg("--set")
-        .arg("learner.checkpoint_every=0");
+        .arg("learner.checkpoint_every=0")
+        // Held-out evaluations are not the pipeline's throughput.
+        .arg("--set")
+        .arg("learner.source.eval_every=0");
     let log_path = dir.join("train.log");
     let log = std::fs::File::create(&log_path)
         .with_context(|| format!("creating {}", log_path.display()))?;
@@ -468,7 +493,10 @@ mod tests {
     fn default_config_parses_as_train_reads_it() {
         let cfg = load("configs/default.toml");
         assert_eq!(cfg.learner.trainer.policy.name, "tiny");
-        assert_eq!(cfg.actor.height, 128);
+        // The actors render at the policy's input size: no resize in the learner.
+        assert_eq!(cfg.actor.height, 64);
+        assert_eq!(cfg.actor.width, 64);
+        assert_eq!(cfg.learner.trainer.policy.image_size, 64);
     }
 
     #[test]
@@ -476,7 +504,7 @@ mod tests {
         let cfg = load("configs/paper.toml");
         let envs = cfg.train.actors * cfg.actor.n_envs;
         assert_eq!(envs, 24, "24 envs per GPU");
-        assert_eq!((cfg.actor.height, cfg.actor.width), (480, 640));
+        assert_eq!((cfg.actor.height, cfg.actor.width), (384, 384));
         let policy = &cfg.learner.trainer.policy;
         assert_eq!(policy, &learner::policy::PolicyConfig::llava_ov_0_5b());
         policy.validate().unwrap();

@@ -55,18 +55,25 @@ pub struct Args {
     #[arg(long, default_value_t = 2)]
     pub max_retries: u32,
     /// World settings (a sim::SimConfig TOML file); defaults otherwise.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "config")]
     pub sim_config: Option<PathBuf>,
+    /// An `askact train` config (or a run's config.toml): evaluate on its `[sim]` world.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let sim_cfg = match &args.sim_config {
-        Some(path) => {
+    let sim_cfg = match (&args.sim_config, &args.config) {
+        (Some(path), _) => {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("reading {}", path.display()))?;
             toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?
         }
-        None => sim::SimConfig::default(),
+        (None, Some(path)) => {
+            let run: crate::run_config::RunConfig = crate::config::load(Some(path), &[])?;
+            run.sim
+        }
+        (None, None) => sim::SimConfig::default(),
     };
     let policy = match (&args.checkpoint, args.policy) {
         (Some(dir), _) => PolicyChoice::Checkpoint(dir.clone()),
@@ -126,7 +133,7 @@ fn print_report(report: &EvalReport) -> anyhow::Result<()> {
     }
 }
 
-fn write_json(path: &Path, report: &EvalReport) -> anyhow::Result<()> {
+pub fn write_json(path: &Path, report: &EvalReport) -> anyhow::Result<()> {
     let text = serde_json::to_string_pretty(report).context("encoding the report as JSON")?;
     std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))
 }
@@ -134,8 +141,6 @@ fn write_json(path: &Path, report: &EvalReport) -> anyhow::Result<()> {
 /// The eval table at the end of training (the launcher calls this): plays `episodes`
 /// episodes of both evaluation splits with `policy` and prints Table 1 and the
 /// per-task table to stdout.
-// Used by the launcher (src/cli/train.rs) once it is registered.
-#[allow(dead_code)]
 pub fn final_table_for(
     episodes: usize,
     seed: u64,

@@ -206,6 +206,8 @@ struct Progress {
     metrics_path: PathBuf,
     reader: Option<std::io::BufReader<std::fs::File>>,
     last: Option<serde_json::Value>,
+    /// The latest held-out evaluation line (`{"eval": ..}`).
+    last_eval: Option<serde_json::Value>,
     last_plain: Instant,
     restarts: u32,
     total: u64,
@@ -232,6 +234,7 @@ impl Progress {
             metrics_path,
             reader: None,
             last: None,
+            last_eval: None,
             last_plain: Instant::now(),
             restarts: 0,
             total,
@@ -267,7 +270,11 @@ impl Progress {
                     }
                     Ok(_) => {
                         if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) {
-                            self.last = Some(v);
+                            if v.get("eval").is_some() {
+                                self.last_eval = Some(v);
+                            } else {
+                                self.last = Some(v);
+                            }
                         }
                     }
                 }
@@ -304,6 +311,9 @@ impl Progress {
     /// One line from the learner's latest iteration record.
     fn summary(&self) -> String {
         let mut parts = Vec::new();
+        if let Some(phase) = self.last.as_ref().and_then(|l| l.get("phase")?.as_str()) {
+            parts.push(phase.to_owned());
+        }
         // CleanRL's SPS: env steps over wall time since training started.
         if let Some(sps) = self.last.as_ref().and_then(|l| l.get("sps")?.as_f64()) {
             parts.push(format!("SPS {sps:.0}"));
@@ -316,7 +326,7 @@ impl Progress {
             self.field("rollout", "episodes"),
         ) {
             if n > 0.0 {
-                parts.push(format!("SR {:.2}", ok / n));
+                parts.push(format!("rollout SR {:.2}", ok / n));
             }
         }
         for (key, label) in [("ars", "ARS"), ("qr", "QR")] {
@@ -326,6 +336,16 @@ impl Progress {
         }
         if let Some(ret) = self.field("rollout", "mean_return") {
             parts.push(format!("return {ret:.2}"));
+        }
+        let held_out = self.last_eval.as_ref().and_then(|e| {
+            let eval = e.get("eval")?;
+            Some((
+                eval.get("split")?.as_str()?,
+                eval.get("success_rate")?.as_f64()?,
+            ))
+        });
+        if let Some((split, sr)) = held_out {
+            parts.push(format!("held-out SR {sr:.2} ({split})"));
         }
         if let Some((asked, latency_ms)) = self.judge {
             parts.push(format!("judged {asked} ({latency_ms:.1} ms)"));
@@ -355,11 +375,15 @@ fn read_judge_stats(path: &Path) -> Option<(u64, f64)> {
     Some((answered, mean_ms))
 }
 
-/// The table a run ends with: the trained checkpoint on both evaluation splits.
+/// The table a run ends with: the trained checkpoint on both evaluation splits, also
+/// kept as `eval/final.json` (the schema of `askact eval --json`).
 fn final_eval(cfg: &RunConfig, layout: &run_config::RunLayout) -> anyhow::Result<()> {
     let policy = crate::eval::PolicyChoice::Checkpoint(layout.checkpoints.clone());
-    crate::cli::eval::final_table_for(cfg.train.eval_episodes, cfg.run.seed, &cfg.sim, policy)?;
-    Ok(())
+    let report =
+        crate::cli::eval::final_table_for(cfg.train.eval_episodes, cfg.run.seed, &cfg.sim, policy)?;
+    let dir = layout.root.join("eval");
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    crate::cli::eval::write_json(&dir.join("final.json"), &report)
 }
 
 /// Actors start only once the learner subscribes: iceoryx2 does not replay frames

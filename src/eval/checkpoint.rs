@@ -1,5 +1,6 @@
 //! Plays episodes with a trained policy loaded from a learner checkpoint: frames rendered
-//! at the policy's input size, greedy grammar-constrained decoding over the valid actions.
+//! at the policy's input size, greedy grammar-constrained decoding over the valid actions
+//! and the text view of `sim.view`, as the actors send them in training.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -121,21 +122,19 @@ impl CheckpointPolicy {
         let mut rgb = vec![0u8; self.renderer.frame_bytes()];
         let mut feedback: Option<String> = None;
         let mut reset = true;
+        let mut view = sim::view::EpisodeView::new(&env);
         while !env.is_done() {
             self.renderer
                 .render_into(&scene_view(env.world()), &mut rgb)
                 .map_err(|e| step_err(e.to_string()))?;
-            let frame = tch::Tensor::from_slice(&rgb)
-                .view([side, side, 3])
-                .permute([2, 0, 1])
-                .contiguous();
+            let frame = tch::Tensor::from_slice(&rgb).view([side, side, 3]);
             let obs = Observation {
                 reset,
                 instruction: env.instruction().to_string(),
                 frame: Some(frame),
                 feedback: feedback.take(),
-                valid_actions: env.valid_actions(),
-                perception: None,
+                valid_actions: sim::view::EpisodeView::actions(&env, sim),
+                perception: view.text(&env, sim),
             };
             reset = false;
             let records = self
@@ -145,6 +144,7 @@ impl CheckpointPolicy {
                 .map_err(|e| step_err(e.to_string()))?;
             let action = records.first().map(|r| r.text.clone()).unwrap_or_default();
             let outcome = env.step_with_oracle(&action);
+            view.after_step(&env);
             feedback = outcome.answer;
         }
         Ok(env.metrics())

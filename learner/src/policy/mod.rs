@@ -139,7 +139,7 @@ impl PolicyConfig {
     }
 }
 
-/// One RGB frame, uint8 `[3, H, W]`, with an id unique within a run so frames shared
+/// One RGB frame, uint8 `[H, W, 3]` (as rendered), with an id unique within a run so frames shared
 /// by many stored contexts are encoded once per minibatch.
 #[derive(Debug)]
 pub struct Frame {
@@ -179,7 +179,7 @@ pub fn segments_len(segments: &[Segment], visual_per_frame: usize) -> usize {
 
 #[derive(Debug, thiserror::Error)]
 pub enum EmbedError {
-    #[error("frame {id} has shape {shape:?}; expected uint8 [3, {size}, {size}]")]
+    #[error("frame {id} has shape {shape:?}; expected uint8 [{size}, {size}, 3] (H, W, RGB)")]
     BadFrame { id: u64, shape: Vec<i64>, size: i64 },
     #[error("token id {id} is outside the decoder vocabulary of {vocab}")]
     TokenOutOfVocab { id: u32, vocab: i64 },
@@ -268,17 +268,20 @@ impl Policy {
         self.cfg.decoder.hidden_size
     }
 
-    /// uint8 frames `[F, 3, H, W]` → visual tokens `[F, k, D]`.
+    /// uint8 frames `[F, H, W, 3]` → visual tokens `[F, k, D]`.
     pub fn encode_frames(&self, frames_u8: &Tensor) -> Tensor {
         flops::count_vision(&self.cfg.vision, self.cfg.image_size, frames_u8.size()[0]);
-        let feats = self.vision_tower.forward(&frames_u8.to_device(self.device));
+        // Frames arrive as rendered, `[F, H, W, 3]`; the channel move is a view here and
+        // the float conversion inside the tower is the one pass over the pixels.
+        let nchw = frames_u8.to_device(self.device).permute([0, 3, 1, 2]);
+        let feats = self.vision_tower.forward(&nchw);
         self.resampler.forward(&self.projector.forward(&feats))
     }
 
     fn check_frame(&self, frame: &Frame) -> Result<(), EmbedError> {
         let s = self.cfg.image_size;
         let shape = frame.pixels.size();
-        if shape != [3, s, s] || frame.pixels.kind() != Kind::Uint8 {
+        if shape != [s, s, 3] || frame.pixels.kind() != Kind::Uint8 {
             return Err(EmbedError::BadFrame {
                 id: frame.id,
                 shape,
@@ -393,7 +396,7 @@ mod tests {
         let vs = tch::nn::VarStore::new(Device::Cpu);
         let cfg = PolicyConfig::tiny();
         let policy = Policy::build(&vs.root(), &cfg).unwrap();
-        let frames = Tensor::zeros([2, 3, 64, 64], (Kind::Uint8, Device::Cpu));
+        let frames = Tensor::zeros([2, 64, 64, 3], (Kind::Uint8, Device::Cpu));
         let tokens = tch::no_grad(|| policy.encode_frames(&frames));
         assert_eq!(tokens.size(), [2, 4, cfg.decoder.hidden_size]);
         let params = Policy::parameter_count(&vs);
@@ -436,7 +439,7 @@ mod tests {
         );
         let frame = Frame {
             id: 0,
-            pixels: Tensor::zeros([3, 384, 384], (Kind::Uint8, Device::Cpu)),
+            pixels: Tensor::zeros([384, 384, 3], (Kind::Uint8, Device::Cpu)),
         };
         let row = vec![
             Segment::Text(vec![151_644, 9_707, 25]),

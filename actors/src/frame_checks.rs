@@ -1,0 +1,57 @@
+//! What the learner's gather requires of a frame beyond a well-formed header.
+
+use shm_schema::ObsHeader;
+
+/// What a frame must carry beyond a well-formed header, or it is dropped (counted)
+/// and its env reset: nothing is trained on it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FrameChecks {
+    /// Size of the world's action space: a valid-action or expert index at or past
+    /// it is refused (0 = unchecked).
+    pub action_space: u32,
+    /// Refuse frames without the expert's action (a cloning warm start needs it).
+    pub require_expert: bool,
+}
+
+impl FrameChecks {
+    /// Why `header` fails these checks, if it does.
+    pub fn refuse(&self, header: &ObsHeader) -> Option<&'static str> {
+        let expert = header.expert_action();
+        if self.require_expert && expert.is_none() {
+            return Some("no expert label");
+        }
+        if self.action_space == 0 {
+            return None;
+        }
+        let out = |i: u32| i >= self.action_space;
+        let valid = header.valid_actions().unwrap_or(&[]);
+        if expert.is_some_and(out) || valid.iter().any(|&i| out(u32::from(i))) {
+            return Some("an action index outside the action space");
+        }
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_checks_refuse_missing_labels_and_indices_outside_the_space() {
+        let checks = FrameChecks {
+            action_space: 10,
+            require_expert: true,
+        };
+        let mut h = ObsHeader::default();
+        assert_eq!(checks.refuse(&h), Some("no expert label"));
+        assert_eq!(FrameChecks::default().refuse(&h), None);
+        h.expert_action = 3;
+        h.set_valid_actions(&[0, 3, 9]);
+        assert_eq!(checks.refuse(&h), None);
+        h.set_valid_actions(&[0, 10]);
+        assert!(checks.refuse(&h).is_some_and(|r| r.contains("outside")));
+        h.set_valid_actions(&[1]);
+        h.expert_action = 10;
+        assert!(checks.refuse(&h).is_some());
+    }
+}

@@ -1,0 +1,305 @@
+//! What the policy is shown besides its frame, and whose actions a warm start clones:
+//! the episode's valid actions (filtered to the configured skills and the task rooms),
+//! optional text lines (seen objects, the robot's state, the search queue), and the
+//! non-privileged explorer expert. One code path for the in-process learner, the
+//! actors (which put all of it on the wire) and checkpoint evaluation.
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::SimConfig;
+use crate::env::Env;
+use crate::generate::task_receptacle;
+
+/// The policy's view of an episode (`[sim.view]`).
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct ViewConfig {
+    /// Keep only valid actions starting with one of these (empty = all of them),
+    /// e.g. `["nav(", "pick(", "place("]` for a world with nothing to open.
+    pub action_prefixes: Vec<String>,
+    /// After each frame, the objects seen so far and where ("Seen: red cup on the
+    /// sofa"): the sim's camera visibility, a perfect detector. Not in the paper.
+    pub perception_text: bool,
+    /// Where the robot stands and what it holds ("You are at the sofa, holding
+    /// nothing."): its proprioception as text. Not in the paper.
+    pub state_text: bool,
+    /// The task room's receptacles not visited yet, in the explorer's order. Not in
+    /// the paper.
+    pub search_text: bool,
+    /// Whose action labels each step for a cloning warm start.
+    pub expert: Expert,
+}
+
+/// The expert whose actions label the steps.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Expert {
+    /// Searches as the policy must: until a target is seen it goes to the task
+    /// room's receptacles not yet visited, open surfaces first in the room's
+    /// order, then containers (opening them); then as `privileged`.
+    #[default]
+    Explorer,
+    /// The sim's expert, which walks straight to where the targets are.
+    Privileged,
+}
+
+/// One episode's view state: the receptacles the robot has been at.
+#[derive(Debug, Clone, Default)]
+pub struct EpisodeView {
+    visited: Vec<bool>,
+}
+
+impl EpisodeView {
+    /// A fresh view of `env`'s episode (call again after every reset).
+    pub fn new(env: &Env) -> Self {
+        Self {
+            visited: vec![false; env.world().receptacles.len()],
+        }
+    }
+
+    /// Records where the robot stands after a step.
+    pub fn after_step(&mut self, env: &Env) {
+        if let Some(ri) = env.at() {
+            if let Some(v) = self.visited.get_mut(ri) {
+                *v = true;
+            }
+        }
+    }
+
+    fn visited(&self, ri: usize) -> bool {
+        self.visited.get(ri).copied().unwrap_or(false)
+    }
+
+    /// The valid actions shown to the policy: the env's, with the configured skills,
+    /// leaving out actions that name receptacles outside the task rooms.
+    pub fn actions(env: &Env, cfg: &SimConfig) -> Vec<String> {
+        let gen = &cfg.generation;
+        let prefixes = &cfg.view.action_prefixes;
+        let receptacles = &env.world().receptacles;
+        let (inside, outside): (Vec<&str>, Vec<&str>) = (
+            receptacles
+                .iter()
+                .filter(|r| task_receptacle(r.room, gen))
+                .map(|r| r.name.as_str())
+                .collect(),
+            receptacles
+                .iter()
+                .filter(|r| !task_receptacle(r.room, gen))
+                .map(|r| r.name.as_str())
+                .collect(),
+        );
+        // "table" outside must not drop "coffee table" inside.
+        let names_other_room = |action: &str| {
+            outside.iter().any(|o| {
+                action.contains(o) && !inside.iter().any(|i| i.contains(o) && action.contains(i))
+            })
+        };
+        env.valid_actions()
+            .into_iter()
+            .filter(|a| prefixes.is_empty() || prefixes.iter().any(|p| a.starts_with(p)))
+            .filter(|a| !names_other_room(a))
+            .collect()
+    }
+
+    /// The text shown after the frame, if any line is configured.
+    pub fn text(&self, env: &Env, cfg: &SimConfig) -> Option<String> {
+        let v = &cfg.view;
+        let lines: Vec<String> = [
+            v.perception_text.then(|| perception(env)),
+            v.state_text.then(|| robot_state(env)),
+            v.search_text.then(|| self.not_searched(env, cfg)),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        (!lines.is_empty()).then(|| lines.join("\n"))
+    }
+
+    /// The configured expert's action now.
+    pub fn expert_action(&self, env: &Env, cfg: &SimConfig) -> String {
+        match cfg.view.expert {
+            Expert::Privileged => env.expert_action(),
+            Expert::Explorer => self.explorer_action(env, cfg),
+        }
+    }
+
+    /// [`Expert::Explorer`]'s action now, whatever the config names.
+    pub fn explorer_action(&self, env: &Env, cfg: &SimConfig) -> String {
+        let world = env.world();
+        let target_seen = env.relevant_objects().into_iter().any(|i| env.seen(i));
+        if world.holding.is_some() || target_seen {
+            return env.expert_action();
+        }
+        for ri in search_order(env, cfg) {
+            let r = &world.receptacles[ri];
+            if env.at() == Some(ri) {
+                if r.articulated && !r.is_open {
+                    return format!("open({})", r.name);
+                }
+                continue;
+            }
+            if !self.visited(ri) {
+                return format!("nav({})", r.name);
+            }
+        }
+        env.expert_action()
+    }
+
+    /// "Not searched yet: tv stand, armchair." (or "nothing"): the explorer's queue.
+    fn not_searched(&self, env: &Env, cfg: &SimConfig) -> String {
+        let names: Vec<&str> = search_order(env, cfg)
+            .into_iter()
+            .filter(|&ri| !self.visited(ri) && env.at() != Some(ri))
+            .map(|ri| env.world().receptacles[ri].name.as_str())
+            .collect();
+        if names.is_empty() {
+            "Not searched yet: nothing.".to_owned()
+        } else {
+            format!("Not searched yet: {}.", names.join(", "))
+        }
+    }
+}
+
+/// The task room's receptacles in the order the explorer searches them: open
+/// surfaces, then (where `open(` is allowed) containers.
+fn search_order(env: &Env, cfg: &SimConfig) -> Vec<usize> {
+    let world = env.world();
+    let prefixes = &cfg.view.action_prefixes;
+    let in_room: Vec<usize> = (0..world.receptacles.len())
+        .filter(|&ri| task_receptacle(world.receptacles[ri].room, &cfg.generation))
+        .collect();
+    let may_open = prefixes.is_empty() || prefixes.iter().any(|p| p == "open(");
+    let surfaces = in_room
+        .iter()
+        .filter(|&&ri| !world.receptacles[ri].articulated);
+    let containers = in_room
+        .iter()
+        .filter(|&&ri| may_open && world.receptacles[ri].articulated);
+    surfaces.chain(containers).copied().collect()
+}
+
+/// "Seen: red cup on the sofa, blue cup on the sofa": the objects seen so far,
+/// where they lie now (held ones leave the list). Names follow a space, so they
+/// are the same tokens as in the instruction and the actions.
+fn perception(env: &Env) -> String {
+    let world = env.world();
+    let seen: Vec<String> = world
+        .objects
+        .iter()
+        .enumerate()
+        .filter(|(i, o)| env.seen(*i) && !o.held)
+        .map(|(_, o)| format!("{} on the {}", o.name, world.receptacles[o.receptacle].name))
+        .collect();
+    if seen.is_empty() {
+        "Seen: nothing".to_owned()
+    } else {
+        format!("Seen: {}", seen.join(", "))
+    }
+}
+
+/// "You are at the sofa, holding red cup.": where the robot stands and what it
+/// holds, names after a space as in [`perception`].
+fn robot_state(env: &Env) -> String {
+    let world = env.world();
+    let at = env.at().map_or_else(
+        || "at no receptacle".to_owned(),
+        |ri| format!("at the {}", world.receptacles[ri].name),
+    );
+    let holding = world
+        .holding
+        .map_or("nothing", |h| world.objects[h as usize].name.as_str());
+    format!("You are {at}, holding {holding}.")
+}
+
+/// The action space as a lookup: action string → its index in `actions`
+/// ([`crate::action_space::global_actions`]), for putting actions on the wire.
+#[derive(Debug, Clone, Default)]
+pub struct ActionIndex {
+    index: std::collections::HashMap<String, u32>,
+}
+
+impl ActionIndex {
+    pub fn new(actions: &[String]) -> Self {
+        Self {
+            index: actions
+                .iter()
+                .enumerate()
+                .map(|(i, a)| (a.clone(), i as u32))
+                .collect(),
+        }
+    }
+    pub fn get(&self, action: &str) -> Option<u32> {
+        self.index.get(action).copied()
+    }
+    pub fn len(&self) -> usize {
+        self.index.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.index.is_empty()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small_world() -> SimConfig {
+        let mut cfg = SimConfig::default();
+        cfg.generation.task_types = vec![
+            crate::TaskType::NoAmbiguity,
+            crate::TaskType::Attribute,
+            crate::TaskType::Size,
+        ];
+        cfg.generation.max_rooms = 1;
+        cfg.generation.open_surfaces_only = true;
+        cfg.generation.max_k = 1;
+        cfg.view.action_prefixes = vec!["nav(".into(), "pick(".into(), "place(".into()];
+        cfg
+    }
+
+    #[test]
+    fn every_shown_action_and_expert_label_is_in_the_action_space() {
+        let cfg = small_world();
+        let space = crate::action_space::global_actions(&cfg).unwrap();
+        let index = ActionIndex::new(&space);
+        let pool = crate::generate_episodes(crate::Split::Train, 6, 3, &cfg).unwrap();
+        for spec in &pool {
+            let mut env = Env::new(spec, &cfg).unwrap();
+            let mut view = EpisodeView::new(&env);
+            for _ in 0..cfg.max_steps {
+                if env.is_done() {
+                    break;
+                }
+                let shown = EpisodeView::actions(&env, &cfg);
+                assert!(!shown.is_empty());
+                for a in &shown {
+                    assert!(index.get(a).is_some(), "{a} is not in the action space");
+                    assert!(cfg.view.action_prefixes.iter().any(|p| a.starts_with(p)));
+                }
+                let expert = view.expert_action(&env, &cfg);
+                assert!(index.get(&expert).is_some(), "{expert}");
+                env.step_with_oracle(&expert);
+                view.after_step(&env);
+            }
+            assert!(
+                env.metrics().success,
+                "the explorer failed {}",
+                spec.episode_id
+            );
+        }
+    }
+
+    #[test]
+    fn text_lines_follow_the_config() {
+        let mut cfg = small_world();
+        let spec = &crate::generate_episodes(crate::Split::Train, 1, 0, &cfg).unwrap()[0];
+        let env = Env::new(spec, &cfg).unwrap();
+        let view = EpisodeView::new(&env);
+        assert_eq!(view.text(&env, &cfg), None);
+        cfg.view.state_text = true;
+        cfg.view.perception_text = true;
+        let text = view.text(&env, &cfg).unwrap();
+        assert!(text.starts_with("Seen: "), "{text}");
+        assert!(text.contains("holding nothing"), "{text}");
+    }
+}
