@@ -201,3 +201,34 @@ fn a_killed_actor_is_restarted_and_the_run_completes() {
         "{last}"
     );
 }
+
+/// Frames the learner cannot train on (no expert label while cloning, or an action index
+/// outside the action space) are refused and counted; an actor that sends nothing else
+/// stops the run with an error naming it, instead of stalling the lock-step batch.
+#[test]
+fn frames_without_labels_or_with_bad_action_indices_are_refused_by_name() {
+    for (fault, reason) in [
+        ("no_expert_label", "no expert label"),
+        (
+            "action_index_out_of_range",
+            "an action index outside the action space",
+        ),
+    ] {
+        let tmp = tempfile::tempdir().unwrap();
+        let run_dir = tmp.path().join("run");
+        let out = train(
+            &run_dir,
+            &["--no-eval", "--set", &format!("actor.test_fault={fault}")],
+        );
+        assert!(!out.status.success(), "{fault}: the run went on");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains("learner"), "{stderr}");
+        let log = std::fs::read_to_string(run_dir.join("logs/learner.log")).unwrap();
+        assert!(log.contains("refused a frame"), "{fault}: {log}");
+        assert!(log.contains("frames in a row refused"), "{fault}: {log}");
+        assert!(log.contains(reason), "{fault}: {log}");
+        // Nothing was trained on: no update was recorded.
+        let metrics = std::fs::read_to_string(run_dir.join("tb/metrics.jsonl")).unwrap_or_default();
+        assert!(!metrics.contains("\"phase\""), "{fault}: {metrics}");
+    }
+}

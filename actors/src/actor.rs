@@ -59,6 +59,9 @@ pub struct ActorConfig {
     pub max_steps: Option<u64>,
     /// Claim another wire layout version: only for the mismatch test.
     pub layout_version_override: Option<u32>,
+    /// Send frames that break the learner's frame checks: only for the bad-input tests.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub test_fault: Option<WireFault>,
     /// How often the loop wakes without events (liveness, retries); not a busy poll.
     pub tick_ms: u64,
     /// The world (rewards, budget, step limit, scenes); `askact train` copies the run's
@@ -76,6 +79,16 @@ fn is_default_sim(cfg: &sim::SimConfig) -> bool {
     *cfg == sim::SimConfig::default()
 }
 
+/// A deliberate defect in every frame an actor sends (`actor.test_fault`, tests only).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WireFault {
+    /// No expert label.
+    NoExpertLabel,
+    /// A valid-action index past any action space.
+    ActionIndexOutOfRange,
+}
+
 impl Default for ActorConfig {
     fn default() -> Self {
         ActorConfig {
@@ -91,6 +104,7 @@ impl Default for ActorConfig {
             judge: JudgeMode::Broker,
             max_steps: None,
             layout_version_override: None,
+            test_fault: None,
             tick_ms: 100,
             sim: sim::SimConfig::default(),
             tokenizer: None,
@@ -420,6 +434,13 @@ impl Actor<'_> {
         }
         if let Some(text) = &view.text {
             cut |= write_text(&mut header.view, &mut header.view_len, text);
+        }
+        match cfg.test_fault {
+            Some(WireFault::NoExpertLabel) => header.expert_action = shm_schema::NO_ACTION,
+            Some(WireFault::ActionIndexOutOfRange) => {
+                header.set_valid_actions(&[u16::MAX]);
+            }
+            None => {}
         }
         header.n_proprio = slot.env.proprio(&mut header.proprio[..MAX_PROPRIO]) as u32;
         if cut {

@@ -11,6 +11,10 @@ pub struct FrameChecks {
     pub action_space: u32,
     /// Refuse frames without the expert's action (a cloning warm start needs it).
     pub require_expert: bool,
+    /// This many refusals in a row from one env end the step with an error (an actor
+    /// that never sends a usable frame would otherwise stall the lock-step batch);
+    /// 0 = never.
+    pub max_refused_in_a_row: u32,
 }
 
 impl FrameChecks {
@@ -41,6 +45,7 @@ mod tests {
         let checks = FrameChecks {
             action_space: 10,
             require_expert: true,
+            max_refused_in_a_row: 0,
         };
         let mut h = ObsHeader::default();
         assert_eq!(checks.refuse(&h), Some("no expert label"));

@@ -99,6 +99,13 @@ pub enum GatherError {
     Terminated,
     #[error("action for actor {actor_id} env {env_id}, which is not in the batch")]
     UnknownEnv { actor_id: u32, env_id: u32 },
+    #[error("actor {actor_id} env {env_id}: {count} frames in a row refused ({reason}), so nothing of it can be trained on; are every process and its [sim] the same build and config?")]
+    Refusing {
+        actor_id: u32,
+        env_id: u32,
+        count: u32,
+        reason: &'static str,
+    },
 }
 
 fn io(what: &'static str, reason: impl std::fmt::Debug) -> GatherError {
@@ -155,6 +162,8 @@ struct EnvState {
     expected_seq: Option<u64>,
     held: Option<ObsSample>,
     record: usize,
+    /// Frames refused by the [`FrameChecks`] since this env's last accepted one.
+    refused_in_a_row: u32,
 }
 
 struct ActorSlot {
@@ -201,6 +210,8 @@ pub struct Gather {
     early: Vec<ObsSample>,
     stats: GatherStats,
     checks: FrameChecks,
+    /// An env whose frames keep being refused: the next `wait_step` fails with it.
+    refusing: Option<GatherError>,
 }
 
 impl std::fmt::Debug for Gather {
@@ -240,6 +251,7 @@ impl Gather {
             early: Vec::new(),
             stats: GatherStats::default(),
             checks: FrameChecks::default(),
+            refusing: None,
             transport,
             cfg,
         })
@@ -293,6 +305,7 @@ impl Gather {
                 expected_seq: None,
                 held: None,
                 record,
+                refused_in_a_row: 0,
             });
         }
         tracing::info!(
@@ -474,6 +487,16 @@ impl Gather {
             } else {
                 self.stats.dropped_bad_action_index += 1;
             }
+            env.refused_in_a_row += 1;
+            let limit = self.checks.max_refused_in_a_row;
+            if limit > 0 && env.refused_in_a_row >= limit {
+                self.refusing = Some(GatherError::Refusing {
+                    actor_id: header.actor_id,
+                    env_id: header.env_id,
+                    count: env.refused_in_a_row,
+                    reason,
+                });
+            }
             env.expected_seq = Some(header.seq + 1);
             drop(sample);
             self.send_reset(header.actor_id, header.env_id, header.seq);
@@ -488,6 +511,7 @@ impl Gather {
             return None;
         }
         env.expected_seq = Some(header.seq + 1);
+        env.refused_in_a_row = 0;
         let record = &mut self.stats.seqs[env.record];
         record.first_seq.get_or_insert(header.seq);
         record.last_seq = Some(header.seq);
@@ -574,6 +598,9 @@ impl Gather {
         loop {
             self.drain_announces()?;
             self.drain_obs()?;
+            if let Some(err) = self.refusing.take() {
+                return Err(err);
+            }
             let (ready, expected) = self.counts();
             if expected > 0 && ready == expected {
                 return Ok(expected);

@@ -206,6 +206,7 @@ pub fn run(cfg: LearnerConfig) -> Result<RunSummary, RunError> {
             gather.set_frame_checks(actors::gather::FrameChecks {
                 action_space: u32::try_from(space.len()).unwrap_or(u32::MAX),
                 require_expert: cfg.trainer.warm_start_updates > 0,
+                max_refused_in_a_row: 16,
             });
             // Subscribed now: tell the launcher it may start the actors (frames sent
             // before a subscriber exists are not replayed to it).
