@@ -682,6 +682,31 @@ mod tests {
         assert_eq!(stopped.epochs, 1);
     }
 
+    /// A fresh Adam per phase unless `keep_adam_moments`: after a critic update and a
+    /// PPO update, the kept moments hold both steps and differ from the reset ones.
+    #[test]
+    fn adam_moments_reset_at_the_phase_switch_unless_kept() {
+        tch::set_num_threads(1);
+        let moments = |keep: bool| -> f64 {
+            let mut cfg = toy_config(0);
+            cfg.value_warmup_updates = 1;
+            cfg.keep_adam_moments = keep;
+            let mut trainer = Trainer::new(cfg, tokenizer(), 4, Device::Cpu).unwrap();
+            let mut env = NavToy::new(4, 1);
+            trainer.iterate(&mut env).unwrap();
+            trainer.iterate(&mut env).unwrap();
+            trainer
+                .adam
+                .slots
+                .iter()
+                .filter(|s| s.name.starts_with("value_head."))
+                .map(|s| s.exp_avg_sq.sum(tch::Kind::Double).double_value(&[]))
+                .sum()
+        };
+        let (reset, kept) = (moments(false), moments(true));
+        assert!(kept > reset, "kept {kept} vs reset {reset}");
+    }
+
     fn ppo_learns_the_nav_toy_task_with(cfg: TrainerConfig) {
         tch::set_num_threads(1);
         let n_envs = 8;
