@@ -429,6 +429,7 @@ impl Actor<'_> {
         cut |= write_text(&mut header.hint, &mut header.hint_len, &hint);
         let view = slot.env.policy_view();
         header.expert_action = view.expert_action.unwrap_or(shm_schema::NO_ACTION);
+        header.action_space_hash = view.space_hash;
         if header.set_valid_actions(&view.valid_actions) || view.unindexed > 0 {
             flags |= obs_flags::VALID_ACTIONS_TRUNCATED;
         }

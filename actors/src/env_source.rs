@@ -103,6 +103,8 @@ pub trait ActorEnv {
 pub struct PolicyView {
     /// Indices into the world's action space (`sim::action_space::global_actions`).
     pub valid_actions: Vec<u16>,
+    /// `shm_schema::action_space_hash` of that space.
+    pub space_hash: u64,
     /// Valid actions that had no index in the action space (left out of the list).
     pub unindexed: usize,
     /// The expert's action's index, if the env has an expert whose action is indexed.

@@ -9,6 +9,9 @@ pub struct FrameChecks {
     /// Size of the world's action space: a valid-action or expert index at or past
     /// it is refused (0 = unchecked).
     pub action_space: u32,
+    /// `shm_schema::action_space_hash` of that space: indices made from another list
+    /// (another `[sim]` or build) are refused (0 = unchecked).
+    pub action_space_hash: u64,
     /// Refuse frames without the expert's action (a cloning warm start needs it).
     pub require_expert: bool,
     /// This many refusals in a row from one env end the step with an error (an actor
@@ -23,6 +26,13 @@ impl FrameChecks {
         let expert = header.expert_action();
         if self.require_expert && expert.is_none() {
             return Some("no expert label");
+        }
+        let lists = header.n_valid_actions > 0 || expert.is_some();
+        if lists
+            && self.action_space_hash != 0
+            && header.action_space_hash != self.action_space_hash
+        {
+            return Some("action indices into another action space (another [sim] or build)");
         }
         if self.action_space == 0 {
             return None;
@@ -44,6 +54,7 @@ mod tests {
     fn frame_checks_refuse_missing_labels_and_indices_outside_the_space() {
         let checks = FrameChecks {
             action_space: 10,
+            action_space_hash: 0,
             require_expert: true,
             max_refused_in_a_row: 0,
         };
@@ -58,5 +69,16 @@ mod tests {
         h.set_valid_actions(&[1]);
         h.expert_action = 10;
         assert!(checks.refuse(&h).is_some());
+        let hashed = FrameChecks {
+            action_space_hash: 7,
+            ..checks
+        };
+        h.expert_action = 1;
+        h.action_space_hash = 7;
+        assert_eq!(hashed.refuse(&h), None);
+        h.action_space_hash = 8;
+        assert!(hashed
+            .refuse(&h)
+            .is_some_and(|r| r.contains("another action space")));
     }
 }

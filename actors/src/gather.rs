@@ -149,8 +149,8 @@ pub struct GatherStats {
     /// Episodes that ended (DONE flags seen) and those that ended in success.
     pub episodes_done: u64,
     pub episodes_succeeded: u64,
-    /// Frames refused by [`FrameChecks`]: no expert label, or an action index
-    /// outside the action space.
+    /// Frames refused by [`FrameChecks`]: no expert label; an action index outside the
+    /// action space or into another one.
     pub dropped_no_expert: u64,
     pub dropped_bad_action_index: u64,
     pub seqs: Vec<SeqRecord>,

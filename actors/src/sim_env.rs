@@ -34,6 +34,7 @@ pub struct SimShared {
     renderer: RefCell<Renderer>,
     /// The world's action space (the same list the learner decodes over).
     actions: sim::view::ActionIndex,
+    space_hash: u64,
     /// The next env's renderer slot.
     next_slot: Cell<usize>,
 }
@@ -68,6 +69,7 @@ impl SimShared {
             cfg,
             renderer: RefCell::new(renderer),
             actions: sim::view::ActionIndex::new(&space),
+            space_hash: shm_schema::action_space_hash(&space),
             next_slot: Cell::new(0),
         }))
     }
@@ -246,6 +248,7 @@ impl ActorEnv for SimEnv {
         let mut view = PolicyView {
             expert_action: index.get(&self.view.expert_action(&self.env, cfg)),
             text: self.view.text(&self.env, cfg),
+            space_hash: self.shared.space_hash,
             ..PolicyView::default()
         };
         for action in sim::view::EpisodeView::actions(&self.env, cfg) {

@@ -205,6 +205,7 @@ pub fn run(cfg: LearnerConfig) -> Result<RunSummary, RunError> {
             let mut gather = actors::gather::Gather::new(g.gather.clone())?;
             gather.set_frame_checks(actors::gather::FrameChecks {
                 action_space: u32::try_from(space.len()).unwrap_or(u32::MAX),
+                action_space_hash: shm_schema::action_space_hash(&space),
                 require_expert: cfg.trainer.warm_start_updates > 0,
                 max_refused_in_a_row: 16,
             });

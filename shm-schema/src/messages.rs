@@ -93,6 +93,17 @@ pub fn fnv1a64(bytes: &[u8]) -> u64 {
     })
 }
 
+/// Identifies an action space on the wire: [`fnv1a64`] of its actions, each followed by
+/// a newline, so a reader decodes indices only with the list they were made from.
+pub fn action_space_hash<S: AsRef<str>>(actions: &[S]) -> u64 {
+    let mut bytes = Vec::new();
+    for a in actions {
+        bytes.extend_from_slice(a.as_ref().as_bytes());
+        bytes.push(b'\n');
+    }
+    fnv1a64(&bytes)
+}
+
 /// Why a fixed-capacity text field could not be read.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum FieldError {
@@ -184,6 +195,9 @@ pub struct ObsHeader {
     pub publish_ns: u64,
     /// [`fnv1a64`] of the episode spec's JSON; 0 when the env has no spec.
     pub spec_hash: u64,
+    /// [`action_space_hash`] of the action space `valid_actions` and `expert_action`
+    /// index; 0 when the frame lists no actions.
+    pub action_space_hash: u64,
     /// The actor's episode pool is `generate_episodes(split, pool_size, pool_seed, ..)`,
     /// and this episode is its entry `pool_index`.
     pub pool_seed: u64,
@@ -251,6 +265,7 @@ impl Default for ObsHeader {
             step: 0,
             publish_ns: 0,
             spec_hash: 0,
+            action_space_hash: 0,
             pool_seed: 0,
             pool_size: 0,
             pool_index: 0,
@@ -289,7 +304,7 @@ impl Default for ObsHeader {
     }
 }
 
-const _: () = assert!(std::mem::size_of::<ObsHeader>() == 4864);
+const _: () = assert!(std::mem::size_of::<ObsHeader>() == 4872);
 const _: () = assert!(std::mem::align_of::<ObsHeader>() == 8);
 
 impl ObsHeader {
