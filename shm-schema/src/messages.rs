@@ -143,20 +143,24 @@ pub fn read_text<'a, const N: usize>(
     std::str::from_utf8(bytes).map_err(|_| FieldError::NotUtf8 { field })
 }
 
-/// Writes token ids into a fixed buffer; returns true if cut.
-pub fn write_tokens<const N: usize>(buf: &mut [u32; N], len: &mut u32, tokens: &[u32]) -> bool {
+/// Writes token ids (or any fixed-size items) into a fixed buffer; returns true if cut.
+pub fn write_tokens<T: Copy, const N: usize>(
+    buf: &mut [T; N],
+    len: &mut u32,
+    tokens: &[T],
+) -> bool {
     let n = tokens.len().min(N);
     buf[..n].copy_from_slice(&tokens[..n]);
     *len = n as u32;
     n < tokens.len()
 }
 
-/// Reads token ids written by [`write_tokens`].
-pub fn read_tokens<'a, const N: usize>(
-    buf: &'a [u32; N],
+/// Reads token ids (or other items) written by [`write_tokens`].
+pub fn read_tokens<'a, T, const N: usize>(
+    buf: &'a [T; N],
     len: u32,
     field: &'static str,
-) -> Result<&'a [u32], FieldError> {
+) -> Result<&'a [T], FieldError> {
     buf.get(..len as usize).ok_or(FieldError::LengthOutOfRange {
         field,
         len: len as usize,
@@ -331,29 +335,14 @@ impl ObsHeader {
         (self.expert_action != NO_ACTION).then_some(self.expert_action)
     }
     pub fn valid_actions(&self) -> Result<&[u16], FieldError> {
-        self.valid_actions
-            .get(..self.n_valid_actions as usize)
-            .ok_or(FieldError::LengthOutOfRange {
-                field: "valid_actions",
-                len: self.n_valid_actions as usize,
-                capacity: MAX_VALID_ACTIONS,
-            })
+        read_tokens(&self.valid_actions, self.n_valid_actions, "valid_actions")
     }
     /// Fills the valid-action indices; returns true if some did not fit.
     pub fn set_valid_actions(&mut self, indices: &[u16]) -> bool {
-        let n = indices.len().min(MAX_VALID_ACTIONS);
-        self.valid_actions[..n].copy_from_slice(&indices[..n]);
-        self.n_valid_actions = n as u32;
-        n < indices.len()
+        write_tokens(&mut self.valid_actions, &mut self.n_valid_actions, indices)
     }
     pub fn proprio(&self) -> Result<&[f32], FieldError> {
-        self.proprio
-            .get(..self.n_proprio as usize)
-            .ok_or(FieldError::LengthOutOfRange {
-                field: "proprio",
-                len: self.n_proprio as usize,
-                capacity: MAX_PROPRIO,
-            })
+        read_tokens(&self.proprio, self.n_proprio, "proprio")
     }
     pub fn answer_tokens(&self) -> Result<&[u32], FieldError> {
         read_tokens(&self.answer_tokens, self.n_answer_tokens, "answer_tokens")
