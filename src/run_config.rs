@@ -245,6 +245,7 @@ pub fn write_role_configs(
     if let learner::run::EnvSource::Gather(source) = &mut learner.source {
         source.gather.transport = transport;
         source.sim = cfg.sim.clone();
+        source.expect_actors = cfg.train.actors;
     }
     let envs = u64::from(cfg.train.actors.max(1)) * u64::from(actor.n_envs.max(1));
     let steps_per_update = envs * (learner.trainer.ppo.rollout_len as u64).max(1);

@@ -33,6 +33,11 @@ pub struct GatherSourceConfig {
     pub valid_actions: Vec<String>,
     /// The actors' world (`askact train` copies `[sim]` here).
     pub sim: sim::SimConfig,
+    /// The first step waits up to `expect_actors_s` for this many actors (`askact train`
+    /// sets `train.actors`), so training starts on the whole batch, not on whichever actor
+    /// came up first; 0 = start with whoever is there.
+    pub expect_actors: u32,
+    pub expect_actors_s: u64,
     /// Evaluate greedily in process, on held-out episodes of this world, every this
     /// many updates (0 = never during training): TensorBoard's `eval/success_rate`.
     pub eval_every: u64,
@@ -61,6 +66,8 @@ impl Default for GatherSourceConfig {
             gather: actors::gather::GatherConfig::default(),
             valid_actions: Vec::new(),
             sim: sim::SimConfig::default(),
+            expect_actors: 0,
+            expect_actors_s: 120,
             eval_every: 0,
             eval_episodes: 50,
             eval_split: sim::Split::UnseenScenes,
@@ -221,6 +228,7 @@ pub fn run(cfg: LearnerConfig) -> Result<RunSummary, RunError> {
             } else {
                 None
             };
+            wait_for_actors(&mut gather, g.expect_actors, g.expect_actors_s)?;
             let mut env = GatherEnv::new(gather, space, fallback, cfg.trainer.policy.image_size)?;
             train(&cfg, tokenizer, device, &mut env, eval)
         }
@@ -466,6 +474,36 @@ fn train(
 }
 
 const BATCH_CHANGED: &str = "env batch changed";
+
+/// Steps the gather until `expect` actors are in its batch, or `within_s` passed (then
+/// goes on with those there, and says so).
+fn wait_for_actors(
+    gather: &mut actors::gather::Gather,
+    expect: u32,
+    within_s: u64,
+) -> Result<(), RunError> {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(within_s);
+    loop {
+        gather.wait_step()?;
+        let mut ids: Vec<u32> = gather.batch().iter().map(|e| e.actor_id).collect();
+        ids.sort_unstable();
+        ids.dedup();
+        let here = ids.len() as u32;
+        if here >= expect {
+            return Ok(());
+        }
+        if std::time::Instant::now() > deadline {
+            tracing::warn!(
+                here,
+                expect,
+                within_s,
+                "not every actor joined; training starts with those here"
+            );
+            return Ok(());
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+}
 
 /// The actors' envs as a `VecEnv`: one `wait_step` per step; reward and episode
 /// flags of an action arrive in the header of the next observation.
