@@ -537,6 +537,11 @@ impl Gather {
             if let Some(back) = self.accept(sample) {
                 self.early.push(back);
             }
+            // Refused frames are answered with resets, which bring new frames at once:
+            // stop here so `wait_step` reports the env instead of draining forever.
+            if self.refusing.is_some() {
+                break;
+            }
         }
         Ok(())
     }

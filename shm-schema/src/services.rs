@@ -351,9 +351,15 @@ impl Transport {
         move |info: &BackpressureInfo| {
             let elapsed_ms = info.elapsed_time.as_millis() as u64;
             let sweep_ms = DEAD_NODE_SWEEP_INTERVAL.as_millis() as u64;
-            if elapsed_ms >= sweep_ms
-                && elapsed_ms - last_sweep_ms.load(Ordering::Relaxed) >= sweep_ms
-            {
+            // `elapsed_time` restarts with every blocked send while the handler lives on:
+            // a smaller value than the last sweep's is a new wait, not time gone backwards.
+            let last = last_sweep_ms.load(Ordering::Relaxed);
+            let since = if elapsed_ms < last {
+                elapsed_ms
+            } else {
+                elapsed_ms - last
+            };
+            if elapsed_ms >= sweep_ms && since >= sweep_ms {
                 last_sweep_ms.store(elapsed_ms, Ordering::Relaxed);
                 // A dead receiver never drains its queue: removing its stale resources
                 // disconnects it, which ends this retry loop.
