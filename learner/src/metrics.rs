@@ -63,6 +63,9 @@ pub fn scalars(s: &IterationStats) -> Vec<(&'static str, f32)> {
     if u.bc_loss != 0.0 {
         v.push(("losses/bc_loss", u.bc_loss as f32));
     }
+    if u.ref_kl != 0.0 {
+        v.push(("losses/ref_kl", u.ref_kl as f32));
+    }
     if u.context_lm_loss != 0.0 {
         v.push(("losses/context_lm_loss", u.context_lm_loss as f32));
     }

@@ -79,6 +79,14 @@ pub struct PpoConfig {
     /// the cloning and critic phases (a fresh Adam takes large first steps). Not
     /// in the paper; 0 = the full rate at once.
     pub lr_warmup_updates: u64,
+    /// The value loss trains the trunk it shares with the policy (CleanRL's shared
+    /// network). Off: its gradient stops at the value head, so returns of 10-20 and a
+    /// poor critic cannot move the features the policy acts on. Not in the paper.
+    pub value_grad_to_trunk: bool,
+    /// Weight of a KL penalty toward the policy PPO started from (the SFT policy), on
+    /// the taken actions (the k3 estimator, Schulman 2020), as RLHF fine-tuning keeps
+    /// a policy near its reference. Not in the paper; 0 = off.
+    pub ref_kl_coef: f64,
 }
 
 /// Which log-probability of an action PPO's ratio and clip act on.
@@ -122,6 +130,8 @@ impl Default for PpoConfig {
             action_logprob: ActionLogprob::TokenMean,
             target_kl: None,
             lr_warmup_updates: 0,
+            value_grad_to_trunk: true,
+            ref_kl_coef: 0.0,
         }
     }
 }
@@ -192,6 +202,8 @@ pub struct UpdateStats {
     pub bc_loss: f64,
     /// The auxiliary next-token NLL of the contexts' text (`context_lm_coef`); 0 when off.
     pub context_lm_loss: f64,
+    /// The KL estimate to the reference policy (`ref_kl_coef`); 0 when off.
+    pub ref_kl: f64,
     pub learning_rate: f64,
     pub minibatch_steps: usize,
     /// Epochs run (fewer than `update_epochs` when `target_kl` stopped the update).
@@ -255,6 +267,7 @@ pub fn update(
     returns: &[f32],
     cfg: &PpoConfig,
     objective: Objective,
+    reference: Option<&Policy>,
     rng: &mut ChaCha8Rng,
 ) -> Result<UpdateStats, UpdateError> {
     let n = steps.len();
@@ -274,6 +287,9 @@ pub fn update(
         ..Default::default()
     };
     let mut n_mb = 0usize;
+    // The reference's log-prob of each taken action, filled in the first epoch.
+    let reference = reference.filter(|_| objective == Objective::Ppo && cfg.ref_kl_coef > 0.0);
+    let mut ref_logp: Vec<f32> = vec![f32::NAN; n];
     // With `minibatch_by_env`: each env's steps in time order, by ascending env id.
     let env_groups: Vec<Vec<usize>> = if cfg.minibatch_by_env {
         let mut envs: Vec<usize> = steps.iter().map(|s| s.record.env).collect();
@@ -299,7 +315,7 @@ pub fn update(
             let t = std::time::Instant::now();
             adam.zero_grad();
             acc.perf.optimizer_s += t.elapsed().as_secs_f64();
-            let mut mb_stats = [0f64; 8];
+            let mut mb_stats = [0f64; 9];
             let (adv_mean, adv_scale) = if cfg.norm_adv {
                 let m = mb.len() as f64;
                 let mean = mb.iter().map(|&i| f64::from(advantages[i])).sum::<f64>() / m;
@@ -340,9 +356,34 @@ pub fn update(
                 let (new_logp, entropy, new_value, context_lm) = evaluate_scored(
                     policy,
                     &records,
-                    value_only,
+                    value_only || !cfg.value_grad_to_trunk,
                     cfg.context_lm_coef > 0.0 && !value_only,
                 )?;
+                let token_scale = |logp: Tensor| match cfg.action_logprob {
+                    ActionLogprob::TokenMean => logp,
+                    ActionLogprob::ActionSum => {
+                        logp * pick(&|i| steps[i].record.tokens.len().max(1) as f32)
+                    }
+                };
+                let ref_kl = match reference {
+                    Some(reference) => {
+                        if chunk.iter().any(|&i| ref_logp[i].is_nan()) {
+                            let (lp, _, _) =
+                                tch::no_grad(|| evaluate_with(reference, &records, true))?;
+                            // A float [N] tensor converts; were it not, the NaNs left in
+                            // place would stop the update as a non-finite loss.
+                            let lp = Vec::<f32>::try_from(&lp.to_device(tch::Device::Cpu))
+                                .unwrap_or_default();
+                            for (&i, v) in chunk.iter().zip(lp) {
+                                ref_logp[i] = v;
+                            }
+                        }
+                        // k3: E_pi[r - 1 - log r] with r = pi_ref / pi, >= 0 per sample.
+                        let logr = token_scale(pick(&|i| ref_logp[i]) - &new_logp);
+                        (logr.exp() - 1.0 - &logr).mean(Kind::Float)
+                    }
+                    None => new_logp.zeros_like().mean(Kind::Float),
+                };
                 let bc_loss = match objective {
                     Objective::Clone if cfg.clone_sum_tokens => {
                         // Undo the mean over tokens: the action's summed log-prob.
@@ -358,14 +399,8 @@ pub fn update(
                         .unwrap_or_else(|| new_logp.zeros_like().mean(Kind::Float)),
                     _ => new_logp.zeros_like().mean(Kind::Float),
                 };
-                let logratio = match cfg.action_logprob {
-                    ActionLogprob::TokenMean => &new_logp - &old_logp,
-                    // Undo the mean over tokens on both sides.
-                    ActionLogprob::ActionSum => {
-                        let tokens = pick(&|i| steps[i].record.tokens.len().max(1) as f32);
-                        (&new_logp - &old_logp) * tokens
-                    }
-                };
+                // ActionSum undoes the mean over tokens on both sides.
+                let logratio = token_scale(&new_logp - &old_logp);
                 let ratio = logratio.exp();
                 let (old_kl, kl, clipfrac) = tch::no_grad(|| {
                     (
@@ -406,6 +441,7 @@ pub fn update(
                         &pg_loss - cfg.ent_coef * &ent
                             + cfg.vf_coef * &v_loss
                             + cfg.bc_coef * &bc_loss
+                            + cfg.ref_kl_coef * &ref_kl
                     }
                 };
                 let (loss, context_lm) = match context_lm {
@@ -435,6 +471,7 @@ pub fn update(
                     clipfrac,
                     scalar(&bc_loss),
                     context_lm,
+                    scalar(&ref_kl),
                 ]) {
                     *slot += v * weight;
                 }
@@ -465,6 +502,7 @@ pub fn update(
             acc.clipfrac += mb_stats[5];
             acc.bc_loss += mb_stats[6];
             acc.context_lm_loss += mb_stats[7];
+            acc.ref_kl += mb_stats[8];
             acc.grad_norm += grad_norm;
             epoch_kl += mb_stats[4];
             epoch_mb += 1;
@@ -485,6 +523,7 @@ pub fn update(
     acc.clipfrac /= k;
     acc.bc_loss /= k;
     acc.context_lm_loss /= k;
+    acc.ref_kl /= k;
     acc.grad_norm /= k;
     acc.minibatch_steps = n_mb;
     acc.explained_variance = explained_variance(

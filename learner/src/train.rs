@@ -191,6 +191,8 @@ pub enum TrainError {
     EnvCount { got: usize, expected: usize },
     #[error("warm_start_updates is {updates}, but this env source has no expert to clone")]
     NoExpert { updates: u64 },
+    #[error("cannot copy the policy into the KL reference: {0}")]
+    Reference(String),
 }
 
 /// Episode outcomes seen during one rollout.
@@ -254,6 +256,9 @@ pub struct Trainer {
     /// When the first iteration began, and the step count then (a resume starts the
     /// clock anew): the origin of CleanRL's SPS.
     clock: Option<(std::time::Instant, u64)>,
+    /// A frozen copy of the policy PPO started from (or was resumed into), for
+    /// `ppo.ref_kl_coef`; taken at the first PPO update.
+    reference: Option<(VarStore, Policy)>,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -294,6 +299,7 @@ impl Trainer {
             episode_return: vec![0.0; n_envs],
             episode_len: vec![0; n_envs],
             clock: None,
+            reference: None,
             cfg,
         })
     }
@@ -522,6 +528,12 @@ impl Trainer {
             self.cfg.ppo.gamma,
             self.cfg.ppo.gae_lambda,
         );
+        if objective == ppo::Objective::Ppo
+            && self.cfg.ppo.ref_kl_coef > 0.0
+            && self.reference.is_none()
+        {
+            self.reference = Some(self.frozen_copy()?);
+        }
         let update = self.update_on(&steps, &adv, &ret, objective)?;
         self.counters.update += 1;
         Ok(IterationStats {
@@ -537,6 +549,16 @@ impl Trainer {
                 ppo::Objective::Ppo => "ppo",
             },
         })
+    }
+
+    /// The policy's weights now, in a VarStore of their own that nothing trains.
+    fn frozen_copy(&self) -> Result<(VarStore, Policy), TrainError> {
+        let mut vs = VarStore::new(self.policy.device);
+        // Seeded, so building it leaves libtorch's global generator alone.
+        let policy = Policy::build_seeded(&vs.root(), &self.cfg.policy, 0)?;
+        tch::no_grad(|| vs.copy(&self.vs)).map_err(|e| TrainError::Reference(e.to_string()))?;
+        vs.freeze();
+        Ok((vs, policy))
     }
 
     /// The share of steps the expert acts on in DAgger update `u`.
@@ -571,6 +593,7 @@ impl Trainer {
             returns,
             &self.cfg.ppo,
             objective,
+            self.reference.as_ref().map(|(_, p)| p),
             &mut self.shuffle_rng,
         )
     }
@@ -705,6 +728,73 @@ mod tests {
         };
         let (reset, kept) = (moments(false), moments(true));
         assert!(kept > reset, "kept {kept} vs reset {reset}");
+    }
+
+    /// `ref_kl_coef` holds PPO near the policy it started from: the KL to the frozen
+    /// copy is finite and >= 0, and a large weight keeps it below a negligible one's.
+    #[test]
+    fn the_reference_kl_pulls_ppo_back_toward_its_start() {
+        tch::set_num_threads(1);
+        let last_kl = |coef: f64| -> f64 {
+            let mut cfg = toy_config(0);
+            cfg.ppo.ref_kl_coef = coef;
+            cfg.ppo.update_epochs = 3;
+            let mut trainer = Trainer::new(cfg, tokenizer(), 4, Device::Cpu).unwrap();
+            let mut env = NavToy::new(4, 1);
+            let mut kl = 0.0;
+            for _ in 0..6 {
+                kl = trainer.iterate(&mut env).unwrap().update.ref_kl;
+                assert!(kl.is_finite() && kl >= 0.0, "ref_kl {kl}");
+            }
+            kl
+        };
+        let (loose, held) = (last_kl(1e-9), last_kl(30.0));
+        assert!(loose > 0.0, "the policy moved away from its start");
+        assert!(held < loose, "held {held} vs loose {loose}");
+    }
+
+    /// With `value_grad_to_trunk = false` the value loss trains the value head alone.
+    #[test]
+    fn the_value_loss_can_stop_at_the_value_head() {
+        tch::set_num_threads(1);
+        let moved = |to_trunk: bool| -> (f64, f64) {
+            let mut cfg = toy_config(0);
+            cfg.ppo.ent_coef = 0.0;
+            cfg.ppo.value_grad_to_trunk = to_trunk;
+            let mut trainer = Trainer::new(cfg, tokenizer(), 4, Device::Cpu).unwrap();
+            let mut env = NavToy::new(4, 1);
+            let (steps, _, _) = trainer.collect(&mut env).unwrap();
+            let before: Vec<(String, tch::Tensor)> = trainer
+                .vs
+                .variables()
+                .into_iter()
+                .map(|(k, v)| (k, v.detach().copy()))
+                .collect();
+            // Zero advantages: no policy gradient, only the value loss (returns of 5).
+            let zeros = vec![0f32; steps.len()];
+            let returns = vec![5f32; steps.len()];
+            trainer
+                .update_on(&steps, &zeros, &returns, ppo::Objective::Ppo)
+                .unwrap();
+            let now = trainer.vs.variables();
+            let (mut head, mut trunk) = (0.0, 0.0);
+            for (name, old) in &before {
+                let d = (&now[name] - old)
+                    .abs()
+                    .sum(tch::Kind::Double)
+                    .double_value(&[]);
+                if name.starts_with("value_head.") {
+                    head += d;
+                } else {
+                    trunk += d;
+                }
+            }
+            (head, trunk)
+        };
+        let (head, trunk) = moved(false);
+        assert!(head > 0.0 && trunk == 0.0, "head {head} trunk {trunk}");
+        let (head, trunk) = moved(true);
+        assert!(head > 0.0 && trunk > 0.0, "head {head} trunk {trunk}");
     }
 
     fn ppo_learns_the_nav_toy_task_with(cfg: TrainerConfig) {
