@@ -135,6 +135,29 @@ fn transport_bench_plots_throughput_against_actors() {
         .map(|r| r["value"].as_f64().unwrap())
         .collect();
     assert_eq!(lost, [0.0, 0.0]);
+    // The report says what each figure measures.
+    for figure in ["frames/s:", "transport CPU per frame:", "p50/p99 latency:"] {
+        assert!(notes.contains(figure), "{figure} {notes}");
+    }
+    // Every frame sent reached the learner intact, and every byte of it was read.
+    for run in report["sections"][0]["raw"].as_array().unwrap() {
+        for size in run["sizes"].as_array().unwrap() {
+            let frame_bytes = size["frame_bytes"].as_u64().unwrap();
+            for path in ["iceoryx2", "socket"] {
+                let p = &size[path];
+                assert_eq!(p["lost"], 0, "{path}: {p}");
+                assert_eq!(p["corrupt"], 0, "{path}: {p}");
+                let sent = p["frames_sent"].as_u64().unwrap();
+                assert!(sent > 0, "{path}: {p}");
+                assert_eq!(p["frames_checked"].as_u64().unwrap(), sent, "{path}: {p}");
+                assert_eq!(
+                    p["bytes_checked"].as_u64().unwrap(),
+                    sent * frame_bytes,
+                    "{path}: {p}"
+                );
+            }
+        }
+    }
 }
 
 #[test]

@@ -10,7 +10,7 @@ use anyhow::Context;
 use serde::Serialize;
 
 use super::bench_e2e::{self, E2eSettings};
-use super::bench_report::{svg_plot, Cmp, Goal, Report, Row, Section, Series};
+use super::bench_report::{svg_plot, Cmp, Goal, Report, Row, Section};
 use super::bench_transport;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -105,7 +105,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for &t in &targets {
         eprintln!("== bench {}", t.name());
         let section = match t {
-            Target::Transport => transport(&args).map(|(s, sweep)| {
+            Target::Transport => bench_transport::section::section(&args).map(|(s, sweep)| {
                 report.transport_sweep = sweep;
                 s
             }),
@@ -171,182 +171,6 @@ fn write(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
 
 fn raw<T: Serialize>(value: &T) -> serde_json::Value {
     serde_json::to_value(value).unwrap_or(serde_json::Value::Null)
-}
-
-fn transport(args: &Args) -> anyhow::Result<(Section, Vec<Series>)> {
-    let (frames, shapes, paced, sweep) = if args.quick {
-        (40, vec!["64x64".to_string()], 120, vec![1, 2])
-    } else {
-        (
-            1000,
-            vec!["480x640".to_string(), "128x128".to_string()],
-            2200,
-            vec![1, 2, 4],
-        )
-    };
-    let sweep = args.actors.clone().unwrap_or(sweep);
-    if sweep.is_empty() || sweep.contains(&0) {
-        anyhow::bail!("--actors {sweep:?}: every actor count must be at least 1");
-    }
-    let shapes = args.shapes.clone().unwrap_or(shapes);
-    let frames = args.transport_frames.unwrap_or(frames);
-    let mut rows = Vec::new();
-    let mut runs = Vec::new();
-    let mut series: Vec<Series> = Vec::new();
-    let mut point =
-        |name: String, actors: usize, fps: f64| match series.iter_mut().find(|s| s.name == name) {
-            Some(s) => s.points.push((actors, fps)),
-            None => series.push(Series {
-                name,
-                points: vec![(actors, fps)],
-            }),
-        };
-    let mut notes = Vec::new();
-    for &actors in &sweep {
-        let targs = bench_transport::Args {
-            actors,
-            frames,
-            shapes: shapes.clone(),
-            paced_rate_hz: 1000,
-            paced_frames: paced,
-            warmup_frames: paced / 11,
-            wait: vec![
-                bench_transport::WaitMode::Block,
-                bench_transport::WaitMode::Spin,
-            ],
-            spin_us: 500,
-            rounds: 3,
-            python: args.python.clone(),
-            json: None,
-            role: None,
-            prefix: String::new(),
-            source_id: 0,
-            frame_bytes: 0,
-            rate_hz: 0.0,
-            socket: String::new(),
-        };
-        let r = bench_transport::measure(&targs, &mut std::io::stderr())
-            .with_context(|| format!("transport bench with {actors} actor(s)"))?;
-        if let Some(why) = &r.pickle_skipped {
-            let note = format!("pickle baseline skipped: {why}");
-            if !notes.contains(&note) {
-                notes.push(note);
-            }
-        }
-        for s in &r.sizes {
-            let big = s.frame_bytes >= 921_600;
-            let at = format!(
-                "{actors} actor(s), {} B",
-                super::bench_report::num(s.frame_bytes as f64)
-            );
-            let mut row = Row::new(
-                format!("iceoryx2 frames/s, {at}"),
-                "frames/s",
-                s.iceoryx2.fps,
-            )
-            .vs("Unix socket (copies)", s.socket.fps);
-            if big {
-                row = row.goal(Goal::ratio(Cmp::AtLeast, 10.0));
-            }
-            rows.push(row);
-            if let Some(p) = &s.pickle {
-                let mut row = Row::new(
-                    format!("iceoryx2 frames/s, {at}"),
-                    "frames/s",
-                    s.iceoryx2.fps,
-                )
-                .vs("pickle pipe (habitat VectorEnv)", p.fps);
-                if big {
-                    row = row.goal(Goal::ratio(Cmp::AtLeast, 20.0));
-                }
-                rows.push(row);
-            }
-            rows.push(
-                Row::new(
-                    format!("frames lost, {at}"),
-                    "frames",
-                    s.iceoryx2.lost as f64,
-                )
-                .vs("Unix socket", s.socket.lost as f64)
-                .goal(Goal::value(Cmp::AtMost, 0.0)),
-            );
-            let mut row = Row::new(
-                format!(
-                    "p99 latency at {} frames/s, {at}",
-                    super::bench_report::num(targs.paced_rate_hz as f64)
-                ),
-                "µs",
-                s.iceoryx2.p99_us,
-            )
-            .vs_cost("Unix socket", s.socket.p99_us);
-            if big {
-                row = row.goal(Goal::value(Cmp::Below, 100.0));
-            }
-            rows.push(row);
-            // The same phase with a polling gather (`gather.wait = "spin"`): no wake-up.
-            if let Some(l) = s.iceoryx2_latency_of(bench_transport::WaitMode::Spin) {
-                let mut row = Row::new(
-                    format!(
-                        "p99 latency, gather.wait = spin ({:.1} learner CPU-µs/frame), {at}",
-                        l.learner_cpu_us_per_frame
-                    ),
-                    "µs",
-                    l.p99_us,
-                )
-                .vs_cost("Unix socket", s.socket.p99_us);
-                if big {
-                    row = row.goal(Goal::value(Cmp::Below, 100.0));
-                }
-                rows.push(row);
-            }
-            // The same frames with the learner's run-queue wait taken out: what is left
-            // is the transport's own latency, the rest is the host's scheduler.
-            if let Some(less) = s.iceoryx2.p99_less_runqueue_us {
-                rows.push(Row::new(
-                    format!("p99 latency less the learner's run-queue wait, {at}"),
-                    "µs",
-                    less,
-                ));
-            }
-            rows.push(
-                Row::new(
-                    format!("learner CPU per frame, {at}"),
-                    "µs",
-                    s.iceoryx2.learner_cpu_us_per_frame,
-                )
-                .vs_cost("Unix socket", s.socket.learner_cpu_us_per_frame),
-            );
-            let size = format!("{}x{}", s.shape[0], s.shape[1]);
-            point(format!("iceoryx2 {size}"), actors, s.iceoryx2.fps);
-            point(format!("socket {size}"), actors, s.socket.fps);
-            if let Some(p) = &s.pickle {
-                point(format!("pickle {size}"), actors, p.fps);
-            }
-        }
-        runs.push(r);
-    }
-    notes.push(
-        "cost rows (latency, CPU): ratio = baseline ÷ figure, so > 1 means iceoryx2 is cheaper"
-            .into(),
-    );
-    Ok((
-        Section {
-            target: "transport".into(),
-            method: format!(
-                "N actor processes stream frames into this process over iceoryx2 (zero-copy), a Unix \
-                 socket (copy) and pickled numpy over multiprocessing pipes, for N in {sweep:?}, \
-                 {frames} frames per source at 921,600 B (more for small frames). Throughput from an \
-                 unpaced phase; p50/p99/max send→receive latency from a phase where the sources \
-                 take turns on one schedule at 1,000 frames/s in total, {paced} frames of which \
-                 the first {} are warm-up and not measured. Goals apply at 921,600 B.",
-                paced / 11
-            ),
-            rows,
-            notes,
-            raw: raw(&runs),
-        },
-        series,
-    ))
 }
 
 fn env(args: &Args) -> anyhow::Result<Section> {
