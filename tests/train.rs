@@ -232,3 +232,48 @@ fn frames_without_labels_or_with_bad_action_indices_are_refused_by_name() {
         assert!(!metrics.contains("\"phase\""), "{fault}: {metrics}");
     }
 }
+
+/// Collection overlapped with the update on the real pipeline: every phase runs, each
+/// update after the first trains on a rollout its weights' predecessor collected
+/// (policy lag 1), and the run ends at the configured update count.
+#[test]
+fn overlapped_collection_runs_every_phase_one_update_stale() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run_dir = tmp.path().join("run");
+    let out = train(
+        &run_dir,
+        &[
+            "--no-eval",
+            "--set",
+            "train.total_steps=640",
+            "--set",
+            "learner.trainer.warm_start_updates=2",
+            "--set",
+            "learner.trainer.value_warmup_updates=1",
+            "--set",
+            "learner.trainer.overlap_collection=true",
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let metrics = std::fs::read_to_string(run_dir.join("tb/metrics.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = metrics
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let phases: Vec<&str> = lines.iter().map(|l| l["phase"].as_str().unwrap()).collect();
+    assert_eq!(
+        phases,
+        ["clone", "clone", "critic", "ppo", "ppo"],
+        "{metrics}"
+    );
+    let lags: Vec<u64> = lines
+        .iter()
+        .map(|l| l["overlap"]["policy_lag"].as_u64().unwrap())
+        .collect();
+    assert_eq!(lags, [0, 1, 1, 1, 1], "{metrics}");
+    assert_eq!(lines[4]["counters"]["update"], 5, "{metrics}");
+}

@@ -73,6 +73,14 @@ pub fn scalars(s: &IterationStats) -> Vec<(&'static str, f32)> {
         v.push(("charts/ARS", ars as f32));
         v.push(("charts/QR", qr as f32));
     }
+    if let Some(o) = &s.overlap {
+        v.push(("charts/policy_lag", o.policy_lag as f32));
+        v.push(("perf/overlap_update_s", o.update_s as f32));
+        v.push(("perf/overlap_collect_s", o.collect_s as f32));
+        v.push(("perf/overlap_collect_blocked_s", o.collect_blocked_s as f32));
+        v.push(("perf/overlap_update_idle_s", o.update_idle_s as f32));
+        v.push(("perf/overlap_blocked_total", o.blocked_total as f32));
+    }
     v
 }
 

@@ -4,7 +4,7 @@
 
 use std::sync::Arc;
 
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tch::nn::VarStore;
@@ -15,6 +15,12 @@ use crate::optim::Adam;
 use crate::policy::{Policy, PolicyConfig, PolicyConfigError};
 use crate::ppo::{self, PpoConfig, Transition, UpdateError, UpdateStats};
 use crate::tokenizer::{EncodeError, Tokenizer};
+
+mod collect;
+mod overlap;
+
+use collect::Collector;
+pub use overlap::OverlapStats;
 
 /// Matrices this tall are the token embedding (no other weight comes close).
 const LAZY_MIN_ROWS: i64 = 65_536;
@@ -107,6 +113,10 @@ pub struct TrainerConfig {
     /// Keep Adam's moments across the phase switches (cloning → critic → PPO)
     /// instead of starting each phase with a fresh Adam.
     pub keep_adam_moments: bool,
+    /// Collect the next rollout while the update runs, with a copy of the weights from
+    /// before that update (a policy exactly one update stale; see `train::overlap`).
+    /// Off: collect, then update (the paper's synchronous DD-PPO).
+    pub overlap_collection: bool,
 }
 
 impl TrainerConfig {
@@ -238,6 +248,16 @@ pub struct IterationStats {
     /// The update's phase: "clone" (the expert acts and is cloned), "critic" (the
     /// value head alone) or "ppo". While cloning, the rollout's success is the expert's.
     pub phase: &'static str,
+    /// With `overlap_collection`: the staleness and where the overlapped time went.
+    pub overlap: Option<OverlapStats>,
+}
+
+fn phase_name(objective: ppo::Objective) -> &'static str {
+    match objective {
+        ppo::Objective::Clone => "clone",
+        ppo::Objective::Value => "critic",
+        ppo::Objective::Ppo => "ppo",
+    }
 }
 
 pub struct Trainer {
@@ -259,6 +279,11 @@ pub struct Trainer {
     /// A frozen copy of the policy PPO started from (or was resumed into), for
     /// `ppo.ref_kl_coef`; taken at the first PPO update.
     reference: Option<(VarStore, Policy)>,
+    /// With `overlap_collection`: the weights that collect while an update runs, the
+    /// rollout they collected for the next update, and how often the bound held one back.
+    acting: Option<(VarStore, Policy)>,
+    pending: Option<overlap::Pending>,
+    overlap_blocked: u64,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -300,6 +325,9 @@ impl Trainer {
             episode_len: vec![0; n_envs],
             clock: None,
             reference: None,
+            acting: None,
+            pending: None,
+            overlap_blocked: 0,
             cfg,
         })
     }
@@ -308,6 +336,8 @@ impl Trainer {
     pub fn resize_envs(&mut self, n: usize) {
         self.episode_return = vec![0.0; n];
         self.episode_len = vec![0; n];
+        // A rollout of the old batch cannot be trained with the new agent's contexts.
+        self.pending = None;
     }
 
     /// One rollout of `rollout_len` steps; returns the transitions (time-major)
@@ -326,200 +356,27 @@ impl Trainer {
         env: &mut dyn VecEnv,
         steer: Steering,
     ) -> Result<(Vec<Transition>, Vec<f32>, RolloutStats), TrainError> {
-        let n = self.agent.n_envs();
-        if env.n_envs() != n {
-            return Err(TrainError::EnvCount {
-                got: env.n_envs(),
-                expected: n,
-            });
-        }
-        let start = std::time::Instant::now();
-        let mut out = Vec::with_capacity(self.cfg.ppo.rollout_len * n);
-        let mut stats = RolloutStats::default();
-        let mut returns = Vec::new();
-        let mut lengths = Vec::new();
-        let mut scores = Vec::new();
-        let (mut agreed, mut labelled) = (0usize, 0usize);
-        let mut perf = RolloutPerf::default();
-        let timed = std::time::Instant::now;
-        for _ in 0..self.cfg.ppo.rollout_len {
-            let t = timed();
-            let obs = env.observe()?;
-            perf.env_s += t.elapsed().as_secs_f64();
-            let mut forced: Vec<Option<String>> = Vec::new();
-            let mut labels: Vec<Option<String>> = Vec::new();
-            if steer.expert_share > 0.0 || steer.label {
-                let expert = env.expert_actions().ok_or(TrainError::NoExpert {
-                    updates: self.cfg.warm_start_updates,
-                })?;
-                // Draw only for a true mixture, so pure cloning keeps its stream.
-                forced = expert
-                    .iter()
-                    .map(|a| {
-                        let acts = steer.expert_share >= 1.0
-                            || (steer.expert_share > 0.0
-                                && self.sample_rng.random::<f64>() < steer.expert_share);
-                        acts.then(|| a.clone())
-                    })
-                    .collect();
-                if steer.label {
-                    labels = expert.into_iter().map(Some).collect();
-                }
-            }
-            let t = timed();
-            let records =
-                self.agent
-                    .act_as(&self.policy, &obs, &mut self.sample_rng, &forced, &labels)?;
-            perf.act_s += t.elapsed().as_secs_f64();
-            for (b, r) in records.iter().enumerate() {
-                let own = forced.get(b).is_none_or(Option::is_none);
-                if let (true, Some(taken)) = (own, r.label_taken()) {
-                    labelled += 1;
-                    agreed += usize::from(taken);
-                }
-            }
-            let actions: Vec<String> = records.iter().map(|r| r.text.clone()).collect();
-            let t = timed();
-            let feedback = env.step(&actions)?;
-            scores.extend(env.episode_scores().into_iter().flatten());
-            let finals = if feedback.iter().any(|f| f.truncated) {
-                env.final_observations()
-            } else {
-                Vec::new()
-            };
-            perf.env_s += t.elapsed().as_secs_f64();
-            let t = timed();
-            let boot = self.bootstrap_values(&records, &feedback, finals)?;
-            perf.bootstrap_s += t.elapsed().as_secs_f64();
-            for ((record, fb), bootstrap_value) in records.into_iter().zip(&feedback).zip(boot) {
-                let b = record.env;
-                self.episode_return[b] += f64::from(fb.reward);
-                self.episode_len[b] += 1;
-                if fb.done {
-                    stats.episodes += 1;
-                    stats.successes += usize::from(fb.success);
-                    returns.push(self.episode_return[b]);
-                    lengths.push(self.episode_len[b] as f64);
-                    self.episode_return[b] = 0.0;
-                    self.episode_len[b] = 0;
-                }
-                out.push(Transition {
-                    record,
-                    reward: fb.reward,
-                    done: fb.done,
-                    truncated: fb.truncated,
-                    bootstrap_value,
-                });
-            }
-        }
-        let t = timed();
-        let next_obs = env.observe()?;
-        perf.env_s += t.elapsed().as_secs_f64();
-        let t = timed();
-        let pairs: Vec<(usize, &Observation)> = next_obs.iter().enumerate().collect();
-        let next_values = self.agent.peek_values(&self.policy, &pairs)?;
-        perf.bootstrap_s += t.elapsed().as_secs_f64();
-        stats.perf = perf;
-        let mean = |v: &[f64]| {
-            if v.is_empty() {
-                0.0
-            } else {
-                v.iter().sum::<f64>() / v.len() as f64
-            }
+        let mut collector = Collector {
+            cfg: &self.cfg,
+            agent: &mut self.agent,
+            sample_rng: &mut self.sample_rng,
+            episode_return: &mut self.episode_return,
+            episode_len: &mut self.episode_len,
+            counters: &mut self.counters,
         };
-        stats.mean_return = mean(&returns);
-        stats.mean_length = mean(&lengths);
-        if !scores.is_empty() {
-            let n_scores = scores.len() as f64;
-            stats.ars = Some(scores.iter().map(|s| s.ars).sum::<f64>() / n_scores);
-            stats.qr = Some(scores.iter().map(|s| s.qr).sum::<f64>() / n_scores);
-        }
-        stats.expert_agreement = (labelled > 0).then(|| agreed as f64 / labelled as f64);
-        stats.steps = out.len();
-        stats.sps = out.len() as f64 / start.elapsed().as_secs_f64().max(1e-9);
-        // Counted only once the rollout is whole: a rollout the caller drops midway (the
-        // gather's batch changed) must not count towards `total_steps`.
-        self.counters.global_step += (self.cfg.ppo.rollout_len * n) as u64;
-        self.counters.episodes += stats.episodes as u64;
-        Ok((out, next_values, stats))
-    }
-
-    fn bootstrap_values(
-        &self,
-        records: &[crate::agent::ActionRecord],
-        feedback: &[StepFeedback],
-        finals: Vec<Option<Observation>>,
-    ) -> Result<Vec<f32>, TrainError> {
-        let mut boot = vec![0f32; records.len()];
-        if finals.is_empty() || !self.cfg.ppo.bootstrap_truncated {
-            return Ok(boot);
-        }
-        for (b, (fb, fin)) in feedback.iter().zip(finals).enumerate() {
-            if !fb.truncated {
-                continue;
-            }
-            boot[b] = match fin {
-                // V(final obs): the context as it stands after this action.
-                Some(obs) => self
-                    .agent
-                    .peek_values(&self.policy, &[(b, &obs)])?
-                    .first()
-                    .copied()
-                    .unwrap_or(records[b].value),
-                // The env cannot show it: V of the last state is the next best guess.
-                None => records[b].value,
-            };
-        }
-        Ok(boot)
+        collector.collect(&self.policy, env, steer)
     }
 
     /// Collects one rollout and runs the PPO update on it.
     pub fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<IterationStats, TrainError> {
+        if self.cfg.overlap_collection {
+            return self.iterate_overlapped(env);
+        }
         let begun = std::time::Instant::now();
         let (started, steps_then) = *self.clock.get_or_insert((begun, self.counters.global_step));
         let u = self.counters.update;
-        let warm = u < self.cfg.warm_start_updates;
-        let objective = if warm {
-            ppo::Objective::Clone
-        } else if u < self.cfg.warm_start_updates + self.cfg.value_warmup_updates {
-            ppo::Objective::Value
-        } else {
-            ppo::Objective::Ppo
-        };
-        // Each phase starts Adam afresh, at its own learning rate.
-        let ends_warm = self.cfg.warm_start_updates + self.cfg.value_warmup_updates;
-        if u > 0
-            && (u == self.cfg.warm_start_updates || u == ends_warm)
-            && !self.cfg.keep_adam_moments
-        {
-            self.adam.reset_moments();
-        }
-        self.adam.lr = if warm {
-            self.cfg.warm_start_lr(u)
-        } else if objective == ppo::Objective::Ppo && self.cfg.ppo.lr_warmup_updates > 0 {
-            let into = (u - ends_warm + 1) as f64 / self.cfg.ppo.lr_warmup_updates as f64;
-            self.cfg.ppo.learning_rate * into.min(1.0)
-        } else {
-            self.cfg.ppo.learning_rate
-        };
-        let steer = if warm {
-            match self.cfg.warm_start_mode {
-                WarmStart::Clone => Steering {
-                    expert_share: 1.0,
-                    label: false,
-                },
-                WarmStart::Dagger => Steering {
-                    expert_share: self.dagger_beta(u),
-                    label: true,
-                },
-            }
-        } else {
-            Steering {
-                expert_share: 0.0,
-                label: objective == ppo::Objective::Ppo && self.cfg.ppo.bc_coef > 0.0,
-            }
-        };
-        let (steps, next_values, rollout) = self.collect_as(env, steer)?;
+        let (steps, next_values, rollout) = self.collect_as(env, self.steer_at(u))?;
+        let objective = self.prepare_update(u)?;
         let n = self.agent.n_envs();
         let (adv, ret) = ppo::compute_gae(
             &steps,
@@ -528,12 +385,6 @@ impl Trainer {
             self.cfg.ppo.gamma,
             self.cfg.ppo.gae_lambda,
         );
-        if objective == ppo::Objective::Ppo
-            && self.cfg.ppo.ref_kl_coef > 0.0
-            && self.reference.is_none()
-        {
-            self.reference = Some(self.frozen_copy()?);
-        }
         let update = self.update_on(&steps, &adv, &ret, objective)?;
         self.counters.update += 1;
         Ok(IterationStats {
@@ -543,12 +394,66 @@ impl Trainer {
             sps: self.counters.global_step.saturating_sub(steps_then) as f64
                 / started.elapsed().as_secs_f64().max(1e-9),
             iteration_s: begun.elapsed().as_secs_f64(),
-            phase: match objective {
-                ppo::Objective::Clone => "clone",
-                ppo::Objective::Value => "critic",
-                ppo::Objective::Ppo => "ppo",
-            },
+            phase: phase_name(objective),
+            overlap: None,
         })
+    }
+
+    /// What update `u` trains: cloning, the critic alone, or PPO.
+    fn objective_at(&self, u: u64) -> ppo::Objective {
+        if u < self.cfg.warm_start_updates {
+            ppo::Objective::Clone
+        } else if u < self.cfg.warm_start_updates + self.cfg.value_warmup_updates {
+            ppo::Objective::Value
+        } else {
+            ppo::Objective::Ppo
+        }
+    }
+
+    /// Who acts in the rollout that update `u` trains on.
+    fn steer_at(&self, u: u64) -> Steering {
+        match (self.objective_at(u), self.cfg.warm_start_mode) {
+            (ppo::Objective::Clone, WarmStart::Clone) => Steering {
+                expert_share: 1.0,
+                label: false,
+            },
+            (ppo::Objective::Clone, WarmStart::Dagger) => Steering {
+                expert_share: self.dagger_beta(u),
+                label: true,
+            },
+            (objective, _) => Steering {
+                expert_share: 0.0,
+                label: objective == ppo::Objective::Ppo && self.cfg.ppo.bc_coef > 0.0,
+            },
+        }
+    }
+
+    /// Sets Adam up for update `u` (a fresh Adam at each phase, the phase's rate) and
+    /// takes the KL reference at the first PPO update; returns what `u` trains.
+    fn prepare_update(&mut self, u: u64) -> Result<ppo::Objective, TrainError> {
+        let objective = self.objective_at(u);
+        let ends_warm = self.cfg.warm_start_updates + self.cfg.value_warmup_updates;
+        if u > 0
+            && (u == self.cfg.warm_start_updates || u == ends_warm)
+            && !self.cfg.keep_adam_moments
+        {
+            self.adam.reset_moments();
+        }
+        self.adam.lr = if objective == ppo::Objective::Clone {
+            self.cfg.warm_start_lr(u)
+        } else if objective == ppo::Objective::Ppo && self.cfg.ppo.lr_warmup_updates > 0 {
+            let into = (u - ends_warm + 1) as f64 / self.cfg.ppo.lr_warmup_updates as f64;
+            self.cfg.ppo.learning_rate * into.min(1.0)
+        } else {
+            self.cfg.ppo.learning_rate
+        };
+        if objective == ppo::Objective::Ppo
+            && self.cfg.ppo.ref_kl_coef > 0.0
+            && self.reference.is_none()
+        {
+            self.reference = Some(self.frozen_copy()?);
+        }
+        Ok(objective)
     }
 
     /// The policy's weights now, in a VarStore of their own that nothing trains.
@@ -797,7 +702,7 @@ mod tests {
         assert!(head > 0.0 && trunk > 0.0, "head {head} trunk {trunk}");
     }
 
-    fn ppo_learns_the_nav_toy_task_with(cfg: TrainerConfig) {
+    pub(crate) fn ppo_learns_the_nav_toy_task_with(cfg: TrainerConfig) {
         tch::set_num_threads(1);
         let n_envs = 8;
         let mut trainer = Trainer::new(cfg, tokenizer(), n_envs, Device::Cpu).unwrap();
