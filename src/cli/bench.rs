@@ -471,24 +471,35 @@ fn e2e(args: &Args) -> anyhow::Result<Section> {
     Ok(Section {
         target: "e2e".into(),
         method: format!(
-            "{} actor(s) × {} envs at {}x{}, policy `{}`, rollout {}, judge {}, {}. {}.",
-            r.actors, r.envs_per_actor, r.height, r.width, r.policy, r.rollout_len, r.judge, r.device, r.method
+            "{} actor(s) × {} envs at {}x{}, policy `{}`, rollout {}, judge {}, {}, collection {}. {}.",
+            r.actors, r.envs_per_actor, r.height, r.width, r.policy, r.rollout_len, r.judge, r.device,
+            if r.overlap { "beside the update (overlap)" } else { "then update (synchronous)" },
+            r.method
         ),
         rows: vec![
             Row::new("pipeline SPS (askact train)", "steps/s", r.pipeline.sps)
                 .vs(format!("slowest stage alone ({})", r.bound_by), r.bound_sps)
-                .goal(Goal::ratio(Cmp::AtLeast, 0.90)),
+                .goal(Goal::ratio(Cmp::AtLeast, 0.95)),
             Row::new("learner alone SPS", "steps/s", r.learner_alone.sps)
                 .vs("env alone SPS", r.env_alone.sps),
             Row::new("pipeline SPS (askact train)", "steps/s", r.pipeline.sps)
                 .vs("serial bound 1/(1/env + 1/learner)", r.serial_sps),
         ],
         notes: vec![
-            format!(
-                "bounded by the {} stage; the learner runs rollout and PPO update one after the \
-                 other, so while it updates the actors wait",
-                r.bound_by
-            ),
+            if r.overlap {
+                format!(
+                    "bounded by the {} stage; the pipeline collects the next rollout beside \
+                     the update (policy lag 1), the learner alone does them one after the other",
+                    r.bound_by
+                )
+            } else {
+                format!(
+                    "bounded by the {} stage; the learner runs rollout and PPO update one after \
+                     the other, so while it updates the actors wait (`--set \
+                     learner.trainer.overlap_collection=true` overlaps them)",
+                    r.bound_by
+                )
+            },
             format!(
                 "timed: pipeline {} steps in {:.2} s, learner alone {} steps in {:.2} s, env alone {} steps in {:.2} s",
                 r.pipeline.env_steps, r.pipeline.seconds, r.learner_alone.env_steps, r.learner_alone.seconds, r.env_alone.env_steps, r.env_alone.seconds

@@ -58,6 +58,8 @@ pub struct E2eReport {
     pub width: u32,
     pub policy: String,
     pub rollout_len: usize,
+    /// The pipeline collected beside the update (`learner.trainer.overlap_collection`).
+    pub overlap: bool,
     pub judge: String,
     pub device: String,
     pub learner_alone: StageResult,
@@ -128,6 +130,7 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
         width: cfg.actor.width,
         policy: cfg.learner.trainer.policy.name.clone(),
         rollout_len,
+        overlap: cfg.learner.trainer.overlap_collection,
         judge: format!("{:?}", cfg.broker.judge.mode).to_lowercase(),
         device: format!("{device:?}"),
         bound_by: bound_by.into(),
@@ -242,7 +245,10 @@ fn learner_alone(
         }
         _ => sim::action_space::global_actions(&cfg.sim).context("the world's action list")?,
     };
-    let trainer_cfg = cfg.learner.trainer.clone();
+    let mut trainer_cfg = cfg.learner.trainer.clone();
+    // The synchronous learner (rollout inference, then the update) is the bound the
+    // pipeline is measured against, overlapped or not.
+    trainer_cfg.overlap_collection = false;
     let image_size = trainer_cfg.policy.image_size;
     let mut trainer = learner::train::Trainer::new(trainer_cfg, tokenizer, n_envs, device)
         .context("building the learner")?;
