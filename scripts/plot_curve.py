@@ -5,7 +5,8 @@ Reads the `{"eval": ..}` lines of each run's `tb/metrics.jsonl`. Usage:
 
     scripts/plot_curve.py out.svg runs/a:"label a" runs/b:"label b" [--goal 0.8]
 
-The first run's training phases (the `phase` of its update lines: clone, critic,
+`runs/sft+runs/ppo:label` joins a run and the runs resumed from its checkpoint into one
+curve (later runs win at the same update). The first curve's training phases (the `phase` of its update lines: clone, critic,
 ppo) are drawn as shaded bands behind the curves.
 """
 import argparse
@@ -16,30 +17,31 @@ COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"]
 W, H, LEFT, RIGHT, TOP, BOTTOM = 640, 360, 60, 620, 30, 310
 
 
-def curve(run_dir):
-    points = []
-    with open(os.path.join(run_dir, "tb", "metrics.jsonl")) as f:
-        for line in f:
-            d = json.loads(line)
-            if "eval" in d:
-                points.append((d["update"], d["eval"]["success_rate"]))
+def lines(run_dirs):
+    """The metrics lines of `a+b+...`, in that order."""
+    for run_dir in run_dirs.split("+"):
+        with open(os.path.join(run_dir, "tb", "metrics.jsonl")) as f:
+            for line in f:
+                yield json.loads(line)
+
+
+def curve(run_dirs):
+    points = [(d["update"], d["eval"]["success_rate"]) for d in lines(run_dirs) if "eval" in d]
     return sorted(dict(points).items())
 
 
-def phases(run_dir):
-    """[(first update, last update, phase)] of a run's update lines."""
+def phases(run_dirs):
+    """[(first update, last update, phase)] of the runs' update lines."""
     spans = []
-    with open(os.path.join(run_dir, "tb", "metrics.jsonl")) as f:
-        for line in f:
-            d = json.loads(line)
-            phase = d.get("phase")
-            if phase is None or "counters" not in d:
-                continue
-            u = d["counters"]["update"]
-            if spans and spans[-1][2] == phase:
-                spans[-1][1] = u
-            else:
-                spans.append([u - 1, u, phase])
+    for d in lines(run_dirs):
+        phase = d.get("phase")
+        if phase is None or "counters" not in d:
+            continue
+        u = d["counters"]["update"]
+        if spans and spans[-1][2] == phase:
+            spans[-1][1] = u
+        else:
+            spans.append([u - 1, u, phase])
     return spans
 
 
@@ -53,7 +55,8 @@ def main():
     curves = []
     for spec in args.runs:
         path, _, label = spec.partition(":")
-        curves.append((label or os.path.basename(path.rstrip("/")), curve(path)))
+        name = os.path.basename(path.split("+")[-1].rstrip("/"))
+        curves.append((label or name, curve(path)))
     x_max = max((u for _, pts in curves for u, _ in pts), default=1)
     step = 50 if x_max > 200 else 25
     x_max = -(-x_max // step) * step
