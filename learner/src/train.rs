@@ -201,8 +201,9 @@ pub enum TrainError {
     EnvCount { got: usize, expected: usize },
     #[error("warm_start_updates is {updates}, but this env source has no expert to clone")]
     NoExpert { updates: u64 },
-    #[error("cannot copy the policy into the KL reference: {0}")]
-    Reference(String),
+    /// Copying the weights into the KL reference or the acting copy failed.
+    #[error("cannot copy the policy's weights into a frozen copy: {0}")]
+    WeightCopy(String),
 }
 
 /// Episode outcomes seen during one rollout.
@@ -461,7 +462,7 @@ impl Trainer {
         let mut vs = VarStore::new(self.policy.device);
         // Seeded, so building it leaves libtorch's global generator alone.
         let policy = Policy::build_seeded(&vs.root(), &self.cfg.policy, 0)?;
-        tch::no_grad(|| vs.copy(&self.vs)).map_err(|e| TrainError::Reference(e.to_string()))?;
+        tch::no_grad(|| vs.copy(&self.vs)).map_err(|e| TrainError::WeightCopy(e.to_string()))?;
         vs.freeze();
         Ok((vs, policy))
     }

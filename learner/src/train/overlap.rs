@@ -69,7 +69,7 @@ impl Trainer {
         let acting = match self.acting.take() {
             Some((mut vs, policy)) => {
                 tch::no_grad(|| vs.copy(&self.vs))
-                    .map_err(|e| TrainError::Reference(e.to_string()))?;
+                    .map_err(|e| TrainError::WeightCopy(e.to_string()))?;
                 (vs, policy)
             }
             None => self.frozen_copy()?,
