@@ -3,7 +3,8 @@
 
 Reads `eval/traces-UUUUUU.json` (written by `askact learner` at each evaluation and by
 `--eval-checkpoint`) and sorts the failed episodes by the first step where the policy's
-action differs from the explorer's. Usage:
+action differs from the explorer's, and by whether they end in a loop (the same action
+again and again, or a short cycle). Usage:
 
     scripts/failures.py runs/small/eval/traces-000300.json [--show N]
     askact learner --config C --eval-checkpoint CKPT > eval.json; scripts/failures.py eval.json
@@ -42,6 +43,17 @@ def classify(steps):
     return "follows the expert but fails (step limit)"
 
 
+def ending(actions, window=10):
+    """How a failed episode ends: "repeats one action" (an invalid action is a no-op, so
+    the greedy policy sees the same state again), "cycles over P actions" (P = 2..4, e.g.
+    nav between two receptacles), or "no cycle" over its last `window` actions."""
+    tail = actions[-window:]
+    for p in range(1, 5):
+        if len(tail) >= 2 * p and all(tail[i] == tail[i + p] for i in range(len(tail) - p)):
+            return "repeats one action" if p == 1 else f"cycles over {p} actions"
+    return "no cycle"
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("traces")
@@ -54,6 +66,7 @@ def main():
         episodes = episodes["traces"]
     by_class = collections.defaultdict(list)
     by_task = collections.Counter()
+    endings = collections.Counter()
     solved = collections.Counter()
     for ep in episodes:
         by_task[ep["task_type"]] += 1
@@ -61,6 +74,7 @@ def main():
             solved[ep["task_type"]] += 1
         else:
             by_class[classify(ep["steps"])].append(ep)
+            endings[ending([p for p, _ in ep["steps"]])] += 1
     total = len(episodes)
     ok = sum(solved.values())
     print(f"{ok}/{total} solved ({100.0 * ok / max(total, 1):.1f}%)")
@@ -74,6 +88,9 @@ def main():
             for p, e in ep["steps"]:
                 mark = " " if p == e else "*"
                 print(f"          {mark} {p:32s} expert: {e}")
+    print(f"{total - ok} failures, by how their last 10 actions end:")
+    for name, n in endings.most_common():
+        print(f"  {n:4d}  {name}")
 
 
 if __name__ == "__main__":
