@@ -68,6 +68,8 @@ pub struct ActionRecord {
     /// The expert's action in the same state, as tokens (DAgger relabelling and
     /// the PPO cloning term); None when there is no label or it is not valid here.
     pub label: Option<Label>,
+    /// The expert chose the taken action (it was forced), not the policy.
+    pub expert: bool,
 }
 
 impl ActionRecord {
@@ -85,6 +87,7 @@ impl ActionRecord {
             value: self.value,
             text: label.text.clone(),
             label: None,
+            expert: true,
         })
     }
 
@@ -675,7 +678,11 @@ impl Agent {
             };
             let env = &mut self.envs[b];
             let mut step = step;
-            step.push(Segment::Text(toks.clone()));
+            let expert = forced_seq[b].is_some();
+            step.push(Segment::Action {
+                tokens: toks.clone(),
+                expert,
+            });
             env.steps.push(step);
             // All but the terminator went through the cache while decoding.
             env.pending = toks.last().copied().into_iter().collect();
@@ -693,6 +700,7 @@ impl Agent {
                 value: values.get(b).copied().unwrap_or(0.0),
                 text,
                 tokens: toks,
+                expert,
             });
         }
         Ok(out)
@@ -904,7 +912,9 @@ mod tests {
             assert!(segments_len(&r.context, 4) + r.tokens.len() <= max_context_tokens);
             // The decision follows `Act:`, preceded by the instruction only when repeated.
             let text = |seg: &Segment| match seg {
-                Segment::Text(t) => tokenizer().decode(t).unwrap(),
+                Segment::Text(t) | Segment::Action { tokens: t, .. } => {
+                    tokenizer().decode(t).unwrap()
+                }
                 Segment::Frame(_) => "<frame>".to_string(),
             };
             let n = r.context.len();

@@ -9,12 +9,31 @@ use crate::policy::qwen2::Qwen2ForCausalLM;
 use crate::policy::{segments_len, EmbedError, Policy, Segment};
 use crate::trie::Allowed;
 
+/// Which actions' tokens the context LM predicts (`ppo.context_lm_actions`). The
+/// context holds past actions, and with the policy acting they are its own samples:
+/// predicting them clones the policy's own behaviour, loops included.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ContextLmActions {
+    /// Every action, whoever chose it.
+    #[default]
+    All,
+    /// Only actions the expert chose (all of them while cloning with the expert
+    /// acting; none in PPO or pure DAgger).
+    Expert,
+    /// None: only the instruction, the text lines and the answers.
+    None,
+}
+
 /// The decoder input that scores a stored action: its context, then its tokens but
 /// the last (each position predicts the next token).
 pub(crate) fn decision_row(r: &ActionRecord) -> Vec<Segment> {
     let mut row = r.context.clone();
     if r.tokens.len() > 1 {
-        row.push(Segment::Text(r.tokens[..r.tokens.len() - 1].to_vec()));
+        row.push(Segment::Action {
+            tokens: r.tokens[..r.tokens.len() - 1].to_vec(),
+            expert: r.expert,
+        });
     }
     row
 }
@@ -30,7 +49,9 @@ fn positions(row: &[Segment]) -> Vec<Position> {
     let mut out = Vec::new();
     for seg in row {
         match seg {
-            Segment::Text(ids) => out.extend(ids.iter().map(|&id| Position::Token(id))),
+            Segment::Text(ids) | Segment::Action { tokens: ids, .. } => {
+                out.extend(ids.iter().map(|&id| Position::Token(id)))
+            }
             // One entry stands for the frame's k positions: frames compare by id.
             Segment::Frame(f) => out.push(Position::Frame(f.id)),
         }
@@ -81,18 +102,19 @@ pub fn evaluate_with(
     records: &[&ActionRecord],
     detach_trunk: bool,
 ) -> Result<(Tensor, Tensor, Tensor), EmbedError> {
-    evaluate_scored(policy, records, detach_trunk, false).map(|(l, e, v, _)| (l, e, v))
+    evaluate_scored(policy, records, detach_trunk, None).map(|(l, e, v, _)| (l, e, v))
 }
 
 /// [`evaluate_with`], plus, with `context_lm`, the mean next-token NLL of every
-/// text token of the (packed) contexts: the instruction, the text lines, past
-/// actions and answers. The softmax runs over the distinct tokens of those
-/// contexts, gathered from the LM head like the trie's, not the whole vocabulary.
+/// text token of the (packed) contexts: the instruction, the text lines, the
+/// answers, and the actions that `context_lm` names. The softmax runs over the
+/// distinct tokens of those contexts, gathered from the LM head like the trie's,
+/// not the whole vocabulary.
 pub fn evaluate_scored(
     policy: &Policy,
     records: &[&ActionRecord],
     detach_trunk: bool,
-    context_lm: bool,
+    context_lm: Option<ContextLmActions>,
 ) -> Result<(Tensor, Tensor, Tensor, Option<Tensor>), EmbedError> {
     let device = policy.device;
     let k = policy.cfg.visual_tokens_per_frame();
@@ -184,40 +206,50 @@ pub fn evaluate_scored(
         .map(|r| r.tokens.len().max(1) as f32)
         .collect();
     let m = Tensor::from_slice(&m).to_device(device);
-    let lm = if context_lm {
-        context_nll(&flat, &policy.language_model, &packed_rows, t, k)
-    } else {
-        None
-    };
+    let lm = context_lm.and_then(|actions| {
+        context_nll(&flat, &policy.language_model, &packed_rows, t, k, actions)
+    });
     Ok((logp_sum / &m, ent_sum / &m, value, lm))
 }
 
 /// Next-token NLL over the text tokens of right-padded rows (`flat` is their
-/// hidden states, `[rows * t, D]`), with the softmax over the rows' distinct
-/// tokens. None when no text token follows another position.
+/// hidden states, `[rows * t, D]`), and over the action tokens `actions` names,
+/// with the softmax over the rows' distinct tokens. None when no such token
+/// follows another position.
 fn context_nll(
     flat: &Tensor,
     lm: &Qwen2ForCausalLM,
     rows: &[Vec<Segment>],
     t: i64,
     k: usize,
+    actions: ContextLmActions,
 ) -> Option<Tensor> {
     let mut from = Vec::new();
     let mut target = Vec::new();
     for (r, row) in rows.iter().enumerate() {
         let mut p = r as i64 * t;
         for seg in row {
-            match seg {
-                Segment::Text(ids) => {
-                    for &id in ids {
-                        if p > r as i64 * t {
-                            from.push(p - 1);
-                            target.push(id);
-                        }
-                        p += 1;
-                    }
+            let (ids, predicted) = match seg {
+                Segment::Text(ids) => (ids, true),
+                Segment::Action { tokens, expert } => (
+                    tokens,
+                    match actions {
+                        ContextLmActions::Expert => *expert,
+                        ContextLmActions::All => true,
+                        ContextLmActions::None => false,
+                    },
+                ),
+                Segment::Frame(_) => {
+                    p += k as i64;
+                    continue;
                 }
-                Segment::Frame(_) => p += k as i64,
+            };
+            for &id in ids {
+                if predicted && p > r as i64 * t {
+                    from.push(p - 1);
+                    target.push(id);
+                }
+                p += 1;
             }
         }
     }
@@ -245,4 +277,69 @@ fn context_nll(
         )
         .mean(Kind::Float);
     Some(nll)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::policy::PolicyConfig;
+
+    /// A record whose context holds one past action, chosen by the expert or not.
+    fn record(past_by_expert: bool) -> ActionRecord {
+        ActionRecord {
+            env: 0,
+            context: vec![
+                Segment::Text(vec![11, 12, 13]),
+                Segment::Action {
+                    tokens: vec![21, 22, 23],
+                    expert: past_by_expert,
+                },
+                Segment::Text(vec![14, 15]),
+            ],
+            tokens: vec![31, 32],
+            allowed: vec![Allowed::Subset(vec![31, 33]), Allowed::Subset(vec![32])],
+            logprob: 0.0,
+            entropy: 0.0,
+            value: 0.0,
+            text: String::new(),
+            label: None,
+            expert: false,
+        }
+    }
+
+    /// The context LM loss of `r` under `expert`, `all` and `none`, in that order.
+    fn lm_losses(policy: &Policy, r: &ActionRecord) -> (f64, f64, f64) {
+        let loss = |actions| {
+            let (_, _, _, lm) = evaluate_scored(policy, &[r], false, Some(actions)).unwrap();
+            lm.unwrap().double_value(&[])
+        };
+        (
+            loss(ContextLmActions::Expert),
+            loss(ContextLmActions::All),
+            loss(ContextLmActions::None),
+        )
+    }
+
+    #[test]
+    fn the_context_lm_predicts_only_the_actions_it_is_told_to() {
+        tch::set_num_threads(1);
+        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+        let mut cfg = PolicyConfig::tiny();
+        cfg.image_size = 32;
+        let policy = Policy::build_seeded(&vs.root(), &cfg, 5).unwrap();
+        // The policy's own past action (and its own decision) are left out by
+        // `expert`, so it scores the same as `none`; `all` predicts them too.
+        let (e, a, n) = lm_losses(&policy, &record(false));
+        assert_eq!(e, n);
+        assert!((a - e).abs() > 1e-6, "all {a} vs expert {e}");
+        // The expert's past action is predicted by `expert` as by `all`, except for
+        // the policy's own decision, which only `all` predicts.
+        let (e2, a2, n2) = lm_losses(&policy, &record(true));
+        assert_eq!(n2, n);
+        assert!(
+            (e2 - n2).abs() > 1e-6 && (a2 - e2).abs() > 1e-6,
+            "{n2} {e2} {a2}"
+        );
+        assert_eq!(a2, a);
+    }
 }

@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
 use crate::agent::{evaluate_scored, evaluate_with, ActionRecord};
+pub use crate::evaluate::ContextLmActions;
 use crate::optim::Adam;
 use crate::policy::{EmbedError, Policy};
 
@@ -61,11 +62,16 @@ pub struct PpoConfig {
     /// fraction of the tokens. Not in the paper; off by default.
     pub minibatch_by_env: bool,
     /// Weight of an auxiliary next-token loss on the contexts' text (instruction,
-    /// text lines, past actions, answers), as in the language-model pretraining the
-    /// paper's MLLM had: the repeated instruction can be predicted only by copying
+    /// text lines, answers, the past actions `context_lm_actions` names), as in
+    /// the language-model pretraining the paper's MLLM had: the repeated instruction can be predicted only by copying
     /// it, the skill that naming the instruction's object needs. Cloning and PPO
     /// updates; not the value phase. Not in the paper; 0 = off.
     pub context_lm_coef: f64,
+    /// Which past actions the context LM predicts: `all` (default, as before the
+    /// option), `expert` (only those the expert chose: all of them while the expert
+    /// acts, none in PPO), or `none`. With the policy acting, `all` also clones its
+    /// own sampled actions. Not in the paper.
+    pub context_lm_actions: ContextLmActions,
     /// Bootstrap an episode cut by the step limit from V(final observation)
     /// (the time limit is not part of the task). Off: the limit ends the
     /// episode like a failure, with no value after it.
@@ -126,6 +132,7 @@ impl Default for PpoConfig {
             clone_sum_tokens: false,
             minibatch_by_env: false,
             context_lm_coef: 0.0,
+            context_lm_actions: ContextLmActions::All,
             bootstrap_truncated: true,
             action_logprob: ActionLogprob::TokenMean,
             target_kl: None,
@@ -357,7 +364,7 @@ pub fn update(
                     policy,
                     &records,
                     value_only || !cfg.value_grad_to_trunk,
-                    cfg.context_lm_coef > 0.0 && !value_only,
+                    (cfg.context_lm_coef > 0.0 && !value_only).then_some(cfg.context_lm_actions),
                 )?;
                 let token_scale = |logp: Tensor| match cfg.action_logprob {
                     ActionLogprob::TokenMean => logp,
@@ -599,6 +606,7 @@ mod tests {
                 value,
                 text: String::new(),
                 label: None,
+                expert: false,
             },
             reward,
             done,

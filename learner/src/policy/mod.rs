@@ -157,17 +157,24 @@ impl Clone for Frame {
     }
 }
 
-/// A piece of context: text tokens or one frame (which becomes k visual tokens).
+/// A piece of context: text tokens, an action's tokens, or one frame (which becomes k
+/// visual tokens).
 #[derive(Debug, Clone)]
 pub enum Segment {
     Text(Vec<u32>),
+    /// A decision's tokens, marked with who chose it, so the context LM can leave out
+    /// the policy's own actions (`ppo.context_lm_actions`).
+    Action {
+        tokens: Vec<u32>,
+        expert: bool,
+    },
     Frame(Frame),
 }
 
 impl Segment {
     pub fn token_len(&self, visual_per_frame: usize) -> usize {
         match self {
-            Self::Text(ids) => ids.len(),
+            Self::Text(ids) | Self::Action { tokens: ids, .. } => ids.len(),
             Self::Frame(_) => visual_per_frame,
         }
     }
@@ -308,7 +315,7 @@ impl Policy {
             let mut t = row_idx as i64 * t_max;
             for seg in row {
                 match seg {
-                    Segment::Text(tokens) => {
+                    Segment::Text(tokens) | Segment::Action { tokens, .. } => {
                         for &id in tokens {
                             if i64::from(id) >= vocab {
                                 return Err(EmbedError::TokenOutOfVocab { id, vocab });
