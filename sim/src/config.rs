@@ -27,6 +27,15 @@ impl BudgetMode {
     }
 }
 
+// Off-by-default terms stay out of the serialized config, so config hashes of runs
+// that do not use them do not change.
+fn is_zero(x: &f32) -> bool {
+    *x == 0.0
+}
+
+/// Highest K the generator keeps (the paper's range is 1..7).
+pub const MAX_K: u32 = 7;
+
 /// Coefficients of `r1·success + r2·subgoal + r3·useful − r4·over_budget − r5`.
 /// r3 is not a constant: each useful question within budget earns `useful_total / K`,
 /// so K useful questions sum to `useful_total` (1 by default).
@@ -38,6 +47,11 @@ pub struct RewardConfig {
     pub useful_total: f32,
     pub over_budget: f32,
     pub step_penalty: f32,
+    /// Taken from the step term on a no-op (an action whose preconditions fail, or
+    /// one that does not parse), on top of `step_penalty`: the slack alone barely
+    /// tells a repeated failing `pick` from progress. Not in the paper; 0 = off.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub invalid_penalty: f32,
     /// Also count reaching the target's receptacle, and then the goal with the
     /// target in hand, as subgoals (the paper's examples of subgoals include
     /// navigating to the target and to its goal).
@@ -52,6 +66,7 @@ impl Default for RewardConfig {
             useful_total: 1.0,
             over_budget: 0.05,
             step_penalty: 0.01,
+            invalid_penalty: 0.0,
             nav_subgoals: true,
         }
     }
@@ -82,7 +97,7 @@ pub struct SimConfig {
     /// Restrictions on what the task generator draws (small curricula).
     pub generation: GenerationConfig,
     /// What the policy is shown besides its frame, and whose actions label steps.
-    pub view: crate::view::ViewConfig,
+    pub view: ViewConfig,
 }
 
 /// Limits on generated episodes; the defaults draw everything the paper has.
@@ -108,7 +123,7 @@ impl Default for GenerationConfig {
     fn default() -> Self {
         GenerationConfig {
             task_types: Vec::new(),
-            max_k: crate::generate::MAX_K,
+            max_k: MAX_K,
             max_targets: 2,
             open_surfaces_only: false,
             max_distractors: 9,
@@ -133,7 +148,40 @@ impl Default for SimConfig {
             max_view_distance_m: 6.0,
             settle_steps: 20,
             generation: GenerationConfig::default(),
-            view: crate::view::ViewConfig::default(),
+            view: ViewConfig::default(),
         }
     }
+}
+
+/// The policy's view of an episode (`[sim.view]`).
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct ViewConfig {
+    /// Keep only valid actions starting with one of these (empty = all of them),
+    /// e.g. `["nav(", "pick(", "place("]` for a world with nothing to open.
+    pub action_prefixes: Vec<String>,
+    /// After each frame, the objects seen so far and where ("Seen: red cup on the
+    /// sofa"): the sim's camera visibility, a perfect detector. Not in the paper.
+    pub perception_text: bool,
+    /// Where the robot stands and what it holds ("You are at the sofa, holding
+    /// nothing."): its proprioception as text. Not in the paper.
+    pub state_text: bool,
+    /// The task room's receptacles not visited yet, in the explorer's order. Not in
+    /// the paper.
+    pub search_text: bool,
+    /// Whose action labels each step for a cloning warm start.
+    pub expert: Expert,
+}
+
+/// The expert whose actions label the steps.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Expert {
+    /// Searches as the policy must: until a target is seen it goes to the task
+    /// room's receptacles not yet visited, open surfaces first in the room's
+    /// order, then containers (opening them); then as `privileged`.
+    #[default]
+    Explorer,
+    /// The sim's expert, which walks straight to where the targets are.
+    Privileged,
 }

@@ -19,6 +19,13 @@ fn go_and_open(env: &Env, ri: usize) -> Option<String> {
     None
 }
 
+impl Env {
+    /// The scripted expert's next action (privileged).
+    pub fn expert_action(&self) -> String {
+        expert_action(self)
+    }
+}
+
 pub fn expert_action(env: &Env) -> String {
     let world = env.world();
     if let Some(h) = world.holding {

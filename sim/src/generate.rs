@@ -32,8 +32,7 @@ pub enum GenerateError {
     NoScenes { split: Split },
 }
 
-/// Highest K the generator keeps (the paper's range is 1..7).
-pub const MAX_K: u32 = 7;
+pub use crate::config::MAX_K;
 
 /// Scene seeds of a split: training scenes for `train`, evaluation scenes otherwise.
 pub fn scene_seeds(split: Split, cfg: &SimConfig) -> Vec<u64> {

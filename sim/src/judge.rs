@@ -1,7 +1,7 @@
 //! The judge contract: what the broker gets for every `ask(...)` and what it answers.
 //!
 //! The broker builds an LLM prompt from the first six fields of [`JudgeContext`]; the
-//! exact oracle ([`oracle_judge`]) reads [`OracleState`]. JSON is the wire encoding.
+//! exact oracle ([`crate::oracle::oracle_judge`]) reads [`OracleState`]. JSON is the wire encoding.
 
 use serde::{Deserialize, Serialize};
 
@@ -106,13 +106,4 @@ pub enum Hypothesis {
     Keep,
     /// Clutter-slot hypothesis: clutter, goes to this receptacle.
     ClutterTo(String),
-}
-
-/// The exact, deterministic oracle user.
-pub fn oracle_judge(ctx: &JudgeContext) -> Verdict {
-    let evaluation = crate::oracle::evaluate(&ctx.oracle, &ctx.question);
-    Verdict {
-        answer: evaluation.answer,
-        useful: evaluation.useful,
-    }
 }

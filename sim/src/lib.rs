@@ -10,12 +10,14 @@ pub mod env;
 pub mod episode;
 pub mod expert;
 pub mod generate;
+pub mod identity;
 pub mod judge;
 pub mod metrics;
 pub mod oracle;
 pub mod physics;
 pub mod question;
 pub mod scene;
+pub mod score;
 pub mod solver;
 pub mod stats;
 pub mod view;
@@ -27,10 +29,12 @@ pub use env::{
 };
 pub use episode::{EpisodeSpec, Goal, ObjectSpec, PreferenceSpec, Split, TaskType};
 pub use generate::{generate_episodes, GenerateError};
+pub use identity::{spec_hash, split_code, split_of_code};
 pub use judge::{
-    oracle_judge, Hypothesis, JudgeContext, OracleObject, OracleState, QaTurn, Slot, SlotKind,
-    TargetMeta, Verdict,
+    Hypothesis, JudgeContext, OracleObject, OracleState, QaTurn, Slot, SlotKind, TargetMeta,
+    Verdict,
 };
+pub use oracle::oracle_judge;
 pub use world::{Camera, World, WorldObject};
 
 /// Object ids as used by `Env::visible_objects`.

@@ -7,7 +7,7 @@
 //! means the first target slot (instruction order) that is still ambiguous.
 
 use crate::catalog::Size;
-use crate::judge::{Hypothesis, OracleObject, OracleState, Slot, SlotKind};
+use crate::judge::{Hypothesis, JudgeContext, OracleObject, OracleState, Slot, SlotKind, Verdict};
 use crate::question::{parse_question, ObjectPhrase, Question};
 
 /// The oracle's reading of one question.
@@ -38,6 +38,15 @@ pub fn preposition(receptacle: &str) -> &'static str {
         "in"
     } else {
         "on"
+    }
+}
+
+/// The exact, deterministic oracle user.
+pub fn oracle_judge(ctx: &JudgeContext) -> Verdict {
+    let evaluation = evaluate(&ctx.oracle, &ctx.question);
+    Verdict {
+        answer: evaluation.answer,
+        useful: evaluation.useful,
     }
 }
 

@@ -4,44 +4,10 @@
 //! non-privileged explorer expert. One code path for the in-process learner, the
 //! actors (which put all of it on the wire) and checkpoint evaluation.
 
-use serde::{Deserialize, Serialize};
-
 use crate::config::SimConfig;
+pub use crate::config::{Expert, ViewConfig};
 use crate::env::Env;
 use crate::generate::task_receptacle;
-
-/// The policy's view of an episode (`[sim.view]`).
-#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, Default)]
-#[serde(deny_unknown_fields, default)]
-pub struct ViewConfig {
-    /// Keep only valid actions starting with one of these (empty = all of them),
-    /// e.g. `["nav(", "pick(", "place("]` for a world with nothing to open.
-    pub action_prefixes: Vec<String>,
-    /// After each frame, the objects seen so far and where ("Seen: red cup on the
-    /// sofa"): the sim's camera visibility, a perfect detector. Not in the paper.
-    pub perception_text: bool,
-    /// Where the robot stands and what it holds ("You are at the sofa, holding
-    /// nothing."): its proprioception as text. Not in the paper.
-    pub state_text: bool,
-    /// The task room's receptacles not visited yet, in the explorer's order. Not in
-    /// the paper.
-    pub search_text: bool,
-    /// Whose action labels each step for a cloning warm start.
-    pub expert: Expert,
-}
-
-/// The expert whose actions label the steps.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Expert {
-    /// Searches as the policy must: until a target is seen it goes to the task
-    /// room's receptacles not yet visited, open surfaces first in the room's
-    /// order, then containers (opening them); then as `privileged`.
-    #[default]
-    Explorer,
-    /// The sim's expert, which walks straight to where the targets are.
-    Privileged,
-}
 
 /// One episode's view state: the receptacles the robot has been at.
 #[derive(Debug, Clone, Default)]

@@ -199,6 +199,32 @@ fn skills_have_preconditions_and_bad_actions_are_counted_noops() {
 }
 
 #[test]
+fn the_invalid_penalty_costs_only_no_ops() {
+    let mut cfg = SimConfig::default();
+    cfg.reward.invalid_penalty = 0.5;
+    let mut env = Env::new(&small_episode(), &cfg).unwrap();
+    let bad = env.step_with_oracle("pick(green cup)");
+    assert!(
+        !bad.valid && (bad.terms.step + 0.51).abs() < 1e-6,
+        "{:?}",
+        bad.terms
+    );
+    let good = env.step_with_oracle("nav(sofa)");
+    assert!(
+        good.valid && (good.terms.step + 0.01).abs() < 1e-6,
+        "{:?}",
+        good.terms
+    );
+    // Off by default, it stays out of the config's serialized form (and hash).
+    assert!(!serde_json::to_string(&SimConfig::default())
+        .unwrap()
+        .contains("invalid_penalty"));
+    assert!(serde_json::to_string(&cfg)
+        .unwrap()
+        .contains("invalid_penalty"));
+}
+
+#[test]
 fn step_limit_truncates() {
     let cfg = SimConfig {
         max_steps: 5,
