@@ -20,7 +20,8 @@ use std::sync::Arc;
 
 use ash::vk;
 
-use crate::renderer::COLOUR_FORMAT;
+/// The colour layers' format (RGBA, packed to RGB on readback).
+pub(crate) const COLOUR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 
 /// Why a mapped colour target could not be made.
 #[derive(Debug, thiserror::Error)]

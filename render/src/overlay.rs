@@ -1,7 +1,7 @@
 //! Set-of-Marks overlay: a numbered label on each visible object, drawn into the RGB frame
 //! from the tag buffer (for the paper's GPT-4o + SoM baseline; off by default).
 
-use crate::renderer::PixelOwner;
+use crate::assemble::PixelOwner;
 use crate::scene::SceneView;
 
 /// One numbered label and the object it marks.
