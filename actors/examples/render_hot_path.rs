@@ -7,9 +7,9 @@
 //! slot (what `SimEnv::render_into` does now). Both render the same recorded world states,
 //! in alternating rounds; CPU time is the whole process's (lavapipe threads included).
 
-use actors::scene_view::{scene_view, update_scene_view};
 use render::bench::process_cpu_s;
 use render::{RenderConfig, Renderer, SceneView};
+use scene_view::{scene_view, update_scene_view};
 use std::time::Instant;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

@@ -37,31 +37,6 @@ pub struct EpisodeIdentity {
     pub max_episode_steps: u32,
 }
 
-/// The wire code of a split (`shm_schema::episode_split`).
-pub fn split_code(split: sim::Split) -> u32 {
-    match split {
-        sim::Split::Train => shm_schema::episode_split::TRAIN,
-        sim::Split::UnseenScenes => shm_schema::episode_split::UNSEEN_SCENES,
-        sim::Split::UnseenTasks => shm_schema::episode_split::UNSEEN_TASKS,
-    }
-}
-
-/// The split of a wire code; `None` for `NONE` or an unknown code.
-pub fn split_of_code(code: u32) -> Option<sim::Split> {
-    match code {
-        shm_schema::episode_split::TRAIN => Some(sim::Split::Train),
-        shm_schema::episode_split::UNSEEN_SCENES => Some(sim::Split::UnseenScenes),
-        shm_schema::episode_split::UNSEEN_TASKS => Some(sim::Split::UnseenTasks),
-        _ => None,
-    }
-}
-
-/// The hash that identifies a spec on the wire and in logs.
-pub fn spec_hash(spec: &sim::EpisodeSpec) -> u64 {
-    // Serialising plain data cannot fail; an empty hash input would only weaken the check.
-    shm_schema::fnv1a64(&serde_json::to_vec(spec).unwrap_or_default())
-}
-
 /// What `step` did: finished, or waiting for the judge's verdict on a question.
 #[derive(Debug, Clone, PartialEq)]
 pub enum EnvStep {

@@ -7,10 +7,8 @@ use std::rc::Rc;
 use render::{RenderConfig, Renderer, SceneView};
 use sim::{EpisodeSpec, SimConfig, Split, StepResult};
 
-use crate::env_source::{
-    spec_hash, split_code, ActorEnv, EnvStep, EpisodeIdentity, PolicyView, StepInfo,
-};
-use crate::scene_view::{scene_view, update_scene_view};
+use crate::env_source::{ActorEnv, EnvStep, EpisodeIdentity, PolicyView, StepInfo};
+use scene_view::{scene_view, update_scene_view};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimEnvError {
@@ -129,11 +127,11 @@ impl ActorEnv for SimEnv {
             Ok(env) => {
                 self.env = env;
                 self.identity = EpisodeIdentity {
-                    split: split_code(spec.split),
+                    split: sim::split_code(spec.split),
                     pool_seed: self.shared.pool_seed,
                     pool_size: self.shared.pool.len() as u32,
                     pool_index: pool_index as u32,
-                    spec_hash: spec_hash(spec),
+                    spec_hash: sim::spec_hash(spec),
                     k: self.env.k(),
                     question_budget: self.env.budget(),
                     max_episode_steps: self.shared.cfg.max_steps,

@@ -9,19 +9,7 @@
 
 use std::path::{Path, PathBuf};
 
-/// Where `scripts/setup` writes the Qwen2 tokenizer, relative to the repository.
-pub const DEFAULT_TOKENIZER_RELATIVE: &str = "assets/qwen2/tokenizer.json";
-
-#[derive(Debug, thiserror::Error)]
-pub enum TokenizerLoadError {
-    #[error(
-        "no Qwen2 tokenizer file (looked for {looked}); run `scripts/setup` (`make setup`) to \
-         create {DEFAULT_TOKENIZER_RELATIVE}, or point actor.tokenizer at a tokenizer.json"
-    )]
-    NotFound { looked: String },
-    #[error("cannot load the tokenizer file {path}: {reason}")]
-    Invalid { path: PathBuf, reason: String },
-}
+pub use shm_schema::vocab::TokenizerLoadError;
 
 #[derive(Debug, thiserror::Error)]
 #[error("the tokenizer failed on {text:?}: {reason}")]
@@ -44,47 +32,16 @@ impl std::fmt::Debug for WireTokenizer {
     }
 }
 
-/// Where to look: the configured path alone, or `$ASKACT_TOKENIZER`, then the setup
-/// location under the current directory and under the source checkout.
-pub fn candidates(configured: Option<&Path>) -> Vec<PathBuf> {
-    if let Some(path) = configured {
-        return vec![path.to_path_buf()];
-    }
-    let mut out = Vec::new();
-    if let Some(env) = std::env::var_os("ASKACT_TOKENIZER") {
-        out.push(PathBuf::from(env));
-    }
-    out.push(PathBuf::from(DEFAULT_TOKENIZER_RELATIVE));
-    out.push(
-        Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("..")
-            .join(DEFAULT_TOKENIZER_RELATIVE),
-    );
-    out
-}
-
 impl WireTokenizer {
-    /// Loads the first existing file of [`candidates`].
+    /// Loads the first existing file of [`shm_schema::vocab::candidates`].
     pub fn load(configured: Option<&Path>) -> Result<WireTokenizer, TokenizerLoadError> {
-        let candidates = candidates(configured);
-        let Some(path) = candidates.iter().find(|p| p.is_file()) else {
-            return Err(TokenizerLoadError::NotFound {
-                looked: candidates
-                    .iter()
-                    .map(|p| p.display().to_string())
-                    .collect::<Vec<_>>()
-                    .join(", "),
-            });
-        };
+        let path = shm_schema::vocab::find(configured)?;
         let inner =
-            tokenizers::Tokenizer::from_file(path).map_err(|e| TokenizerLoadError::Invalid {
+            tokenizers::Tokenizer::from_file(&path).map_err(|e| TokenizerLoadError::Invalid {
                 path: path.clone(),
                 reason: e.to_string(),
             })?;
-        Ok(WireTokenizer {
-            inner,
-            path: path.clone(),
-        })
+        Ok(WireTokenizer { inner, path })
     }
 
     pub fn path(&self) -> &Path {

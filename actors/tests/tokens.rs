@@ -8,10 +8,10 @@
 
 use std::collections::BTreeSet;
 
-use actors::gather::{ActionOut, Gather, GatherConfig};
-use actors::policy::{Policy, ScriptedPolicy};
 use actors::tokens::WireTokenizer;
 use actors::{ActorConfig, EnvKind, JudgeMode};
+use gather::policy::{Policy, ScriptedPolicy};
+use gather::{ActionOut, Gather, GatherConfig};
 use shm_schema::{obs_flags, TransportConfig};
 
 fn transport(tag: &str) -> TransportConfig {

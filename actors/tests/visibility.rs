@@ -19,8 +19,8 @@
 //! edge). Before the renderer drew a strip behind closed cabinet doors, contents showed
 //! through the seam between the leaves (up to 49 px), which this test caught.
 
-use actors::scene_view::scene_view;
 use render::{RenderConfig, Renderer};
+use scene_view::scene_view;
 use sim::{SimConfig, Split};
 
 /// At 240 × 320 a sliver this small is an edge effect, not a visible object.

@@ -4,10 +4,114 @@
 
 use tch::{Kind, Tensor};
 
-use crate::agent::{entropy_of, full_log_probs, gathered_log_probs, pad_subsets, ActionRecord};
 use crate::policy::qwen2::Qwen2ForCausalLM;
 use crate::policy::{segments_len, EmbedError, Policy, Segment};
-use crate::trie::Allowed;
+use crate::trie::{Allowed, Label};
+
+/// One sampled action and everything needed to re-evaluate it in the update.
+#[derive(Debug, Clone)]
+pub struct ActionRecord {
+    pub env: usize,
+    /// The context the decision was made from (instruction, history, this frame,
+    /// the action prompt), exactly as fed to the decoder.
+    pub context: Vec<Segment>,
+    /// Emitted tokens, terminator included.
+    pub tokens: Vec<u32>,
+    /// What was allowed at each emitted position.
+    pub allowed: Vec<Allowed>,
+    /// Length-normalised log-probability (mean over the tokens).
+    pub logprob: f32,
+    /// Entropy, normalised the same way.
+    pub entropy: f32,
+    pub value: f32,
+    /// The action string (the trie's own text, or the decoded free text).
+    pub text: String,
+    /// The expert's action in the same state, as tokens (DAgger relabelling and
+    /// the PPO cloning term); None when there is no label or it is not valid here.
+    pub label: Option<Label>,
+    /// The expert chose the taken action (it was forced), not the policy.
+    pub expert: bool,
+}
+
+impl ActionRecord {
+    /// This record with the label's tokens in place of the taken ones (None
+    /// without a label). Log-prob and entropy are left as recorded.
+    pub fn relabelled(&self) -> Option<ActionRecord> {
+        let label = self.label.as_ref()?;
+        Some(ActionRecord {
+            env: self.env,
+            context: self.context.clone(),
+            tokens: label.tokens.clone(),
+            allowed: label.allowed.clone(),
+            logprob: self.logprob,
+            entropy: self.entropy,
+            value: self.value,
+            text: label.text.clone(),
+            label: None,
+            expert: true,
+        })
+    }
+
+    /// Whether the label is the action that was taken.
+    pub fn label_taken(&self) -> Option<bool> {
+        self.label.as_ref().map(|l| l.tokens == self.tokens)
+    }
+}
+
+/// Log-probs over the allowed tokens only: gathers their LM-head rows.
+/// `hidden` `[N, D]`, `ids` `[N, A]` (padded), `valid` bool `[N, A]` → `[N, A]`
+/// log-softmax (-inf at padding).
+pub fn gathered_log_probs(
+    hidden: &Tensor,
+    lm: &Qwen2ForCausalLM,
+    ids: &Tensor,
+    valid: &Tensor,
+) -> Tensor {
+    let size = ids.size();
+    let (n, a) = (size[0], size[1]);
+    let d = hidden.size()[1];
+    let rows = lm.lm_head_rows(&ids.flatten(0, -1)).view([n, a, d]);
+    let logits = rows.bmm(&hidden.unsqueeze(2)).squeeze_dim(2);
+    logits
+        .masked_fill(&valid.logical_not(), f64::NEG_INFINITY)
+        .log_softmax(-1, Kind::Float)
+}
+
+/// Full-vocabulary log-softmax `[N, V]` (free decoding, and the bench baseline).
+pub fn full_log_probs(hidden: &Tensor, lm_head: &Tensor) -> Tensor {
+    hidden.matmul(&lm_head.tr()).log_softmax(-1, Kind::Float)
+}
+
+/// Entropy of each row of a log-softmax, treating -inf entries as zero mass.
+pub fn entropy_of(log_probs: &Tensor) -> Tensor {
+    let finite = log_probs.isfinite();
+    let safe = log_probs.masked_fill(&finite.logical_not(), 0.0);
+    -(safe.exp() * &safe)
+        .masked_fill(&finite.logical_not(), 0.0)
+        .sum_dim_intlist(-1, false, Kind::Float)
+}
+
+/// Pads allowed subsets into `[N, A]` ids and a validity mask.
+pub(crate) fn pad_subsets(subsets: &[&[u32]], device: tch::Device) -> (Tensor, Tensor) {
+    let a = subsets.iter().map(|s| s.len()).max().unwrap_or(1).max(1);
+    let mut ids = vec![0i64; subsets.len() * a];
+    let mut valid = vec![false; subsets.len() * a];
+    for (i, s) in subsets.iter().enumerate() {
+        for (j, &t) in s.iter().enumerate() {
+            ids[i * a + j] = i64::from(t);
+            valid[i * a + j] = true;
+        }
+    }
+    let n = subsets.len() as i64;
+    (
+        Tensor::from_slice(&ids)
+            .to_device(device)
+            .view([n, a as i64]),
+        Tensor::from_slice(&valid)
+            .to_device(device)
+            .view([n, a as i64]),
+    )
+}
 
 /// Which actions' tokens the context LM predicts (`ppo.context_lm_actions`). The
 /// context holds past actions, and with the policy acting they are its own samples:

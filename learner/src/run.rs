@@ -1,5 +1,5 @@
 //! `askact learner`: the learner process role. Trains the policy with PPO on the
-//! envs of a source — the actors behind `actors::gather::Gather` (the real
+//! envs of a source — the actors behind `gather::Gather` (the real
 //! system), or the in-crate toy task (a smoke test) — writing TensorBoard events,
 //! a JSONL log and checkpoints into the run directory.
 
@@ -25,7 +25,7 @@ use crate::weights::SaveWeightsError;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GatherSourceConfig {
-    pub gather: actors::gather::GatherConfig,
+    pub gather: gather::GatherConfig,
     /// The action strings the grammar allows for frames that list no valid actions
     /// (empty = the world's whole action space, `sim::action_space`); actions invalid
     /// in a scene are counted no-ops, as the sim defines. Sim actors list each
@@ -63,7 +63,7 @@ impl GatherSourceConfig {
 impl Default for GatherSourceConfig {
     fn default() -> Self {
         Self {
-            gather: actors::gather::GatherConfig::default(),
+            gather: gather::GatherConfig::default(),
             valid_actions: Vec::new(),
             sim: sim::SimConfig::default(),
             expect_actors: 0,
@@ -142,7 +142,7 @@ pub enum RunError {
     #[error(transparent)]
     Save(#[from] SaveWeightsError),
     #[error(transparent)]
-    Gather(#[from] actors::gather::GatherError),
+    Gather(#[from] gather::GatherError),
     #[error(transparent)]
     ActionSpace(#[from] sim::action_space::ActionSpaceError),
     #[error(transparent)]
@@ -209,8 +209,8 @@ pub fn run(cfg: LearnerConfig) -> Result<RunSummary, RunError> {
                 g.valid_actions.clone()
             };
             tracing::info!(actions = space.len(), "action space");
-            let mut gather = actors::gather::Gather::new(g.gather.clone())?;
-            gather.set_frame_checks(actors::gather::FrameChecks {
+            let mut gather = gather::Gather::new(g.gather.clone())?;
+            gather.set_frame_checks(gather::FrameChecks {
                 action_space: u32::try_from(space.len()).unwrap_or(u32::MAX),
                 action_space_hash: shm_schema::action_space_hash(&space),
                 require_expert: cfg.trainer.warm_start_updates > 0,
@@ -437,7 +437,7 @@ fn train(
                 }
                 continue;
             }
-            Err(TrainError::Env(e)) if e.0.contains(BATCH_CHANGED) => {
+            Err(TrainError::Env(e @ EnvError::BatchChanged { .. })) => {
                 tracing::warn!(error = %e, "rollout dropped");
                 continue;
             }
@@ -473,12 +473,10 @@ fn train(
     })
 }
 
-const BATCH_CHANGED: &str = "env batch changed";
-
 /// Steps the gather until `expect` actors are in its batch, or `within_s` passed (then
 /// goes on with those there, and says so).
 fn wait_for_actors(
-    gather: &mut actors::gather::Gather,
+    gather: &mut gather::Gather,
     expect: u32,
     within_s: u64,
 ) -> Result<(), RunError> {
@@ -508,7 +506,7 @@ fn wait_for_actors(
 /// The actors' envs as a `VecEnv`: one `wait_step` per step; reward and episode
 /// flags of an action arrive in the header of the next observation.
 pub struct GatherEnv {
-    gather: actors::gather::Gather,
+    gather: gather::Gather,
     /// The world's action space: what the wire's action indices point into.
     space: Vec<String>,
     /// The valid actions of a frame that lists none.
@@ -544,7 +542,7 @@ impl std::fmt::Debug for GatherEnv {
 
 impl GatherEnv {
     pub fn new(
-        mut gather: actors::gather::Gather,
+        mut gather: gather::Gather,
         space: Vec<String>,
         fallback: Vec<String>,
         image_size: i64,
@@ -590,10 +588,9 @@ impl GatherEnv {
         if keys != self.keys {
             self.keys = keys;
             self.current = None;
-            return Err(EnvError(format!(
-                "{BATCH_CHANGED} ({} envs now)",
-                self.keys.len()
-            )));
+            return Err(EnvError::BatchChanged {
+                envs: self.keys.len(),
+            });
         }
         let mut obs = Vec::with_capacity(batch.len());
         let mut feedback = Vec::with_capacity(batch.len());
@@ -620,12 +617,16 @@ impl GatherEnv {
                 };
             }
             if has(obs_flags::EPISODE_START) {
-                let text = h.instruction().map_err(|e| EnvError(e.to_string()))?;
+                let text = h
+                    .instruction()
+                    .map_err(|e| EnvError::Failed(e.to_string()))?;
                 self.instructions.insert(key, text.to_owned());
             }
             let frame = frame_tensor(entry.rgb, h.height, h.width, self.image_size)?;
             // The gather refused indices outside the space; `get` keeps that a no-op here.
-            let listed = h.valid_actions().map_err(|e| EnvError(e.to_string()))?;
+            let listed = h
+                .valid_actions()
+                .map_err(|e| EnvError::Failed(e.to_string()))?;
             let valid_actions = if listed.is_empty() {
                 self.fallback.clone()
             } else {
@@ -638,13 +639,17 @@ impl GatherEnv {
                 h.expert_action()
                     .and_then(|i| self.space.get(i as usize).cloned()),
             );
-            let view = h.view().map_err(|e| EnvError(e.to_string()))?;
+            let view = h.view().map_err(|e| EnvError::Failed(e.to_string()))?;
             obs.push(Observation {
                 reset: has(obs_flags::EPISODE_START),
                 instruction: self.instructions.get(&key).cloned().unwrap_or_default(),
                 frame: Some(frame),
                 feedback: if has(obs_flags::HAS_ANSWER) && !has(obs_flags::EPISODE_START) {
-                    Some(h.answer().map_err(|e| EnvError(e.to_string()))?.to_owned())
+                    Some(
+                        h.answer()
+                            .map_err(|e| EnvError::Failed(e.to_string()))?
+                            .to_owned(),
+                    )
                 } else {
                     None
                 },
@@ -672,10 +677,10 @@ impl GatherEnv {
 fn frame_tensor(rgb: &[u8], height: u32, width: u32, size: i64) -> Result<Tensor, EnvError> {
     let (h, w) = (i64::from(height), i64::from(width));
     if h != size || w != size {
-        return Err(EnvError(frame_size_mismatch(height, width, size)));
+        return Err(EnvError::Failed(frame_size_mismatch(height, width, size)));
     }
     if rgb.len() as i64 != h * w * 3 {
-        return Err(EnvError(format!(
+        return Err(EnvError::Failed(format!(
             "frame of {} bytes for {h}×{w}×3",
             rgb.len()
         )));
@@ -699,7 +704,7 @@ impl VecEnv for GatherEnv {
         if self.current.is_none() {
             self.gather
                 .wait_step()
-                .map_err(|e| EnvError(e.to_string()))?;
+                .map_err(|e| EnvError::Failed(e.to_string()))?;
             self.read_batch()?;
         }
         // Observations are rebuilt from the held batch so repeated calls agree.
@@ -707,15 +712,15 @@ impl VecEnv for GatherEnv {
             .current
             .as_ref()
             .map(|obs| obs.iter().map(Observation::shallow_clone).collect());
-        current.ok_or_else(|| EnvError("no batch".into()))
+        current.ok_or_else(|| EnvError::Failed("no batch".into()))
     }
 
     fn step(&mut self, actions: &[String]) -> Result<Vec<StepFeedback>, EnvError> {
-        let outs: Vec<actors::gather::ActionOut> = self
+        let outs: Vec<gather::ActionOut> = self
             .keys
             .iter()
             .zip(actions)
-            .map(|(&(actor_id, env_id), action)| actors::gather::ActionOut {
+            .map(|(&(actor_id, env_id), action)| gather::ActionOut {
                 actor_id,
                 env_id,
                 action: action.clone(),
@@ -724,11 +729,11 @@ impl VecEnv for GatherEnv {
             .collect();
         self.gather
             .publish_actions(&outs)
-            .map_err(|e| EnvError(e.to_string()))?;
+            .map_err(|e| EnvError::Failed(e.to_string()))?;
         self.current = None;
         self.gather
             .wait_step()
-            .map_err(|e| EnvError(e.to_string()))?;
+            .map_err(|e| EnvError::Failed(e.to_string()))?;
         self.read_batch()?;
         Ok(std::mem::take(&mut self.feedback))
     }

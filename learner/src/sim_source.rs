@@ -204,10 +204,10 @@ impl SimVecEnv {
     }
 
     fn observation(&mut self, b: usize, reset: bool) -> Result<Observation, EnvError> {
-        let view = actors::scene_view::scene_view(self.envs[b].world());
+        let view = scene_view::scene_view(self.envs[b].world());
         self.renderer
             .render_into(&view, &mut self.frame)
-            .map_err(|e| EnvError(format!("render failed: {e}")))?;
+            .map_err(|e| EnvError::Failed(format!("render failed: {e}")))?;
         let s = i64::from(self.image_size);
         let pixels = Tensor::from_slice(&self.frame).view([s, s, 3]);
         Ok(Observation {
@@ -236,7 +236,8 @@ impl SimVecEnv {
             Draw::Random(rng) => rng.random_range(0..self.pool.len()),
             Draw::Fixed => self.playing[b],
         };
-        self.envs[b] = build(&self.pool[idx], &self.cfg).map_err(|e| EnvError(e.to_string()))?;
+        self.envs[b] =
+            build(&self.pool[idx], &self.cfg).map_err(|e| EnvError::Failed(e.to_string()))?;
         self.playing[b] = idx;
         self.fresh[b] = true;
         self.views[b] = sim::view::EpisodeView::new(&self.envs[b]);
@@ -270,7 +271,7 @@ impl VecEnv for SimVecEnv {
             .current
             .as_ref()
             .map(|obs| obs.iter().map(Observation::shallow_clone).collect());
-        held.ok_or_else(|| EnvError("no observation".into()))
+        held.ok_or_else(|| EnvError::Failed("no observation".into()))
     }
 
     fn final_observations(&mut self) -> Vec<Option<Observation>> {
@@ -279,7 +280,7 @@ impl VecEnv for SimVecEnv {
 
     fn step(&mut self, actions: &[String]) -> Result<Vec<StepFeedback>, EnvError> {
         if actions.len() != self.envs.len() {
-            return Err(EnvError(format!(
+            return Err(EnvError::Failed(format!(
                 "{} actions for {} envs",
                 actions.len(),
                 self.envs.len()
@@ -358,7 +359,7 @@ pub fn evaluate(
             ..agent_cfg.clone()
         },
     )
-    .map_err(|e| EnvError(e.to_string()))?;
+    .map_err(|e| EnvError::Failed(e.to_string()))?;
     // Envs that finished early in the last evaluation went on into a replay of
     // their episode; every evaluation starts from the episodes' first step.
     env.restart_all()?;
@@ -387,7 +388,7 @@ pub fn evaluate(
             .collect();
         let actions: Vec<String> = agent
             .act(policy, &obs, &mut rng)
-            .map_err(|e| EnvError(e.to_string()))?
+            .map_err(|e| EnvError::Failed(e.to_string()))?
             .into_iter()
             .map(|r| r.text)
             .collect();

@@ -5,22 +5,14 @@ use std::path::{Path, PathBuf};
 
 /// Where `scripts/setup` writes the converted Qwen2 tokenizer, relative to the repo
 /// (one search order for the actors' wire ids and the learner).
-pub use actors::tokens::DEFAULT_TOKENIZER_RELATIVE;
+pub use shm_schema::vocab::DEFAULT_TOKENIZER_RELATIVE;
 
 /// Qwen2's special tokens (ids 151643..=151645 follow the 151,643 BPE ranks).
 pub const ENDOFTEXT_ID: u32 = 151_643;
 pub const IM_START_ID: u32 = 151_644;
 pub const IM_END_ID: u32 = 151_645;
 
-#[derive(Debug, thiserror::Error)]
-pub enum TokenizerLoadError {
-    #[error(
-        "no tokenizer.json found (looked in {looked}); run `make setup` or pass --tokenizer FILE"
-    )]
-    NotFound { looked: String },
-    #[error("cannot load tokenizer {path}: {reason}")]
-    Invalid { path: PathBuf, reason: String },
-}
+pub use shm_schema::vocab::TokenizerLoadError;
 
 #[derive(Debug, thiserror::Error)]
 #[error("tokenizer failed on {text:?}: {reason}")]
@@ -66,19 +58,7 @@ impl Tokenizer {
     /// Finds the tokenizer: an explicit path, then `$ASKACT_TOKENIZER`, then the
     /// setup location under the current directory and under the source checkout.
     pub fn load_default(explicit: Option<&Path>) -> Result<Self, TokenizerLoadError> {
-        let candidates = default_candidates(explicit);
-        for candidate in &candidates {
-            if candidate.is_file() {
-                return Self::load(candidate);
-            }
-        }
-        Err(TokenizerLoadError::NotFound {
-            looked: candidates
-                .iter()
-                .map(|p| p.display().to_string())
-                .collect::<Vec<_>>()
-                .join(", "),
-        })
+        Self::load(&shm_schema::vocab::find(explicit)?)
     }
 
     pub fn path(&self) -> &Path {
@@ -125,12 +105,6 @@ impl Tokenizer {
     pub fn token_to_id(&self, token: &str) -> Option<u32> {
         self.inner.token_to_id(token)
     }
-}
-
-/// An explicit path alone, else `$ASKACT_TOKENIZER`, then the setup location under
-/// the current directory and under the workspace root.
-fn default_candidates(explicit: Option<&Path>) -> Vec<PathBuf> {
-    actors::tokens::candidates(explicit)
 }
 
 #[cfg(test)]

@@ -21,7 +21,7 @@ fn one_action_per_env(actions: &[String], n_envs: usize) -> Result<(), EnvError>
     if actions.len() == n_envs {
         Ok(())
     } else {
-        Err(EnvError(format!(
+        Err(EnvError::Failed(format!(
             "{} actions for {} envs",
             actions.len(),
             n_envs

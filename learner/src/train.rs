@@ -35,8 +35,14 @@ pub struct StepFeedback {
 }
 
 #[derive(Debug, thiserror::Error)]
-#[error("env batch failed: {0}")]
-pub struct EnvError(pub String);
+pub enum EnvError {
+    /// The set of envs behind the batch changed mid-rollout (an actor joined, left or
+    /// restarted): the rollout is dropped and collection starts again.
+    #[error("env batch changed ({envs} envs now)")]
+    BatchChanged { envs: usize },
+    #[error("env batch failed: {0}")]
+    Failed(String),
+}
 
 /// A batch of envs stepped in lock-step (in-process sims, the toy task, or the
 /// actors behind the gather loop).
@@ -75,11 +81,9 @@ impl EpisodeScore {
     /// ARS = success / (1 + |q_relevant − K| + q_irrelevant); QR = asked / max(K, 1).
     pub fn new(success: bool, k: u32, asked: u32, useful: u32) -> Self {
         let useful = useful.min(asked);
-        let irrelevant = f64::from(asked - useful);
-        let off = (f64::from(useful) - f64::from(k)).abs();
         Self {
-            ars: f64::from(u8::from(success)) / (1.0 + off + irrelevant),
-            qr: f64::from(asked) / f64::from(k.max(1)),
+            ars: sim::score::ars(success, k, useful, asked - useful),
+            qr: sim::score::question_ratio(asked, k),
         }
     }
 }
@@ -750,7 +754,7 @@ mod tests {
         fn step(&mut self, actions: &[String]) -> Result<Vec<StepFeedback>, EnvError> {
             self.steps += 1;
             if self.steps == self.fail_after + 1 {
-                return Err(EnvError("batch changed".into()));
+                return Err(EnvError::BatchChanged { envs: 0 });
             }
             self.inner.step(actions)
         }

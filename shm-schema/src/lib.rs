@@ -11,6 +11,7 @@ pub mod judge;
 pub mod messages;
 pub mod names;
 pub mod services;
+pub mod vocab;
 
 pub use config::{
     iceoryx_config, list_run_files, list_run_resources, sweep_dead_nodes, sweep_run_resources,

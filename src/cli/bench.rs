@@ -105,10 +105,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for &t in &targets {
         eprintln!("== bench {}", t.name());
         let section = match t {
-            Target::Transport => bench_transport::section::section(&args).map(|(s, sweep)| {
-                report.transport_sweep = sweep;
-                s
-            }),
+            Target::Transport => {
+                let transport = bench_transport::section::SectionArgs {
+                    quick: args.quick,
+                    actors: args.actors.clone(),
+                    transport_frames: args.transport_frames,
+                    shapes: args.shapes.clone(),
+                    python: args.python.clone(),
+                };
+                bench_transport::section::section(&transport).map(|(s, sweep)| {
+                    report.transport_sweep = sweep;
+                    s
+                })
+            }
             Target::Env => env(&args),
             Target::Render => render(&args),
             Target::Learner => learner(&args),

@@ -326,7 +326,7 @@ fn env_alone(
             &layout.logs,
         )?;
         // Subscribe before the actors start: frames sent earlier are not replayed.
-        let mut gather = actors::gather::Gather::new(gather_cfg).context("starting the gather")?;
+        let mut gather = ::gather::Gather::new(gather_cfg).context("starting the gather")?;
         for id in 0..cfg.train.actors {
             let extra = ["--actor-id".to_string(), id.to_string()];
             spawn_role(
@@ -338,7 +338,7 @@ fn env_alone(
                 &layout.logs,
             )?;
         }
-        let mut policy = actors::policy::RandomPolicy::new(cfg.run.seed);
+        let mut policy = ::gather::policy::VocabularyPolicy::new(cfg.run.seed);
         let joined_by = Instant::now() + Duration::from_secs(120);
         while gather.layout().len() < cfg.train.actors as usize {
             gather

@@ -30,8 +30,8 @@ pub struct Args {
     pub json: Option<PathBuf>,
     #[arg(long, value_enum, default_value_t = PolicyArg::Expert, conflicts_with = "checkpoint")]
     pub policy: PolicyArg,
-    /// A trained checkpoint directory (instead of --policy). Give its run's config too
-    /// (`--config`): the world and `[sim.view]` it was trained with.
+    /// A checkpoint file, or a directory (its newest checkpoint), instead of --policy.
+    /// Give its run's config too (`--config`): the world and `[sim.view]` it was trained with.
     #[arg(long)]
     pub checkpoint: Option<PathBuf>,
     /// OpenAI-compatible server for --policy react (base URL or .../v1/chat/completions).

@@ -3,8 +3,8 @@
 
 use std::io::Write;
 
-use actors::gather::{Gather, GatherConfig};
-use actors::policy::{Policy, RandomPolicy, ScriptedPolicy};
+use ::gather::policy::{Policy, ScriptedPolicy, VocabularyPolicy};
+use ::gather::{Gather, GatherConfig};
 use anyhow::Context;
 
 #[derive(Debug, clap::Args)]
@@ -35,7 +35,7 @@ pub struct Args {
     pub progress_every: u64,
     /// How the gather waits for frames: block, spin or hybrid.
     #[arg(long, default_value = "block")]
-    pub wait: actors::gather::WaitMode,
+    pub wait: ::gather::WaitMode,
     /// hybrid: microseconds of polling before each step's wait sleeps.
     #[arg(long, default_value_t = 500)]
     pub spin_us: u64,
@@ -65,7 +65,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     cfg.spin_us = args.spin_us;
     let mut gather = Gather::new(cfg).context("starting the gather loop")?;
     let mut policy: Box<dyn Policy> = match args.policy {
-        PolicyArg::Random => Box::new(RandomPolicy::new(args.seed)),
+        PolicyArg::Random => Box::new(VocabularyPolicy::new(args.seed)),
         PolicyArg::Scripted => Box::new(ScriptedPolicy),
     };
     let mut stdout = std::io::stdout();
@@ -80,7 +80,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         match gather.step_with(policy.as_mut()) {
             Ok(_) => {}
             // SIGTERM/SIGINT: a normal way to end an open-ended run.
-            Err(actors::gather::GatherError::Terminated) => break Ok(()),
+            Err(::gather::GatherError::Terminated) => break Ok(()),
             Err(err) => break Err(err),
         }
         if gather.layout().len() != live_actors {

@@ -59,7 +59,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ..render::RenderConfig::preset(&args.preset)?
     };
     let mut renderer = render::Renderer::new(&render_cfg).context("opening the renderer")?;
-    let scene = actors::scene_view::scene_view(env.world());
+    let scene = scene_view::scene_view(env.world());
     let mut frame = vec![0u8; renderer.frame_bytes()];
     renderer.render_into(&scene, &mut frame)?;
     render::png_out::write_rgb_png(&args.out, render_cfg.width, render_cfg.height, &frame)?;

@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use render::{RenderConfig, Renderer};
 use sim::{EnvBuildError, EpisodeMetrics, EpisodeSpec, SimConfig};
 
-use actors::scene_view::scene_view;
+use scene_view::scene_view;
 
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {

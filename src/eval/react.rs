@@ -8,7 +8,7 @@ use render::{RenderConfig, Renderer};
 use serde_json::{json, Value};
 use sim::{EnvBuildError, EpisodeMetrics, EpisodeSpec, SimConfig};
 
-use actors::scene_view::scene_view;
+use scene_view::scene_view;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ReactVariant {

@@ -1,4 +1,10 @@
+use std::path::{Path, PathBuf};
+
+use serde_json::Value;
+use sim::Verdict;
+
 use super::*;
+use crate::judge::VerdictSource;
 
 fn meta(episode_id: u64) -> EpisodeMeta {
     EpisodeMeta {
@@ -329,7 +335,7 @@ fn logger_drops_frames_beyond_its_queue_budget() {
 fn spec_source_regenerates_and_checks_the_actors_hash() {
     let sim_cfg = sim::SimConfig::default();
     let pool = sim::generate_episodes(sim::Split::Train, 3, 11, &sim_cfg).unwrap();
-    let hash = actors::env_source::spec_hash(&pool[2]);
+    let hash = sim::spec_hash(&pool[2]);
     let mut specs = SpecSource::new(sim_cfg.clone());
     let identity = EpisodeMeta {
         pool_seed: 11,

@@ -6,7 +6,6 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use super::qwen2::Qwen2Config;
 use super::vision::VisionConfig;
 
 static FORWARD_FLOPS: AtomicU64 = AtomicU64::new(0);
@@ -20,18 +19,28 @@ fn add(n: f64) {
     FORWARD_FLOPS.fetch_add(n as u64, Ordering::Relaxed);
 }
 
+/// The decoder sizes its FLOPs depend on (from `Qwen2Config`).
+#[derive(Debug, Clone, Copy)]
+pub struct DecoderShape {
+    pub hidden: i64,
+    pub heads: i64,
+    pub kv_heads: i64,
+    pub intermediate: i64,
+    pub layers: i64,
+}
+
 /// One decoder forward of `rows` rows of `t_new` positions over `t_past` cached ones.
-pub fn count_decoder(cfg: &Qwen2Config, rows: i64, t_new: i64, t_past: i64) {
-    let d = cfg.hidden_size as f64;
-    let head_dim = d / cfg.num_attention_heads.max(1) as f64;
-    let kv = head_dim * cfg.num_key_value_heads as f64;
-    let inter = cfg.intermediate_size as f64;
+pub fn count_decoder(cfg: DecoderShape, rows: i64, t_new: i64, t_past: i64) {
+    let d = cfg.hidden as f64;
+    let head_dim = d / cfg.heads.max(1) as f64;
+    let kv = head_dim * cfg.kv_heads as f64;
+    let inter = cfg.intermediate as f64;
     // q, k, v, o projections and the SwiGLU's three matrices.
     let linear = 2.0 * (d * d + 2.0 * d * kv + d * d + 3.0 * d * inter);
     let positions = (rows * t_new) as f64;
     // Scores and the weighted sum, over every key (the mask is dense).
     let attention = 4.0 * positions * (t_new + t_past) as f64 * d;
-    add(cfg.num_hidden_layers as f64 * (positions * linear + attention));
+    add(cfg.layers as f64 * (positions * linear + attention));
 }
 
 /// The vision encoder on `frames` frames of `image_size` pixels a side.
@@ -61,14 +70,15 @@ pub fn count_vision(cfg: &VisionConfig, image_size: i64, frames: i64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::policy::qwen2::Qwen2Config;
 
     #[test]
     fn counts_grow_with_the_work() {
-        let cfg = Qwen2Config::tiny();
+        let cfg = Qwen2Config::tiny().decoder_shape();
         let before = total();
-        count_decoder(&cfg, 2, 10, 0);
+        count_decoder(cfg, 2, 10, 0);
         let one = total() - before;
-        count_decoder(&cfg, 4, 10, 0);
+        count_decoder(cfg, 4, 10, 0);
         let two = total() - before - one;
         assert!(one > 0 && two > one, "{one} {two}");
         let before = total();

@@ -32,6 +32,17 @@ impl Default for Qwen2Config {
 }
 
 impl Qwen2Config {
+    /// The sizes the FLOP count needs.
+    pub fn decoder_shape(&self) -> super::flops::DecoderShape {
+        super::flops::DecoderShape {
+            hidden: self.hidden_size,
+            heads: self.num_attention_heads,
+            kv_heads: self.num_key_value_heads,
+            intermediate: self.intermediate_size,
+            layers: self.num_hidden_layers,
+        }
+    }
+
     /// Trains on a 2-core CPU; keeps the real Qwen2 vocabulary so the tokenizer fits.
     pub fn tiny() -> Self {
         Self {
@@ -358,7 +369,7 @@ impl Qwen2Model {
     ) -> Tensor {
         let size = embeds.size();
         let past = cache.as_deref().map_or(0, KvCache::len);
-        super::flops::count_decoder(&self.cfg, size[0], size[1], past);
+        super::flops::count_decoder(self.cfg.decoder_shape(), size[0], size[1], past);
         let (cos, sin) = self.rotary.cos_sin(positions);
         let mut xs = embeds.shallow_clone();
         for (i, layer) in self.layers.iter().enumerate() {

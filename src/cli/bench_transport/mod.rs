@@ -27,7 +27,7 @@ mod work;
 use std::io::Write;
 use std::time::Duration;
 
-pub use actors::gather::WaitMode;
+pub use ::gather::WaitMode;
 use anyhow::{bail, Context};
 use serde::Serialize;
 

@@ -4,14 +4,23 @@
 
 use anyhow::Context;
 
-use super::super::bench::Args as BenchArgs;
 use super::super::bench_report::{num, Cmp, Goal, Row, Section, Series};
 use super::{measure, Args, Report, WaitMode, FIGURES};
 
 /// Frames of the goals (the paper's 480×640 RGB).
 const GOAL_FRAME_BYTES: usize = 921_600;
 
-pub fn section(args: &BenchArgs) -> anyhow::Result<(Section, Vec<Series>)> {
+/// The `askact bench` options the transport section reads.
+#[derive(Debug, Clone)]
+pub struct SectionArgs {
+    pub quick: bool,
+    pub actors: Option<Vec<usize>>,
+    pub transport_frames: Option<u64>,
+    pub shapes: Option<Vec<String>>,
+    pub python: String,
+}
+
+pub fn section(args: &SectionArgs) -> anyhow::Result<(Section, Vec<Series>)> {
     let (frames, shapes, paced, sweep) = if args.quick {
         (40, vec!["64x64".to_string()], 120, vec![1, 2])
     } else {

@@ -16,6 +16,9 @@ use shm_schema::{
     Transport, TransportConfig,
 };
 
+pub mod frame_checks;
+pub mod policy;
+
 pub use crate::frame_checks::FrameChecks;
 
 type ObsSample = Sample<Ipc, [u8], ObsHeader>;
@@ -746,26 +749,6 @@ impl Gather {
         }
         self.stats.steps += 1;
         Ok(())
-    }
-
-    /// One full step with a model-free policy: wait, act on every env, publish.
-    pub fn step_with(
-        &mut self,
-        policy: &mut dyn crate::policy::Policy,
-    ) -> Result<usize, GatherError> {
-        let n = self.wait_step()?;
-        let actions: Vec<ActionOut> = self
-            .batch()
-            .iter()
-            .map(|entry| ActionOut {
-                actor_id: entry.actor_id,
-                env_id: entry.env_id,
-                action: policy.act(entry),
-                ..ActionOut::default()
-            })
-            .collect();
-        self.publish_actions(&actions)?;
-        Ok(n)
     }
 
     /// Drops every port and sweeps the run's files if this was the last process.

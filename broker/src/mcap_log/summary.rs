@@ -1,0 +1,293 @@
+//! `askact replay --summary`'s tally of a log: channels, schemas, message counts, with a
+//! linear scan when the summary section is missing.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// One channel of a log, with its message count.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, Eq)]
+pub struct ChannelSummary {
+    pub id: u16,
+    pub topic: String,
+    pub message_encoding: String,
+    pub schema_name: String,
+    pub schema_encoding: String,
+    pub messages: u64,
+}
+
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, Eq)]
+pub struct SchemaSummary {
+    pub id: u16,
+    pub name: String,
+    pub encoding: String,
+    pub data_bytes: usize,
+}
+
+/// What [`summarize`] found in a file.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, Eq)]
+pub struct McapSummary {
+    /// The file has its summary section and footer (it was closed properly).
+    pub complete: bool,
+    pub channels: Vec<ChannelSummary>,
+    pub schemas: Vec<SchemaSummary>,
+    pub messages: u64,
+    pub chunks: u64,
+    pub start_time_ns: u64,
+    pub end_time_ns: u64,
+    /// Metadata records by name.
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// For a torn file: why linear reading stopped (after the last full chunk).
+    pub stopped_at: Option<String>,
+}
+
+impl std::fmt::Display for McapSummary {
+    /// The `askact replay --info` view: state, then channels with schemas and counts.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let state = if self.complete {
+            "complete (summary and index present)".to_string()
+        } else {
+            format!(
+                "torn, read up to the last whole chunk ({})",
+                self.stopped_at.as_deref().unwrap_or("unknown end")
+            )
+        };
+        writeln!(f, "file:     {state}")?;
+        writeln!(
+            f,
+            "messages: {} in {} chunks, log time {:.3} s .. {:.3} s",
+            self.messages,
+            self.chunks,
+            self.start_time_ns as f64 / 1e9,
+            self.end_time_ns as f64 / 1e9
+        )?;
+        writeln!(
+            f,
+            "{:>4}  {:<16} {:>8}  {:<10} schema",
+            "id", "topic", "messages", "encoding"
+        )?;
+        for c in &self.channels {
+            writeln!(
+                f,
+                "{:>4}  {:<16} {:>8}  {:<10} {} ({})",
+                c.id, c.topic, c.messages, c.message_encoding, c.schema_name, c.schema_encoding
+            )?;
+        }
+        for (name, fields) in &self.metadata {
+            let keys: Vec<&str> = fields.keys().map(String::as_str).collect();
+            writeln!(f, "metadata {name}: {}", keys.join(", "))?;
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SummarizeError {
+    #[error("cannot read {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path} is not an MCAP file: {source}")]
+    NotMcap {
+        path: PathBuf,
+        source: mcap::McapError,
+    },
+}
+
+/// Channels, schemas and message counts of a log. Uses the summary section when the file
+/// has one; otherwise reads linearly up to the last complete chunk (a crashed writer).
+pub fn summarize(path: &Path) -> Result<McapSummary, SummarizeError> {
+    let buf = std::fs::read(path).map_err(|source| SummarizeError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    if !buf.starts_with(mcap::MAGIC) {
+        return Err(SummarizeError::NotMcap {
+            path: path.to_path_buf(),
+            source: mcap::McapError::BadMagic,
+        });
+    }
+    if let Ok(Some(summary)) = mcap::Summary::read(&buf) {
+        if let Some(stats) = &summary.stats {
+            let mut metadata = BTreeMap::new();
+            for index in &summary.metadata_indexes {
+                if let Ok(record) = mcap::read::metadata(&buf, index) {
+                    metadata.insert(record.name, record.metadata);
+                }
+            }
+            let mut channels: Vec<ChannelSummary> = summary
+                .channels
+                .values()
+                .map(|c| ChannelSummary {
+                    id: c.id,
+                    topic: c.topic.clone(),
+                    message_encoding: c.message_encoding.clone(),
+                    schema_name: c
+                        .schema
+                        .as_ref()
+                        .map(|s| s.name.clone())
+                        .unwrap_or_default(),
+                    schema_encoding: c
+                        .schema
+                        .as_ref()
+                        .map(|s| s.encoding.clone())
+                        .unwrap_or_default(),
+                    messages: stats
+                        .channel_message_counts
+                        .get(&c.id)
+                        .copied()
+                        .unwrap_or(0),
+                })
+                .collect();
+            channels.sort_by_key(|c| c.id);
+            let mut schemas: Vec<SchemaSummary> = summary
+                .schemas
+                .values()
+                .map(|s| SchemaSummary {
+                    id: s.id,
+                    name: s.name.clone(),
+                    encoding: s.encoding.clone(),
+                    data_bytes: s.data.len(),
+                })
+                .collect();
+            schemas.sort_by_key(|s| s.id);
+            return Ok(McapSummary {
+                complete: true,
+                channels,
+                schemas,
+                messages: stats.message_count,
+                chunks: u64::from(stats.chunk_count),
+                start_time_ns: stats.message_start_time,
+                end_time_ns: stats.message_end_time,
+                metadata,
+                stopped_at: None,
+            });
+        }
+    }
+    Ok(summarize_linear(&buf))
+}
+
+#[derive(Default)]
+struct LinearTally {
+    schemas: BTreeMap<u16, SchemaSummary>,
+    channels: BTreeMap<u16, ChannelSummary>,
+    schema_of: BTreeMap<u16, u16>,
+    metadata: BTreeMap<String, BTreeMap<String, String>>,
+    messages: u64,
+    chunks: u64,
+    start: Option<u64>,
+    end: u64,
+    data_end: bool,
+}
+
+impl LinearTally {
+    fn add(&mut self, record: mcap::records::Record<'_>) -> Result<(), mcap::McapError> {
+        use mcap::records::Record;
+        match record {
+            Record::Schema { header, data } => {
+                self.schemas.insert(
+                    header.id,
+                    SchemaSummary {
+                        id: header.id,
+                        name: header.name,
+                        encoding: header.encoding,
+                        data_bytes: data.len(),
+                    },
+                );
+            }
+            Record::Channel(c) => {
+                self.schema_of.insert(c.id, c.schema_id);
+                self.channels.entry(c.id).or_insert(ChannelSummary {
+                    id: c.id,
+                    topic: c.topic,
+                    message_encoding: c.message_encoding,
+                    schema_name: String::new(),
+                    schema_encoding: String::new(),
+                    messages: 0,
+                });
+            }
+            Record::Message { header, .. } => {
+                self.messages += 1;
+                self.start = Some(
+                    self.start
+                        .map_or(header.log_time, |s| s.min(header.log_time)),
+                );
+                self.end = self.end.max(header.log_time);
+                if let Some(c) = self.channels.get_mut(&header.channel_id) {
+                    c.messages += 1;
+                }
+            }
+            Record::Chunk { header, data } => {
+                // Tally the chunk only when all of it decodes.
+                let mut inner = LinearTally {
+                    schemas: std::mem::take(&mut self.schemas),
+                    channels: std::mem::take(&mut self.channels),
+                    schema_of: std::mem::take(&mut self.schema_of),
+                    ..LinearTally::default()
+                };
+                let result = mcap::read::ChunkReader::new(header, &data)
+                    .and_then(|mut records| records.try_for_each(|r| r.and_then(|r| inner.add(r))));
+                self.schemas = inner.schemas;
+                self.channels = inner.channels;
+                self.schema_of = inner.schema_of;
+                result?;
+                self.chunks += 1;
+                self.messages += inner.messages;
+                if let Some(s) = inner.start {
+                    self.start = Some(self.start.map_or(s, |t| t.min(s)));
+                }
+                self.end = self.end.max(inner.end);
+            }
+            Record::Metadata(m) => {
+                self.metadata.insert(m.name, m.metadata);
+            }
+            Record::DataEnd(_) => self.data_end = true,
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+fn summarize_linear(buf: &[u8]) -> McapSummary {
+    let mut tally = LinearTally::default();
+    let mut stopped_at = None;
+    match mcap::read::LinearReader::new_with_options(
+        buf,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    ) {
+        Ok(reader) => {
+            for record in reader {
+                if let Err(err) = record.and_then(|r| tally.add(r)) {
+                    stopped_at = Some(err.to_string());
+                    break;
+                }
+                if tally.data_end {
+                    break;
+                }
+            }
+        }
+        Err(err) => stopped_at = Some(err.to_string()),
+    }
+    if stopped_at.is_none() && !tally.data_end {
+        stopped_at = Some("the file ends before its data-end record".to_string());
+    }
+    for (id, channel) in tally.channels.iter_mut() {
+        if let Some(schema) = tally.schema_of.get(id).and_then(|s| tally.schemas.get(s)) {
+            channel.schema_name = schema.name.clone();
+            channel.schema_encoding = schema.encoding.clone();
+        }
+    }
+    McapSummary {
+        complete: false,
+        channels: tally.channels.into_values().collect(),
+        schemas: tally.schemas.into_values().collect(),
+        messages: tally.messages,
+        chunks: tally.chunks,
+        start_time_ns: tally.start.unwrap_or(0),
+        end_time_ns: tally.end,
+        metadata: tally.metadata,
+        stopped_at,
+    }
+}
