@@ -39,6 +39,7 @@ bench: setup check-libtorch
 	PYTHONPATH=$(PYDEPS)$${PYTHONPATH:+:$$PYTHONPATH} ./target/release/askact bench $(BENCH) --out runs/bench $(ARGS)
 
 lint:
+	python3 scripts/check_layout.py
 	$(CARGO) fmt --all --check
 	$(CARGO) clippy --workspace --all-targets --quiet -- -D warnings
 
