@@ -75,7 +75,13 @@ impl Default for TrainSection {
 
 /// Sections that may change on `--resume` (how long to run, where to log); any
 /// other difference makes the checkpoint meaningless, so resume refuses it.
-const RESUMABLE_KEYS: &[&str] = &["train.total_steps", "train.eval_episodes", "run.dir"];
+const RESUMABLE_KEYS: &[&str] = &[
+    "train.total_steps",
+    "train.eval_episodes",
+    "run.dir",
+    "learner.checkpoint_every",
+    "learner.keep_checkpoints",
+];
 
 /// Lists `key: saved -> asked` for every leaf that differs and is not resumable.
 pub fn incompatible_differences(saved: &RunConfig, asked: &RunConfig) -> Vec<String> {

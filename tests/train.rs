@@ -155,6 +155,22 @@ fn resume_with_a_different_config_says_what_differs() {
 }
 
 #[test]
+fn resume_without_a_checkpoint_says_there_is_nothing_to_resume() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run_dir = tmp.path().join("run");
+    std::fs::create_dir_all(run_dir.join("checkpoints")).unwrap();
+    std::fs::write(run_dir.join("config.toml"), "[train]\nactors = 2\n").unwrap();
+    let out = askact()
+        .args(["train", "--resume", run_dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("nothing to resume"), "{err}");
+    assert!(!run_dir.join("logs").exists(), "nothing was started: {err}");
+}
+
+#[test]
 fn a_killed_actor_is_restarted_and_the_run_completes() {
     let tmp = tempfile::tempdir().unwrap();
     let run_dir = tmp.path().join("run");

@@ -436,7 +436,7 @@ fn missing_tokenizer_names_the_file_and_setup() {
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
-        stderr.contains("/nonexistent/qwen2/tokenizer.json") && stderr.contains("scripts/setup"),
+        stderr.contains("/nonexistent/qwen2/tokenizer.json") && stderr.contains("make setup"),
         "{stderr}"
     );
     assert_no_leak(&prefix);

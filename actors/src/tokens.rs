@@ -119,7 +119,7 @@ mod tests {
         let err = WireTokenizer::load(Some(Path::new("/nonexistent/tok.json"))).unwrap_err();
         let msg = err.to_string();
         assert!(msg.contains("/nonexistent/tok.json"), "{msg}");
-        assert!(msg.contains("scripts/setup"), "{msg}");
+        assert!(msg.contains("make setup"), "{msg}");
     }
 
     #[test]

@@ -9,6 +9,7 @@ pub mod metrics;
 pub mod optim;
 pub mod policy;
 pub mod ppo;
+pub mod retention;
 pub mod run;
 pub mod sim_source;
 pub mod tb;

@@ -97,6 +97,8 @@ pub struct LearnerConfig {
     pub total_updates: u64,
     /// Checkpoint every this many updates (0 = only at the end).
     pub checkpoint_every: u64,
+    /// Keep the newest this many checkpoints and the best held-out one (0 = keep all).
+    pub keep_checkpoints: usize,
     /// Resume from this checkpoint.
     pub resume: Option<PathBuf>,
     /// A tokenizer.json other than the Qwen2 one from setup.
@@ -120,6 +122,7 @@ impl Default for LearnerConfig {
             run_dir: PathBuf::from("runs/learner"),
             total_updates: 50,
             checkpoint_every: 25,
+            keep_checkpoints: 5,
             resume: None,
             tokenizer: None,
             cuda: true,
@@ -339,6 +342,7 @@ fn train(
         ));
         checkpoint::save(trainer, &path, serde_json::Value::Null)?;
         tracing::info!(path = %path.display(), "checkpoint written");
+        crate::retention::prune(&cfg.run_dir.join("checkpoints"), cfg.keep_checkpoints);
         Ok(path)
     };
     let eval_every = match &cfg.source {
@@ -375,6 +379,11 @@ fn train(
             trainer.counters.update,
             &summary,
         )?;
+        remember_if_best(
+            &cfg.run_dir.join("checkpoints"),
+            trainer.counters.update,
+            &summary,
+        );
         // Each evaluation's episodes, action beside expert action, for reading failures.
         let traces = cfg
             .run_dir
@@ -471,6 +480,22 @@ fn train(
         env_steps: trainer.counters.global_step,
         last_checkpoint,
     })
+}
+
+/// Names this update's checkpoint (if there is one) the best when its held-out success
+/// beats the best so far, so that pruning keeps it.
+fn remember_if_best(dir: &std::path::Path, update: u64, summary: &crate::sim_source::EvalSummary) {
+    let file = dir.join(format!("checkpoint-{update:06}.safetensors"));
+    let beaten = crate::retention::read_best(dir).is_none_or(|b| summary.success_rate > b.success);
+    if file.is_file() && beaten {
+        let best = crate::retention::Best {
+            update,
+            success: summary.success_rate,
+        };
+        if let Err(e) = crate::retention::write_best(dir, best) {
+            tracing::warn!(dir = %dir.display(), "cannot record the best checkpoint: {e}");
+        }
+    }
 }
 
 /// Steps the gather until `expect` actors are in its batch, or `within_s` passed (then

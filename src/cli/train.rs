@@ -192,6 +192,16 @@ fn resolve(args: &Args) -> anyhow::Result<(RunConfig, PathBuf)> {
                 );
             }
         }
+        let checkpoints = dir.join("checkpoints");
+        let found = learner::retention::checkpoints(&checkpoints).unwrap_or_default();
+        if found.is_empty() {
+            bail!(
+                "--resume {}: nothing to resume, no checkpoint in {} (the run stopped before \
+                 its first one); start it again without --resume",
+                dir.display(),
+                checkpoints.display()
+            );
+        }
         return Ok((cfg, dir.clone()));
     }
     let cfg: RunConfig = crate::config::load(args.config.as_deref(), &args.sets)?;
