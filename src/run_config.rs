@@ -323,6 +323,8 @@ mod tests {
         assert_eq!(l2.sim.generation.max_rooms, 2);
         assert!(l2.sim.view.action_prefixes.is_empty());
         assert_eq!(l2.sim.view.state_text, l1.sim.view.state_text);
+        assert_eq!(l2.learner.trainer.policy.truncate_keep, 0.5);
+        assert_eq!(l1.learner.trainer.policy.truncate_keep, 1.0);
         let l3 = load("l3.toml");
         assert!(l3.sim.generation.task_types.is_empty());
         assert_eq!(l3.sim.generation, sim::config::GenerationConfig::default());

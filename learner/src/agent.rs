@@ -351,8 +351,6 @@ impl Agent {
             // Truncation: drop whole oldest steps until the decision fits.
             let fixed =
                 segments_len(&env.prefix, k) + segments_len(&step, k) + trie.max_decode_len();
-            let history =
-                |steps: &[Vec<Segment>]| steps.iter().map(|s| segments_len(s, k)).sum::<usize>();
             if fixed > max_ctx {
                 return Err(ActError::ContextTooLong {
                     env: b,
@@ -360,10 +358,9 @@ impl Agent {
                     max: max_ctx,
                 });
             }
-            if fixed + history(&env.steps) > max_ctx {
-                while fixed + history(&env.steps) > max_ctx {
-                    env.steps.remove(0);
-                }
+            let drop = steps_to_drop(fixed, &env.steps, k, &policy.cfg);
+            if drop > 0 {
+                env.steps.drain(..drop);
                 self.cache.reset_env(b);
                 chunk = env
                     .prefix
@@ -619,12 +616,7 @@ impl Agent {
             let env = &self.envs[b];
             let mut row: Vec<Segment> = Vec::new();
             let starts = o.reset || !env.started;
-            if starts {
-                let mut prefix = vec![IM_START_ID];
-                prefix.extend(self.encode_task(b, o)?);
-                row.push(Segment::Text(prefix));
-            } else {
-                row.extend(env.prefix.iter().chain(env.steps.iter().flatten()).cloned());
+            if !starts {
                 if let Some(answer) = &o.feedback {
                     row.push(Segment::Text(
                         self.tokenizer
@@ -656,11 +648,21 @@ impl Agent {
             }
             row.push(Segment::Text(self.prompt.clone()));
             // Same truncation rule as `act`, without the action allowance.
-            let max_ctx = policy.cfg.max_context_tokens;
-            while segments_len(&row, k) > max_ctx && row.len() > 2 {
-                row.remove(1);
-            }
-            rows.push(row);
+            let full = if starts {
+                let mut prefix = vec![IM_START_ID];
+                prefix.extend(self.encode_task(b, o)?);
+                vec![Segment::Text(prefix)].into_iter().chain(row).collect()
+            } else {
+                let fixed = segments_len(&env.prefix, k) + segments_len(&row, k);
+                let drop = steps_to_drop(fixed, &env.steps, k, &policy.cfg);
+                env.prefix
+                    .iter()
+                    .chain(env.steps[drop..].iter().flatten())
+                    .cloned()
+                    .chain(row)
+                    .collect()
+            };
+            rows.push(full);
         }
         let (hidden, lens) = policy.forward_rows(&rows)?;
         let last = last_positions(&hidden, &lens);
@@ -669,6 +671,29 @@ impl Agent {
                 .unwrap_or_default(),
         )
     }
+}
+
+/// How many of the oldest `steps` to drop so that they fit beside `fixed` tokens:
+/// none while everything fits in `max_context_tokens`; after an overflow, enough to
+/// fit in [`crate::policy::PolicyConfig::truncated_len`] (all of them if need be).
+fn steps_to_drop(
+    fixed: usize,
+    steps: &[Vec<Segment>],
+    k: usize,
+    cfg: &crate::policy::PolicyConfig,
+) -> usize {
+    let lens: Vec<usize> = steps.iter().map(|s| segments_len(s, k)).collect();
+    let mut total = fixed + lens.iter().sum::<usize>();
+    if total <= cfg.max_context_tokens {
+        return 0;
+    }
+    let target = cfg.truncated_len().min(cfg.max_context_tokens);
+    let mut drop = 0;
+    while total > target && drop < lens.len() {
+        total -= lens[drop];
+        drop += 1;
+    }
+    drop
 }
 
 fn last_positions(hidden: &Tensor, lens: &[i64]) -> Tensor {
@@ -693,7 +718,7 @@ mod tests {
     use tch::Kind;
 
     fn tokenizer() -> Arc<Tokenizer> {
-        Arc::new(Tokenizer::load_default(None).expect("run `make setup` for the Qwen2 tokenizer"))
+        crate::train::tests::tokenizer()
     }
 
     fn small_cfg() -> PolicyConfig {
@@ -729,10 +754,16 @@ mod tests {
     /// Incremental (KV-cached, batched, padded) inference must give the same
     /// log-probs and values as PPO's full recomputation, including across a
     /// context truncation.
-    fn cached_matches_full(max_context_tokens: usize, repeat_instruction: bool) {
+    /// Returns how many decoder rows the packed records needed.
+    fn cached_matches_full(
+        max_context_tokens: usize,
+        repeat_instruction: bool,
+        truncate_keep: f64,
+    ) -> usize {
         tch::set_num_threads(1);
         let mut cfg = small_cfg();
         cfg.max_context_tokens = max_context_tokens;
+        cfg.truncate_keep = truncate_keep;
         let vs = tch::nn::VarStore::new(tch::Device::Cpu);
         let policy = Policy::build_seeded(&vs.root(), &cfg, 3).unwrap();
         let agent_cfg = AgentConfig {
@@ -742,7 +773,7 @@ mod tests {
         let mut agent = Agent::new(&policy, tokenizer(), 3, agent_cfg).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let mut records = Vec::new();
-        for step in 0..6 {
+        for step in 0..9 {
             // Env 1 restarts its episode at step 3; env 2 has no frames.
             let batch: Vec<Observation> = (0..3)
                 .map(|b| {
@@ -783,6 +814,8 @@ mod tests {
                 );
             }
         }
+        // Loaded once: a debug build parses tokenizer.json slowly.
+        let tok = tokenizer();
         for (i, r) in records.iter().enumerate() {
             assert!(r.tokens.last() == Some(&IM_END_ID));
             assert!(
@@ -811,9 +844,7 @@ mod tests {
             assert!(segments_len(&r.context, 4) + r.tokens.len() <= max_context_tokens);
             // The decision follows `Act:`, preceded by the instruction only when repeated.
             let text = |seg: &Segment| match seg {
-                Segment::Text(t) | Segment::Action { tokens: t, .. } => {
-                    tokenizer().decode(t).unwrap()
-                }
+                Segment::Text(t) | Segment::Action { tokens: t, .. } => tok.decode(t).unwrap(),
                 Segment::Frame(_) => "<frame>".to_string(),
             };
             let n = r.context.len();
@@ -825,22 +856,42 @@ mod tests {
                 r.context.iter().map(text).collect::<Vec<_>>()
             );
         }
+        fed.len()
     }
 
     #[test]
     fn kv_cached_rollout_matches_full_recompute() {
-        cached_matches_full(512, false);
+        cached_matches_full(512, false, 1.0);
     }
 
     #[test]
     fn kv_cached_rollout_matches_full_recompute_with_the_instruction_repeated() {
-        cached_matches_full(512, true);
+        cached_matches_full(512, true, 1.0);
     }
 
     #[test]
     fn kv_cached_rollout_matches_full_recompute_after_truncation() {
         // ~ 25 tokens per step: truncation kicks in after a few steps.
-        cached_matches_full(64, false);
+        cached_matches_full(64, false, 1.0);
+    }
+
+    /// Dropping to half the context on overflow keeps the cache exact, and the
+    /// decisions between two overflows pack into one row: fewer rows to feed.
+    #[test]
+    fn truncating_to_half_matches_full_recompute_and_packs_into_fewer_rows() {
+        let every_step = cached_matches_full(96, false, 1.0);
+        let halved = cached_matches_full(96, false, 0.5);
+        assert!(halved < every_step, "{halved} rows vs {every_step}");
+    }
+
+    #[test]
+    fn truncate_keep_outside_zero_to_one_is_refused() {
+        for bad in [0.0, -0.5, 1.5, f64::NAN] {
+            let mut cfg = small_cfg();
+            cfg.truncate_keep = bad;
+            let err = cfg.validate().unwrap_err().to_string();
+            assert!(err.contains("truncate_keep"), "{err}");
+        }
     }
 
     #[test]

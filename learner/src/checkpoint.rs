@@ -164,7 +164,7 @@ pub fn load(trainer: &mut Trainer, path: &Path) -> Result<serde_json::Value, Che
     let p = file.path.display().to_string();
     let model = weights::sorted_vars(&trainer.vs);
     // Shapes first (names the tensor), then the config as a whole.
-    if meta.config.policy != trainer.cfg.policy {
+    if !meta.config.policy.same_model(&trainer.cfg.policy) {
         let tensor = model
             .iter()
             .find_map(
@@ -223,9 +223,7 @@ mod tests {
     use tch::Device;
 
     fn tokenizer() -> std::sync::Arc<crate::tokenizer::Tokenizer> {
-        std::sync::Arc::new(
-            crate::tokenizer::Tokenizer::load_default(None).expect("run `make setup`"),
-        )
+        crate::train::tests::tokenizer()
     }
 
     fn config() -> TrainerConfig {

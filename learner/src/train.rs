@@ -510,12 +510,21 @@ impl Trainer {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::toy::NavToy;
 
+    /// Parsed once per test binary: tokenizer.json is 7 MB, and dozens of tests use it.
     pub(crate) fn tokenizer() -> Arc<Tokenizer> {
-        Arc::new(Tokenizer::load_default(None).expect("run `make setup` for the Qwen2 tokenizer"))
+        static TOKENIZER: std::sync::OnceLock<Arc<Tokenizer>> = std::sync::OnceLock::new();
+        TOKENIZER
+            .get_or_init(|| {
+                Arc::new(
+                    Tokenizer::load_default(None)
+                        .expect("run `make setup` for the Qwen2 tokenizer"),
+                )
+            })
+            .clone()
     }
 
     /// Credit assignment over two steps: the first action is only paid

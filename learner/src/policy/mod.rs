@@ -11,6 +11,10 @@
 //! room for the longest valid action), the oldest step groups are dropped whole,
 //! the instruction prefix is always kept, and the env's KV cache is rebuilt from the
 //! truncated context (its positions restart at 0, exactly as the PPO update sees it).
+//! With `truncate_keep` below 1 an overflow drops steps until the context fits in that
+//! fraction of `max_context_tokens`: the rebuild (a full forward of the kept context)
+//! then comes once every few steps instead of at every step, and the decisions between
+//! two rebuilds share one prefix, so the PPO update feeds them as one decoder row.
 
 pub mod cache;
 pub mod flops;
@@ -44,8 +48,18 @@ pub struct PolicyConfig {
     pub value_hidden: i64,
     /// Longest context fed to the decoder (see the module docs for truncation).
     pub max_context_tokens: usize,
+    /// On overflow, drop whole oldest steps until the context fits in this fraction
+    /// of `max_context_tokens` (1 = drop just enough, at every step once full).
+    #[serde(skip_serializing_if = "is_one")]
+    pub truncate_keep: f64,
     /// Longest free-form question, in tokens, in free-decoding mode.
     pub max_free_tokens: usize,
+}
+
+// Off-by-default settings stay out of the serialized config, so config hashes of runs
+// that do not use them do not change.
+fn is_one(x: &f64) -> bool {
+    *x == 1.0
 }
 
 impl Default for PolicyConfig {
@@ -72,6 +86,7 @@ impl PolicyConfig {
             decoder: Qwen2Config::tiny(),
             value_hidden: 64,
             max_context_tokens: 512,
+            truncate_keep: 1.0,
             max_free_tokens: 24,
         }
     }
@@ -92,6 +107,7 @@ impl PolicyConfig {
             decoder: Qwen2Config::qwen2_0_5b(),
             value_hidden: 512,
             max_context_tokens: 4096,
+            truncate_keep: 1.0,
             max_free_tokens: 48,
         }
     }
@@ -131,7 +147,26 @@ impl PolicyConfig {
                 self.max_context_tokens
             )));
         }
+        if !(self.truncate_keep > 0.0 && self.truncate_keep <= 1.0) {
+            return Err(invalid(format!(
+                "truncate_keep {} is not in (0, 1]",
+                self.truncate_keep
+            )));
+        }
         Ok(())
+    }
+
+    /// The same weights and inputs: equal but for how contexts are truncated, which a
+    /// run may change on resume.
+    pub fn same_model(&self, other: &Self) -> bool {
+        let mut other = other.clone();
+        other.truncate_keep = self.truncate_keep;
+        *self == other
+    }
+
+    /// Tokens a context may keep after an overflow (see `truncate_keep`).
+    pub fn truncated_len(&self) -> usize {
+        (self.max_context_tokens as f64 * self.truncate_keep) as usize
     }
 
     pub fn visual_tokens_per_frame(&self) -> usize {
