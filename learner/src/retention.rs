@@ -35,6 +35,11 @@ pub fn checkpoints(dir: &Path) -> std::io::Result<Vec<(u64, PathBuf)>> {
     Ok(found)
 }
 
+/// The newest checkpoint in `dir`; None when there is none or `dir` cannot be read.
+pub fn newest(dir: &Path) -> Option<PathBuf> {
+    checkpoints(dir).ok()?.pop().map(|(_, p)| p)
+}
+
 /// The checkpoints to delete: all but the newest `keep` and the best (`keep` 0 keeps all).
 pub fn to_delete(found: &[(u64, PathBuf)], keep: usize, best: Option<u64>) -> Vec<PathBuf> {
     if keep == 0 || found.len() <= keep {

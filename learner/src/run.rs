@@ -284,22 +284,7 @@ fn latest_checkpoint(given: &std::path::Path) -> PathBuf {
     if !given.is_dir() {
         return given.to_path_buf();
     }
-    let mut files: Vec<PathBuf> = std::fs::read_dir(given)
-        .map(|entries| {
-            entries
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| {
-                    p.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
-                        n.starts_with("checkpoint-") && n.ends_with(".safetensors")
-                    })
-                })
-                .collect()
-        })
-        .unwrap_or_default();
-    files.sort();
-    files
-        .pop()
-        .unwrap_or_else(|| given.join("checkpoint-missing.safetensors"))
+    crate::retention::newest(given).unwrap_or_else(|| given.join("checkpoint-missing.safetensors"))
 }
 
 fn train(

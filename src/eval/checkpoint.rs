@@ -38,7 +38,7 @@ pub enum PlayError {
 }
 
 /// `path` itself if it is a file, else the newest `checkpoint-*.safetensors` in it
-/// (names carry a zero-padded update number, so the last name sorts last).
+/// (by the update number in its name).
 pub fn find_checkpoint(path: &Path) -> Result<PathBuf, CheckpointError> {
     if path.is_file() {
         return Ok(path.to_path_buf());
@@ -46,17 +46,7 @@ pub fn find_checkpoint(path: &Path) -> Result<PathBuf, CheckpointError> {
     let not_found = || CheckpointError::NotFound {
         dir: path.display().to_string(),
     };
-    let entries = std::fs::read_dir(path).map_err(|_| not_found())?;
-    entries
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .filter(|p| {
-            p.file_name()
-                .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with("checkpoint-") && n.ends_with(".safetensors"))
-        })
-        .max()
-        .ok_or_else(not_found)
+    learner::retention::newest(path).ok_or_else(not_found)
 }
 
 pub struct CheckpointPolicy {

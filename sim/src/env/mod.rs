@@ -417,16 +417,20 @@ impl Env {
         !r.articulated || r.is_open
     }
 
+    /// The receptacles' names, in the world's order.
+    pub fn receptacle_names(&self) -> Vec<&str> {
+        self.world
+            .receptacles
+            .iter()
+            .map(|r| r.name.as_str())
+            .collect()
+    }
+
     /// Every skill over known receptacles and seen objects, plus the nine templates
     /// filled from what has been seen, plus `stop()`.
     pub fn valid_actions(&self) -> Vec<String> {
         let mut out = Vec::new();
-        let recs: Vec<&str> = self
-            .world
-            .receptacles
-            .iter()
-            .map(|r| r.name.as_str())
-            .collect();
+        let recs = self.receptacle_names();
         for r in &recs {
             out.push(format!("nav({r})"));
         }

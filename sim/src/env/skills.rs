@@ -303,12 +303,7 @@ impl Env {
 
     /// The context a judge needs for `question`.
     pub fn judge_context(&self, question: &str) -> JudgeContext {
-        let names: Vec<&str> = self
-            .world
-            .receptacles
-            .iter()
-            .map(|r| r.name.as_str())
-            .collect();
+        let names = self.receptacle_names();
         let mut by_receptacle: BTreeMap<usize, Vec<String>> = BTreeMap::new();
         for o in &self.world.objects {
             if !o.held {
