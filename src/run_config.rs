@@ -256,6 +256,9 @@ pub fn write_role_configs(
     let envs = u64::from(cfg.train.actors.max(1)) * u64::from(actor.n_envs.max(1));
     let steps_per_update = envs * (learner.trainer.ppo.rollout_len as u64).max(1);
     learner.total_updates = cfg.train.total_steps.div_ceil(steps_per_update).max(1);
+    // The learner counts the rest from the checkpoint's env steps when resuming (it may
+    // have run at another number of env steps per update).
+    learner.total_env_steps = cfg.train.total_steps.max(1);
     if resume {
         learner.resume = Some(layout.checkpoints.clone());
     }

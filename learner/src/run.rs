@@ -95,6 +95,12 @@ pub struct LearnerConfig {
     pub run_dir: PathBuf,
     /// Stop after this many PPO updates (0 = until stopped).
     pub total_updates: u64,
+    /// When set, replaces `total_updates`: run until this many env steps (counted from
+    /// the run's first update, across resumes) at the current env steps per update.
+    /// `askact train` sets it from `train.total_steps`, since a resumed checkpoint may have
+    /// run at another number of env steps per update (0 = `total_updates` only).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub total_env_steps: u64,
     /// Checkpoint every this many updates (0 = only at the end).
     pub checkpoint_every: u64,
     /// Keep the newest this many checkpoints and the best held-out one (0 = keep all).
@@ -114,6 +120,11 @@ pub struct LearnerConfig {
     pub max_nonfinite_updates: u64,
 }
 
+// Off-by-default bounds stay out of the serialized config, so config hashes stand.
+fn is_zero(x: &u64) -> bool {
+    *x == 0
+}
+
 impl Default for LearnerConfig {
     fn default() -> Self {
         Self {
@@ -121,6 +132,7 @@ impl Default for LearnerConfig {
             source: EnvSource::Toy { n_envs: 8, seed: 0 },
             run_dir: PathBuf::from("runs/learner"),
             total_updates: 50,
+            total_env_steps: 0,
             checkpoint_every: 25,
             keep_checkpoints: 5,
             resume: None,
@@ -279,6 +291,19 @@ pub fn evaluate_checkpoint(
     Ok(summary)
 }
 
+/// The update count to stop at: `total_updates`, or with `total_env_steps` the updates
+/// done plus those the remaining env steps need at `n_envs` × `rollout_len` per update.
+fn updates_to_run(cfg: &LearnerConfig, trainer: &Trainer, n_envs: usize) -> u64 {
+    if cfg.total_env_steps == 0 {
+        return cfg.total_updates;
+    }
+    let per_update = (n_envs * trainer.cfg.ppo.rollout_len).max(1) as u64;
+    let left = cfg
+        .total_env_steps
+        .saturating_sub(trainer.counters.global_step);
+    trainer.counters.update + left.div_ceil(per_update)
+}
+
 /// `given` may be a checkpoint file or a directory of them (the newest wins).
 fn latest_checkpoint(given: &std::path::Path) -> PathBuf {
     if !given.is_dir() {
@@ -388,7 +413,8 @@ fn train(
         evaluate(&trainer, &mut metrics)?;
     }
     let (mut nonfinite_in_a_row, mut nonfinite_total) = (0u64, 0u64);
-    while cfg.total_updates == 0 || trainer.counters.update < cfg.total_updates {
+    let total_updates = updates_to_run(cfg, &trainer, env.n_envs());
+    while total_updates == 0 || trainer.counters.update < total_updates {
         if stop.load(std::sync::atomic::Ordering::Relaxed) {
             tracing::info!("stop requested: checkpointing");
             break;
@@ -843,9 +869,18 @@ mod tests {
         // Resume continues the counters.
         cfg.resume = Some(ckpt);
         cfg.total_updates = 3;
-        let summary = run(cfg).unwrap();
+        let summary = run(cfg.clone()).unwrap();
         assert_eq!(summary.updates, 3);
         assert_eq!(summary.env_steps, 3 * 3 * 4);
+        // An env-step bound holds across a change of rollout length: 36 steps done, 4 x 6
+        // per update now, so 60 steps are one more update (an update bound would say 15).
+        cfg.resume = summary.last_checkpoint;
+        cfg.total_updates = 0;
+        cfg.total_env_steps = 60;
+        cfg.trainer.ppo.rollout_len = 6;
+        let summary = run(cfg).unwrap();
+        assert_eq!(summary.updates, 4);
+        assert_eq!(summary.env_steps, 36 + 24);
     }
 
     #[test]
