@@ -15,8 +15,10 @@ config=$1 checkpoint=$2 updates=$3 out=$4 seeds=$5
 shift 5
 askact=${ASKACT:-target/debug/askact}
 episodes=${EPISODES:-500}
-# Env steps per update: actors x n_envs x rollout_len (2 x 8 x 8 in configs/default.toml).
+# Env steps per update: actors x n_envs x rollout_len (2 x 8 x 8 in configs/default.toml),
+# of the arms and of the run that wrote the checkpoint.
 per_update=${STEPS_PER_UPDATE:-128}
+ckpt_per_update=${CHECKPOINT_STEPS_PER_UPDATE:-128}
 mkdir -p "$out"
 # The checkpoint's update count is in its name (checkpoint-000175.safetensors).
 base=$(basename "$checkpoint" .safetensors)
@@ -36,7 +38,8 @@ for arm in "$@"; do
   esac
   for seed in $seeds; do
     dir=$out/$name-s$seed
-    total=$(( (start + updates) * per_update ))
+    # train.total_steps counts env steps from the first update, across the resume.
+    total=$(( start * ckpt_per_update + updates * per_update ))
     cmd=("$askact" train --config "$config" --set "run.dir=$dir" --set "run.seed=$seed"
          --set "learner.resume=$checkpoint" --set "train.total_steps=$total"
          --set "train.eval_episodes=$episodes" "${phase[@]}" "${extra[@]}")
