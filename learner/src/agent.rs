@@ -814,7 +814,6 @@ mod tests {
                 );
             }
         }
-        // Loaded once: a debug build parses tokenizer.json slowly.
         let tok = tokenizer();
         for (i, r) in records.iter().enumerate() {
             assert!(r.tokens.last() == Some(&IM_END_ID));
