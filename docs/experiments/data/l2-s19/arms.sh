@@ -16,9 +16,7 @@ ppo=(--set train.total_steps=$(( (500 + 18) * 1024 )) --set learner.trainer.warm
 sft=(--set train.total_steps=$(( (500 + 144) * 128 )) --set learner.trainer.warm_start_updates=1000000000
   --set learner.trainer.warm_start_learning_rate=1e-5
   --set learner.trainer.warm_start_final_learning_rate=1e-5 --set learner.source.eval_every=48)
-# Usage: arms.sh ARM SEED; one run, in the foreground. ARM: ppo (with the no-op penalty),
-# ppo0 (without it) or sft. /tmp/askact-s19 and /tmp/cfgs19 are copies of this session's
-# release binary and configs/, so later edits to configs/ cannot change a running arm.
+# Usage: arms.sh ARM SEED (ARM = ppo or sft); one run, in the foreground.
 arm=$1 seed=$2
 d=runs/l2s19/$arm-s$seed
 rm -rf $d
@@ -26,6 +24,8 @@ case $arm in
   ppo) extra=("${ppo[@]}") ;;
   # ppo0: PPO without the no-op penalty (session 15's ppobig from this SFT).
   ppo0) extra=("${ppo[@]}" --set sim.reward.invalid_penalty=0) ;;
+  # ppocrit: ppo0 with 6 critic updates (of 18) before PPO, for a better value function.
+  ppocrit) extra=("${ppo[@]}" --set sim.reward.invalid_penalty=0 --set learner.trainer.value_warmup_updates=6) ;;
   *) extra=("${sft[@]}") ;;
 esac
 cmd=(/tmp/askact-s19 train "${common[@]}" --set run.dir=$d --set run.seed=$seed "${extra[@]}")
