@@ -682,15 +682,14 @@ fn steps_to_drop(
     k: usize,
     cfg: &crate::policy::PolicyConfig,
 ) -> usize {
-    let lens: Vec<usize> = steps.iter().map(|s| segments_len(s, k)).collect();
-    let mut total = fixed + lens.iter().sum::<usize>();
+    let mut total = fixed + steps.iter().map(|s| segments_len(s, k)).sum::<usize>();
     if total <= cfg.max_context_tokens {
         return 0;
     }
     let target = cfg.truncated_len().min(cfg.max_context_tokens);
     let mut drop = 0;
-    while total > target && drop < lens.len() {
-        total -= lens[drop];
+    while total > target && drop < steps.len() {
+        total -= segments_len(&steps[drop], k);
         drop += 1;
     }
     drop

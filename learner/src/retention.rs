@@ -16,6 +16,11 @@ pub struct Best {
     pub success: f64,
 }
 
+/// The checkpoint file name of `update` (`checkpoint-000123.safetensors`).
+pub fn file_name(update: u64) -> String {
+    format!("checkpoint-{update:06}.safetensors")
+}
+
 /// The update number of `checkpoint-000123.safetensors`.
 pub fn update_of(path: &Path) -> Option<u64> {
     let name = path.file_name()?.to_str()?;

@@ -346,10 +346,10 @@ fn train(
     }
     let mut last_checkpoint = None;
     let save = |trainer: &Trainer| -> Result<PathBuf, RunError> {
-        let path = cfg.run_dir.join("checkpoints").join(format!(
-            "checkpoint-{:06}.safetensors",
-            trainer.counters.update
-        ));
+        let path = cfg
+            .run_dir
+            .join("checkpoints")
+            .join(crate::retention::file_name(trainer.counters.update));
         checkpoint::save(trainer, &path, serde_json::Value::Null)?;
         tracing::info!(path = %path.display(), "checkpoint written");
         crate::retention::prune(&cfg.run_dir.join("checkpoints"), cfg.keep_checkpoints);
@@ -496,7 +496,7 @@ fn train(
 /// Names this update's checkpoint (if there is one) the best when its held-out success
 /// beats the best so far, so that pruning keeps it.
 fn remember_if_best(dir: &std::path::Path, update: u64, summary: &crate::sim_source::EvalSummary) {
-    let file = dir.join(format!("checkpoint-{update:06}.safetensors"));
+    let file = dir.join(crate::retention::file_name(update));
     let beaten = crate::retention::read_best(dir).is_none_or(|b| summary.success_rate > b.success);
     if file.is_file() && beaten {
         let best = crate::retention::Best {
