@@ -81,6 +81,7 @@ const RESUMABLE_KEYS: &[&str] = &[
     "run.dir",
     "learner.checkpoint_every",
     "learner.keep_checkpoints",
+    "learner.checkpoint_write_ms",
 ];
 
 /// Lists `key: saved -> asked` for every leaf that differs and is not resumable.

@@ -60,3 +60,70 @@ fn an_unknown_override_is_refused_by_name() {
     assert!(stderr.contains("clip_coeff"), "{stderr}");
     assert!(!dir.path().join("learner.toml").exists());
 }
+
+#[test]
+fn a_kill_during_a_checkpoint_write_leaves_the_last_whole_checkpoint_to_resume() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    let ckpts = run_dir.join("checkpoints");
+    let run_dir_s = run_dir.to_str().unwrap();
+    // Every update writes a checkpoint, each spread over 4 s, so the kill below lands
+    // inside the second write.
+    let mut child = common::askact()
+        .args(["learner", "--toy", "2", "--updates", "1000", "--cpu"])
+        .args(["--run-dir", run_dir_s])
+        .args(["--set", "checkpoint_every=1", "--set", "keep_checkpoints=0"])
+        .args(["--set", "checkpoint_write_ms=4000", "--set", "threads=1"])
+        .args(["--set", "trainer.ppo.rollout_len=2"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let first = ckpts.join("checkpoint-000001.safetensors");
+    let second_tmp = ckpts.join("checkpoint-000002.safetensors.tmp");
+    while !(first.exists() && second_tmp.exists()) {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the learner ended early"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    // A quarter of the way into the second write.
+    std::thread::sleep(std::time::Duration::from_millis(1000));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let whole = std::fs::metadata(&first).unwrap().len();
+    let partial = std::fs::metadata(&second_tmp).unwrap().len();
+    assert!(
+        partial < whole,
+        "the kill missed the write: {partial} of {whole} bytes"
+    );
+    assert!(!ckpts.join("checkpoint-000002.safetensors").exists());
+
+    // Resuming the directory takes checkpoint 1 and clears the partial write.
+    let out = askact(&[
+        "learner",
+        "--toy",
+        "2",
+        "--updates",
+        "3",
+        "--cpu",
+        "--run-dir",
+        run_dir_s,
+        "--resume",
+        run_dir_s,
+        "--set",
+        "checkpoint_every=1",
+        "--set",
+        "threads=1",
+        "--set",
+        "trainer.ppo.rollout_len=2",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "resume failed: {stderr}");
+    assert!(stderr.contains("checkpoint-000001.safetensors"), "{stderr}");
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["updates"], 3, "{summary}");
+    assert!(!second_tmp.exists(), "the partial write was left behind");
+    assert!(ckpts.join("checkpoint-000003.safetensors").exists());
+}

@@ -14,8 +14,9 @@ use crate::tokenizer::Tokenizer;
 use crate::train::{EnvError, StepFeedback, TrainError, Trainer, TrainerConfig, VecEnv};
 
 /// A stand-in home for timing: a realistic action list (skills over ~12
-/// receptacles and ~10 objects plus question templates), random frames, 8-step
-/// episodes. Rewards are random; only the cost matters.
+/// receptacles and ~10 objects plus question templates), random frames, episodes of
+/// `episode_len` steps (8 by default) and an optional text view after each frame.
+/// Rewards are random; only the cost matters.
 #[derive(Debug)]
 pub struct SyntheticEnv {
     n: usize,
@@ -23,6 +24,25 @@ pub struct SyntheticEnv {
     image_size: i64,
     actions: Vec<String>,
     frames: Vec<Tensor>,
+    episode_len: usize,
+    view: Option<String>,
+}
+
+/// The shape of the synthetic episodes: rung 1 is about `{ episode_len: 8, view: None }`
+/// and rung 2 about 22 steps with a seen-objects and a state line.
+#[derive(Debug, Clone)]
+pub struct EpisodeShape {
+    pub episode_len: usize,
+    pub view: Option<String>,
+}
+
+impl Default for EpisodeShape {
+    fn default() -> Self {
+        Self {
+            episode_len: 8,
+            view: None,
+        }
+    }
 }
 
 pub fn synthetic_actions() -> Vec<String> {
@@ -88,7 +108,16 @@ impl SyntheticEnv {
             image_size,
             actions,
             frames,
+            episode_len: 8,
+            view: None,
         }
+    }
+
+    /// These envs with episodes of `shape`.
+    pub fn shaped(mut self, shape: &EpisodeShape) -> Self {
+        self.episode_len = shape.episode_len.max(1);
+        self.view = shape.view.clone();
+        self
     }
 }
 
@@ -101,19 +130,19 @@ impl VecEnv for SyntheticEnv {
         let _ = self.image_size;
         Ok((0..self.n)
             .map(|b| Observation {
-                reset: self.step.is_multiple_of(8),
+                reset: self.step.is_multiple_of(self.episode_len),
                 instruction: "Bring the cup to the coffee table.".into(),
                 frame: Some(self.frames[(self.step + b) % self.frames.len()].shallow_clone()),
                 feedback: (self.step % 3 == 2).then(|| "yes".to_string()),
                 valid_actions: self.actions.clone(),
-                perception: None,
+                perception: self.view.clone(),
             })
             .collect())
     }
 
     fn step(&mut self, _actions: &[String]) -> Result<Vec<StepFeedback>, EnvError> {
         self.step += 1;
-        let done = self.step.is_multiple_of(8);
+        let done = self.step.is_multiple_of(self.episode_len);
         Ok((0..self.n)
             .map(|b| StepFeedback {
                 reward: ((self.step + b) % 5) as f32 * 0.1,
@@ -137,6 +166,7 @@ pub struct BenchSpec {
     pub actions: Vec<String>,
     /// Timed iterations (rollout + PPO update) per path and batch, after one warm-up.
     pub rounds: usize,
+    pub shape: EpisodeShape,
 }
 
 /// One learner path at one batch size: means over the timed rounds.
@@ -282,7 +312,8 @@ pub fn run(
         let mut built = Vec::new();
         for cfg in &configs {
             let mut trainer = Trainer::new((*cfg).clone(), tokenizer.clone(), batch, device)?;
-            let mut env = SyntheticEnv::with_actions(batch, image_size, spec.actions.clone());
+            let mut env = SyntheticEnv::with_actions(batch, image_size, spec.actions.clone())
+                .shaped(&spec.shape);
             // Warm-up (allocator, first-call costs) before timing.
             time_iteration(&mut trainer, &mut env)?;
             built.push((trainer, env));
@@ -392,6 +423,7 @@ mod tests {
             batches: vec![2],
             actions: synthetic_actions(),
             rounds: 2,
+            shape: EpisodeShape::default(),
         };
         let report = run(&spec, tok, Device::Cpu).unwrap();
         assert_eq!(report.batches.len(), 1);
@@ -403,6 +435,22 @@ mod tests {
         assert!(b.speedup.is_some_and(f64::is_finite));
         assert!(report.logits[0].allowed_tokens > 1);
         assert!(report.logits[0].speedup > 0.0);
+    }
+
+    #[test]
+    fn shaped_episodes_end_at_their_length_and_carry_the_view() {
+        let shape = EpisodeShape {
+            episode_len: 3,
+            view: Some("Seen: red cup on the sofa".into()),
+        };
+        let mut env = SyntheticEnv::new(2, 8).shaped(&shape);
+        let mut ends = Vec::new();
+        for _ in 0..6 {
+            let obs = env.observe().unwrap();
+            assert_eq!(obs[0].perception.as_deref(), shape.view.as_deref());
+            ends.push(env.step(&[String::new(), String::new()]).unwrap()[0].done);
+        }
+        assert_eq!(ends, [false, false, true, false, false, true]);
     }
 }
 

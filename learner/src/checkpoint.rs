@@ -93,6 +93,16 @@ pub fn save(
     path: &Path,
     extra: serde_json::Value,
 ) -> Result<(), SaveWeightsError> {
+    save_spread(trainer, path, extra, std::time::Duration::ZERO)
+}
+
+/// [`save`] with the file's write spread over `spread` (`learner.checkpoint_write_ms`).
+pub fn save_spread(
+    trainer: &Trainer,
+    path: &Path,
+    extra: serde_json::Value,
+    spread: std::time::Duration,
+) -> Result<(), SaveWeightsError> {
     let _span = tracing::info_span!("checkpoint_save", path = %path.display()).entered();
     let model = weights::sorted_vars(&trainer.vs);
     let mut named = prefixed("model.", &model);
@@ -126,7 +136,12 @@ pub fn save(
         name: "metadata".into(),
         reason: e.to_string(),
     })?;
-    weights::save_f32(path, &tensors, HashMap::from([(META_KEY.to_owned(), json)]))
+    weights::save_f32_spread(
+        path,
+        &tensors,
+        HashMap::from([(META_KEY.to_owned(), json)]),
+        spread,
+    )
 }
 
 /// Reads only the metadata (to build a trainer of the right config first).

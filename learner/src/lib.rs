@@ -5,6 +5,7 @@ pub mod agent;
 pub mod bench;
 pub mod checkpoint;
 pub mod evaluate;
+pub mod gather_env;
 pub mod metrics;
 pub mod optim;
 pub mod policy;

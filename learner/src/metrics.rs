@@ -107,6 +107,15 @@ impl Metrics {
     pub fn record(&mut self, s: &IterationStats) -> Result<(), MetricsError> {
         let step = s.counters.global_step as i64;
         self.tb.scalars(step, &scalars(s))?;
+        if !s.env.is_empty() {
+            let names: Vec<(String, f32)> = s
+                .env
+                .iter()
+                .map(|(k, v)| (format!("env/{k}"), *v as f32))
+                .collect();
+            let named: Vec<(&str, f32)> = names.iter().map(|(k, v)| (k.as_str(), *v)).collect();
+            self.tb.scalars(step, &named)?;
+        }
         self.tb.flush()?;
         let line = serde_json::to_string(s).unwrap_or_else(|e| format!("{{\"error\":\"{e}\"}}"));
         self.write_line(&line)

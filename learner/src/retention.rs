@@ -40,6 +40,19 @@ pub fn checkpoints(dir: &Path) -> std::io::Result<Vec<(u64, PathBuf)>> {
     Ok(found)
 }
 
+/// Deletes the temporary files of checkpoint writes that a killed run left in `dir`
+/// (never picked by [`checkpoints`]); returns what it deleted.
+pub fn remove_partial(dir: &Path) -> Vec<PathBuf> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Vec::new();
+    };
+    entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.to_str().is_some_and(|s| s.ends_with(".safetensors.tmp")))
+        .filter(|p| std::fs::remove_file(p).is_ok())
+        .collect()
+}
+
 /// The newest checkpoint in `dir`; None when there is none or `dir` cannot be read.
 pub fn newest(dir: &Path) -> Option<PathBuf> {
     checkpoints(dir).ok()?.pop().map(|(_, p)| p)

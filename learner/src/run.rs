@@ -3,23 +3,20 @@
 //! system), or the in-crate toy task (a smoke test) — writing TensorBoard events,
 //! a JSONL log and checkpoints into the run directory.
 
-use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
-use shm_schema::obs_flags;
-use tch::{Device, Tensor};
+use tch::Device;
 
-use crate::agent::{Agent, Observation};
+use crate::agent::Agent;
 use crate::checkpoint;
+use crate::gather_env::GatherEnv;
 use crate::metrics::{Metrics, MetricsError};
 use crate::sim_source::{SimSourceConfig, SimSourceError, SimVecEnv};
 use crate::tokenizer::{Tokenizer, TokenizerLoadError};
 use crate::toy::NavToy;
-use crate::train::{
-    EnvError, EpisodeScore, StepFeedback, TrainError, Trainer, TrainerConfig, VecEnv,
-};
+use crate::train::{EnvError, TrainError, Trainer, TrainerConfig, VecEnv};
 use crate::weights::SaveWeightsError;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -105,6 +102,10 @@ pub struct LearnerConfig {
     pub checkpoint_every: u64,
     /// Keep the newest this many checkpoints and the best held-out one (0 = keep all).
     pub keep_checkpoints: usize,
+    /// Spread each checkpoint's write over at least this many ms (0 = at once): lets a
+    /// test kill a run in the middle of a write.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub checkpoint_write_ms: u64,
     /// Resume from this checkpoint.
     pub resume: Option<PathBuf>,
     /// A tokenizer.json other than the Qwen2 one from setup.
@@ -135,6 +136,7 @@ impl Default for LearnerConfig {
             total_env_steps: 0,
             checkpoint_every: 25,
             keep_checkpoints: 5,
+            checkpoint_write_ms: 0,
             resume: None,
             tokenizer: None,
             cuda: true,
@@ -162,8 +164,8 @@ pub enum RunError {
     ActionSpace(#[from] sim::action_space::ActionSpaceError),
     #[error(transparent)]
     Sim(#[from] SimSourceError),
-    #[error("{0}")]
-    FrameSize(String),
+    #[error(transparent)]
+    GatherEnv(#[from] crate::gather_env::GatherEnvError),
     #[error("{skipped} PPO updates in a row were non-finite (the last at update {update}: {last}); stopping (learner.max_nonfinite_updates)")]
     NonFinite {
         skipped: u64,
@@ -304,12 +306,20 @@ fn updates_to_run(cfg: &LearnerConfig, trainer: &Trainer, n_envs: usize) -> u64 
     trainer.counters.update + left.div_ceil(per_update)
 }
 
-/// `given` may be a checkpoint file or a directory of them (the newest wins).
+/// `given` may be a checkpoint file, a directory of them or a run directory (the newest
+/// wins).
 fn latest_checkpoint(given: &std::path::Path) -> PathBuf {
     if !given.is_dir() {
         return given.to_path_buf();
     }
-    crate::retention::newest(given).unwrap_or_else(|| given.join("checkpoint-missing.safetensors"))
+    // A run directory stands for its checkpoints directory.
+    let dir = given.join("checkpoints");
+    let dir = if dir.is_dir() {
+        dir
+    } else {
+        given.to_path_buf()
+    };
+    crate::retention::newest(&dir).unwrap_or_else(|| dir.join("checkpoint-missing.safetensors"))
 }
 
 fn train(
@@ -335,6 +345,9 @@ fn train(
             reason: e.to_string(),
         }
     })?;
+    for partial in crate::retention::remove_partial(&cfg.run_dir.join("checkpoints")) {
+        tracing::warn!(path = %partial.display(), "removed a partial checkpoint write");
+    }
     let mut metrics = Metrics::create(&cfg.run_dir.join("tb"))?;
     // SIGINT/SIGTERM (from the launcher or a person) end the run after the current
     // update, with a checkpoint, rather than losing it.
@@ -350,7 +363,8 @@ fn train(
             .run_dir
             .join("checkpoints")
             .join(crate::retention::file_name(trainer.counters.update));
-        checkpoint::save(trainer, &path, serde_json::Value::Null)?;
+        let spread = std::time::Duration::from_millis(cfg.checkpoint_write_ms);
+        checkpoint::save_spread(trainer, &path, serde_json::Value::Null, spread)?;
         tracing::info!(path = %path.display(), "checkpoint written");
         crate::retention::prune(&cfg.run_dir.join("checkpoints"), cfg.keep_checkpoints);
         Ok(path)
@@ -463,6 +477,8 @@ fn train(
             }
             Err(e) => return Err(e.into()),
         };
+        let mut stats = stats;
+        stats.env = env.counters();
         metrics.record(&stats)?;
         tracing::info!(
             update = stats.counters.update,
@@ -539,254 +555,11 @@ fn wait_for_actors(
     }
 }
 
-/// The actors' envs as a `VecEnv`: one `wait_step` per step; reward and episode
-/// flags of an action arrive in the header of the next observation.
-pub struct GatherEnv {
-    gather: gather::Gather,
-    /// The world's action space: what the wire's action indices point into.
-    space: Vec<String>,
-    /// The valid actions of a frame that lists none.
-    fallback: Vec<String>,
-    /// Each env's expert label for the held batch.
-    experts: Vec<Option<String>>,
-    image_size: i64,
-    /// (actor, env) → slot, fixed while the batch keeps its composition.
-    keys: Vec<(u32, u32)>,
-    instructions: HashMap<(u32, u32), String>,
-    current: Option<Vec<Observation>>,
-    feedback: Vec<StepFeedback>,
-    /// Questions of each env's running episode, for ARS/QR.
-    tallies: HashMap<(u32, u32), QuestionTally>,
-    scores: Vec<Option<EpisodeScore>>,
-}
-
-/// K of an env's running episode (from its first observation) and its questions so far.
-#[derive(Debug, Clone, Copy, Default)]
-struct QuestionTally {
-    k: u32,
-    asked: u32,
-    useful: u32,
-}
-
-impl std::fmt::Debug for GatherEnv {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("GatherEnv")
-            .field("keys", &self.keys)
-            .finish()
-    }
-}
-
-impl GatherEnv {
-    pub fn new(
-        mut gather: gather::Gather,
-        space: Vec<String>,
-        fallback: Vec<String>,
-        image_size: i64,
-    ) -> Result<Self, RunError> {
-        gather.wait_step()?;
-        // Refused at start, before anything trains: no resize on the hot path.
-        if let Some(e) = gather.batch().iter().find(|e| {
-            i64::from(e.header.height) != image_size || i64::from(e.header.width) != image_size
-        }) {
-            return Err(RunError::FrameSize(frame_size_mismatch(
-                e.header.height,
-                e.header.width,
-                image_size,
-            )));
-        }
-        let mut env = Self {
-            gather,
-            space,
-            fallback,
-            experts: Vec::new(),
-            image_size,
-            keys: Vec::new(),
-            instructions: HashMap::new(),
-            current: None,
-            feedback: Vec::new(),
-            tallies: HashMap::new(),
-            scores: Vec::new(),
-        };
-        env.keys = env
-            .gather
-            .batch()
-            .iter()
-            .map(|e| (e.actor_id, e.env_id))
-            .collect();
-        env.read_batch().map_err(TrainError::from)?;
-        Ok(env)
-    }
-
-    /// Turns the gathered batch into observations and the feedback of the last action.
-    fn read_batch(&mut self) -> Result<(), EnvError> {
-        let batch = self.gather.batch();
-        let keys: Vec<(u32, u32)> = batch.iter().map(|e| (e.actor_id, e.env_id)).collect();
-        if keys != self.keys {
-            self.keys = keys;
-            self.current = None;
-            return Err(EnvError::BatchChanged {
-                envs: self.keys.len(),
-            });
-        }
-        let mut obs = Vec::with_capacity(batch.len());
-        let mut feedback = Vec::with_capacity(batch.len());
-        let mut scores = Vec::with_capacity(batch.len());
-        let mut experts = Vec::with_capacity(batch.len());
-        for entry in &batch {
-            let h = entry.header;
-            let key = (entry.actor_id, entry.env_id);
-            let has = |flag: u32| h.flags & flag != 0;
-            // The action, flags and answer are the step that led here; K is the episode
-            // the frame shows, which is already the next one on an episode's last obs.
-            let tally = self.tallies.entry(key).or_default();
-            if h.action().is_ok_and(|a| a.starts_with("ask(")) {
-                tally.asked += 1;
-                tally.useful += u32::from(has(obs_flags::QUESTION_USEFUL));
-            }
-            scores.push(has(obs_flags::DONE).then(|| {
-                EpisodeScore::new(has(obs_flags::SUCCESS), tally.k, tally.asked, tally.useful)
-            }));
-            if has(obs_flags::EPISODE_START) {
-                *tally = QuestionTally {
-                    k: h.k,
-                    ..QuestionTally::default()
-                };
-            }
-            if has(obs_flags::EPISODE_START) {
-                let text = h
-                    .instruction()
-                    .map_err(|e| EnvError::Failed(e.to_string()))?;
-                self.instructions.insert(key, text.to_owned());
-            }
-            let frame = frame_tensor(entry.rgb, h.height, h.width, self.image_size)?;
-            // The gather refused indices outside the space; `get` keeps that a no-op here.
-            let listed = h
-                .valid_actions()
-                .map_err(|e| EnvError::Failed(e.to_string()))?;
-            let valid_actions = if listed.is_empty() {
-                self.fallback.clone()
-            } else {
-                listed
-                    .iter()
-                    .filter_map(|&i| self.space.get(usize::from(i)).cloned())
-                    .collect()
-            };
-            experts.push(
-                h.expert_action()
-                    .and_then(|i| self.space.get(i as usize).cloned()),
-            );
-            let view = h.view().map_err(|e| EnvError::Failed(e.to_string()))?;
-            obs.push(Observation {
-                reset: has(obs_flags::EPISODE_START),
-                instruction: self.instructions.get(&key).cloned().unwrap_or_default(),
-                frame: Some(frame),
-                feedback: if has(obs_flags::HAS_ANSWER) && !has(obs_flags::EPISODE_START) {
-                    Some(
-                        h.answer()
-                            .map_err(|e| EnvError::Failed(e.to_string()))?
-                            .to_owned(),
-                    )
-                } else {
-                    None
-                },
-                valid_actions,
-                perception: (!view.is_empty()).then(|| view.to_owned()),
-            });
-            feedback.push(StepFeedback {
-                reward: h.reward,
-                done: has(obs_flags::DONE),
-                truncated: has(obs_flags::TRUNCATED),
-                success: has(obs_flags::SUCCESS),
-            });
-        }
-        self.current = Some(obs);
-        self.feedback = feedback;
-        self.scores = scores;
-        self.experts = experts;
-        Ok(())
-    }
-}
-
-/// RGB `H×W×3` bytes → uint8 `[S, S, 3]`: the one copy out of shared memory (the sample
-/// is released when the actions go out; stored contexts keep the frame for the update).
-/// The actors render at the policy's input size; any other size is refused, not resized.
-fn frame_tensor(rgb: &[u8], height: u32, width: u32, size: i64) -> Result<Tensor, EnvError> {
-    let (h, w) = (i64::from(height), i64::from(width));
-    if h != size || w != size {
-        return Err(EnvError::Failed(frame_size_mismatch(height, width, size)));
-    }
-    if rgb.len() as i64 != h * w * 3 {
-        return Err(EnvError::Failed(format!(
-            "frame of {} bytes for {h}×{w}×3",
-            rgb.len()
-        )));
-    }
-    Ok(Tensor::from_slice(rgb).view([h, w, 3]))
-}
-
-fn frame_size_mismatch(height: u32, width: u32, size: i64) -> String {
-    format!(
-        "the actors render {height}×{width} frames but the policy takes {size}×{size}: set \
-         actor.height and actor.width to trainer.policy.image_size ({size})"
-    )
-}
-
-impl VecEnv for GatherEnv {
-    fn n_envs(&self) -> usize {
-        self.keys.len()
-    }
-
-    fn observe(&mut self) -> Result<Vec<Observation>, EnvError> {
-        if self.current.is_none() {
-            self.gather
-                .wait_step()
-                .map_err(|e| EnvError::Failed(e.to_string()))?;
-            self.read_batch()?;
-        }
-        // Observations are rebuilt from the held batch so repeated calls agree.
-        let current = self
-            .current
-            .as_ref()
-            .map(|obs| obs.iter().map(Observation::shallow_clone).collect());
-        current.ok_or_else(|| EnvError::Failed("no batch".into()))
-    }
-
-    fn step(&mut self, actions: &[String]) -> Result<Vec<StepFeedback>, EnvError> {
-        let outs: Vec<gather::ActionOut> = self
-            .keys
-            .iter()
-            .zip(actions)
-            .map(|(&(actor_id, env_id), action)| gather::ActionOut {
-                actor_id,
-                env_id,
-                action: action.clone(),
-                ..Default::default()
-            })
-            .collect();
-        self.gather
-            .publish_actions(&outs)
-            .map_err(|e| EnvError::Failed(e.to_string()))?;
-        self.current = None;
-        self.gather
-            .wait_step()
-            .map_err(|e| EnvError::Failed(e.to_string()))?;
-        self.read_batch()?;
-        Ok(std::mem::take(&mut self.feedback))
-    }
-
-    fn episode_scores(&mut self) -> Vec<Option<EpisodeScore>> {
-        std::mem::take(&mut self.scores)
-    }
-
-    /// The actors' expert labels of the held batch (None if any frame has none).
-    fn expert_actions(&self) -> Option<Vec<String>> {
-        self.experts.iter().cloned().collect()
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::agent::Observation;
+    use crate::train::StepFeedback;
 
     /// The nav toy with every reward NaN: each PPO update has a non-finite loss.
     struct NanRewards(NavToy);
@@ -905,20 +678,5 @@ mod tests {
                 .collect();
             assert_eq!(&tok.decode(&body).unwrap(), action);
         }
-    }
-
-    #[test]
-    fn frames_of_another_size_are_refused_naming_both_sizes() {
-        let rgb: Vec<u8> = (0..8 * 8 * 3).map(|i| (i % 251) as u8).collect();
-        let t = frame_tensor(&rgb, 8, 8, 8).unwrap();
-        assert_eq!(t.size(), [8, 8, 3]);
-        assert_eq!(t.kind(), tch::Kind::Uint8);
-        // Row-major H×W×3 as rendered: pixel (1, 2), channel 1.
-        assert_eq!(t.int64_value(&[1, 2, 1]), i64::from(rgb[(8 + 2) * 3 + 1]));
-        let err = frame_tensor(&rgb[..6 * 4 * 3], 6, 4, 8)
-            .unwrap_err()
-            .to_string();
-        assert!(err.contains("6×4") && err.contains("8×8"), "{err}");
-        assert!(frame_tensor(&rgb[..10], 8, 8, 8).is_err());
     }
 }

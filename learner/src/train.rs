@@ -2,6 +2,7 @@
 //! `VecEnv`, then one PPO update. Owns the model, optimizer, RNGs and counters —
 //! everything a checkpoint must hold.
 
+use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use rand::SeedableRng;
@@ -67,6 +68,11 @@ pub trait VecEnv {
     /// start); None where the env has no expert.
     fn expert_actions(&self) -> Option<Vec<String>> {
         None
+    }
+    /// The source's own running counters (frames per actor, cut episodes, actors
+    /// that died), logged with every update under `env/`; empty where it has none.
+    fn counters(&self) -> BTreeMap<String, f64> {
+        BTreeMap::new()
     }
 }
 
@@ -255,6 +261,9 @@ pub struct IterationStats {
     pub phase: &'static str,
     /// With `overlap_collection`: the staleness and where the overlapped time went.
     pub overlap: Option<OverlapStats>,
+    /// The env source's counters after this iteration ([`VecEnv::counters`]).
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub env: BTreeMap<String, f64>,
 }
 
 fn phase_name(objective: ppo::Objective) -> &'static str {
@@ -401,6 +410,7 @@ impl Trainer {
             iteration_s: begun.elapsed().as_secs_f64(),
             phase: phase_name(objective),
             overlap: None,
+            env: BTreeMap::new(),
         })
     }
 

@@ -226,6 +226,17 @@ pub fn save_f32(
     tensors: &[(String, Vec<usize>, Vec<u8>)],
     metadata: HashMap<String, String>,
 ) -> Result<(), SaveWeightsError> {
+    save_f32_spread(path, tensors, metadata, std::time::Duration::ZERO)
+}
+
+/// [`save_f32`] with the write of the temporary file spread over `spread` (in 16 pieces,
+/// a pause before each), so that a test can kill the process in the middle of a write.
+pub fn save_f32_spread(
+    path: &Path,
+    tensors: &[(String, Vec<usize>, Vec<u8>)],
+    metadata: HashMap<String, String>,
+    spread: std::time::Duration,
+) -> Result<(), SaveWeightsError> {
     let write_err = |reason: String| SaveWeightsError::Write {
         path: path.to_path_buf(),
         reason,
@@ -239,8 +250,14 @@ pub fn save_f32(
         })
         .collect::<Result<Vec<_>, _>>()?;
     let tmp = path.with_extension("safetensors.tmp");
-    safetensors::serialize_to_file(views, Some(metadata), &tmp)
-        .map_err(|e| write_err(e.to_string()))?;
+    if spread.is_zero() {
+        safetensors::serialize_to_file(views, Some(metadata), &tmp)
+            .map_err(|e| write_err(e.to_string()))?;
+    } else {
+        let bytes =
+            safetensors::serialize(views, Some(metadata)).map_err(|e| write_err(e.to_string()))?;
+        write_spread(&tmp, &bytes, spread).map_err(|e| write_err(e.to_string()))?;
+    }
     // Synced before the rename, so a crash leaves the old file or the whole new one.
     std::fs::File::open(&tmp)
         .and_then(|f| f.sync_all())
@@ -251,6 +268,18 @@ pub fn save_f32(
         if let Err(e) = std::fs::File::open(parent).and_then(|d| d.sync_all()) {
             tracing::debug!(dir = %parent.display(), "cannot sync the directory: {e}");
         }
+    }
+    Ok(())
+}
+
+fn write_spread(path: &Path, bytes: &[u8], spread: std::time::Duration) -> std::io::Result<()> {
+    use std::io::Write;
+    const PIECES: u32 = 16;
+    let mut file = std::fs::File::create(path)?;
+    for piece in bytes.chunks(bytes.len().div_ceil(PIECES as usize).max(1)) {
+        std::thread::sleep(spread / PIECES);
+        file.write_all(piece)?;
+        file.flush()?;
     }
     Ok(())
 }

@@ -81,6 +81,15 @@ pub struct Args {
     /// warm-up (default 6, 3 with --quick).
     #[arg(long)]
     pub e2e_updates: Option<u64>,
+    /// Learner: steps per synthetic episode (rung 1's are about 8, rung 2's about 22); the
+    /// config's perception and state lines, when on, add a view line of their length.
+    #[arg(long, default_value_t = 8)]
+    pub episode_len: usize,
+    /// Learner: the baseline is the config with these overrides as well
+    /// (`learner.trainer.policy.truncate_keep=1`, repeatable) instead of the earlier
+    /// learner path.
+    #[arg(long = "baseline-set", value_name = "KEY=VALUE")]
+    pub baseline_sets: Vec<String>,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -315,13 +324,17 @@ fn learner(args: &Args) -> anyhow::Result<Section> {
     if args.quick {
         candidate.ppo.rollout_len = 4;
     }
-    let baseline = candidate.todays_path();
+    let (baseline, baseline_name) = learner_baseline(args, &candidate)?;
     let spec = learner::bench::BenchSpec {
         candidate,
         baseline: Some(baseline),
         batches: vec![n_envs],
         actions,
         rounds: if args.quick { 2 } else { 6 },
+        shape: learner::bench::EpisodeShape {
+            episode_len: args.episode_len,
+            view: view_line(&cfg.sim.view),
+        },
     };
     let tokenizer = Arc::new(learner::tokenizer::Tokenizer::load_default(
         cfg.learner.tokenizer.as_deref(),
@@ -337,9 +350,14 @@ fn learner(args: &Args) -> anyhow::Result<Section> {
             c.steps_per_s,
         );
         if let Some(base) = &b.baseline {
-            row = row.vs("the earlier learner path", base.steps_per_s);
+            row = row.vs(&baseline_name, base.steps_per_s);
         }
-        rows.push(row.goal(Goal::ratio(Cmp::AtLeast, 8.0)));
+        // The 8x goal is against the earlier path, not against another setting.
+        rows.push(if args.baseline_sets.is_empty() {
+            row.goal(Goal::ratio(Cmp::AtLeast, 8.0))
+        } else {
+            row
+        });
         rows.push(
             Row::new(
                 "model FLOPs per env step",
@@ -347,7 +365,7 @@ fn learner(args: &Args) -> anyhow::Result<Section> {
                 c.flops_per_env_step / 1e6,
             )
             .vs(
-                "the earlier learner path",
+                &baseline_name,
                 b.baseline
                     .as_ref()
                     .map_or(0.0, |p| p.flops_per_env_step / 1e6),
@@ -368,7 +386,7 @@ fn learner(args: &Args) -> anyhow::Result<Section> {
         }
         if let Some(x) = b.speedup {
             notes.push(format!(
-                "median over rounds of (earlier ÷ this) iteration time: {x:.2}×"
+                "median over rounds of (baseline ÷ this) iteration time: {x:.2}×; baseline: {baseline_name}"
             ));
         }
     }
@@ -392,21 +410,75 @@ fn learner(args: &Args) -> anyhow::Result<Section> {
             "The main job's trainer config (policy `{}`, {} envs, rollout {}, {} valid actions \
              per env) on {}, {} torch thread(s), synthetic frames: one warm-up iteration per \
              path, then {} timed rounds of one rollout plus one PPO update on each path, in \
-             alternating order. Baseline: the same config on the earlier learner path \
-             (dense embedding gradients, a decoder row per step). FLOPs are counted \
-             analytically (decoder and vision; a backward counts two forwards).",
+             alternating order; synthetic episodes of {} steps{}. Baseline: {}. FLOPs are \
+             counted analytically (decoder and vision; a backward counts two forwards).",
             r.config,
             n_envs,
             spec.candidate.ppo.rollout_len,
             r.actions,
             r.device,
             r.threads,
-            spec.rounds
+            spec.rounds,
+            spec.shape.episode_len,
+            if spec.shape.view.is_some() {
+                " with a seen-objects and state view line, as the config's view has"
+            } else {
+                ""
+            },
+            if args.baseline_sets.is_empty() {
+                "the same config on the earlier learner path (dense embedding gradients, a \
+                 decoder row per step)"
+                    .to_owned()
+            } else {
+                baseline_name.clone()
+            },
         ),
         rows,
         notes,
         raw: raw(&r),
     })
+}
+
+/// The learner bench's baseline: the earlier learner path, or with `--baseline-set` the
+/// config with those overrides as well (the same keys as `--set`: the whole run config,
+/// of which the trainer is kept). Returns it with its name for the report.
+fn learner_baseline(
+    args: &Args,
+    candidate: &learner::train::TrainerConfig,
+) -> anyhow::Result<(learner::train::TrainerConfig, String)> {
+    if args.baseline_sets.is_empty() {
+        return Ok((
+            candidate.todays_path(),
+            "the earlier learner path".to_owned(),
+        ));
+    }
+    let sets = [args.sets.as_slice(), args.baseline_sets.as_slice()].concat();
+    let base: crate::run_config::RunConfig = crate::config::load(args.config.as_deref(), &sets)?;
+    let mut base = base.learner.trainer;
+    if args.quick {
+        base.ppo.rollout_len = candidate.ppo.rollout_len;
+    }
+    Ok((
+        base,
+        format!("this path with {}", args.baseline_sets.join(", ")),
+    ))
+}
+
+/// A rung-2 view line as the actors send it (four seen objects, the robot's state), for
+/// the lines `view` turns on; None when it turns on none.
+fn view_line(view: &sim::view::ViewConfig) -> Option<String> {
+    let lines: Vec<&str> = [
+        view.perception_text.then_some(
+            "Seen: red cup on the sofa, blue cup on the coffee table, large bowl on the \
+             kitchen counter, green plate on the dining table",
+        ),
+        view.state_text
+            .then_some("You are at the sofa, holding nothing."),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    (!lines.is_empty()).then(|| lines.join("\n"))
 }
 
 fn broker(args: &Args) -> anyhow::Result<Section> {

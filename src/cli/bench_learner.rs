@@ -59,6 +59,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         batches: args.batch.clone(),
         actions: learner::bench::synthetic_actions(),
         rounds: args.rounds,
+        shape: learner::bench::EpisodeShape::default(),
     };
     let tokenizer = Arc::new(learner::tokenizer::Tokenizer::load_default(
         args.tokenizer.as_deref(),

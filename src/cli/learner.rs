@@ -20,7 +20,7 @@ pub struct Args {
     /// Train on the in-process nav toy task with this many envs instead.
     #[arg(long)]
     pub toy: Option<usize>,
-    /// Resume from a checkpoint.
+    /// Resume from a checkpoint file, or the newest in a directory or run directory.
     #[arg(long)]
     pub resume: Option<PathBuf>,
     /// Stay on the CPU even when CUDA is present.

@@ -7,6 +7,7 @@
 //! staleness bound blocks it) and the wait is counted, rather than collecting a rollout
 //! that would be two updates old.
 
+use std::collections::BTreeMap;
 use serde::Serialize;
 
 use super::collect::{Collector, Rollout};
@@ -152,6 +153,7 @@ impl Trainer {
             iteration_s: begun.elapsed().as_secs_f64(),
             phase: super::phase_name(objective),
             overlap: Some(overlap),
+            env: BTreeMap::new(),
         })
     }
 }
