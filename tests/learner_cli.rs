@@ -67,8 +67,8 @@ fn a_kill_during_a_checkpoint_write_leaves_the_last_whole_checkpoint_to_resume()
     let run_dir = dir.path().join("run");
     let ckpts = run_dir.join("checkpoints");
     let run_dir_s = run_dir.to_str().unwrap();
-    // Every update writes a checkpoint, each spread over 4 s, so the kill below lands
-    // inside the second write.
+    // Every update writes a checkpoint, each spread over 4 s, so a kill as soon as the
+    // second write has begun lands inside it.
     let mut child = common::askact()
         .args(["learner", "--toy", "2", "--updates", "1000", "--cpu"])
         .args(["--run-dir", run_dir_s])
@@ -88,15 +88,16 @@ fn a_kill_during_a_checkpoint_write_leaves_the_last_whole_checkpoint_to_resume()
         );
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
-    // A quarter of the way into the second write.
-    std::thread::sleep(std::time::Duration::from_millis(1000));
     child.kill().unwrap();
     child.wait().unwrap();
-    let whole = std::fs::metadata(&first).unwrap().len();
-    let partial = std::fs::metadata(&second_tmp).unwrap().len();
+    let whole = std::fs::metadata(&first).unwrap();
+    let partial = std::fs::metadata(&second_tmp)
+        .map(|m| m.len())
+        .expect("the kill missed the write: its temporary file is gone");
     assert!(
-        partial < whole,
-        "the kill missed the write: {partial} of {whole} bytes"
+        partial < whole.len(),
+        "the kill missed the write: {partial} of {} bytes",
+        whole.len()
     );
     assert!(!ckpts.join("checkpoint-000002.safetensors").exists());
 
@@ -121,9 +122,15 @@ fn a_kill_during_a_checkpoint_write_leaves_the_last_whole_checkpoint_to_resume()
     ]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "resume failed: {stderr}");
-    assert!(stderr.contains("checkpoint-000001.safetensors"), "{stderr}");
     let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(summary["updates"], 3, "{summary}");
+    // Resumed, not restarted: checkpoint 1 was not written again.
+    let after = std::fs::metadata(&first).unwrap();
+    assert_eq!(
+        after.modified().unwrap(),
+        whole.modified().unwrap(),
+        "{stderr}"
+    );
     assert!(!second_tmp.exists(), "the partial write was left behind");
     assert!(ckpts.join("checkpoint-000003.safetensors").exists());
 }

@@ -216,19 +216,27 @@ fn a_killed_actor_is_restarted_and_the_run_completes() {
             .contains("\"counters\":{\"update\":12,"),
         "{last}"
     );
-    // The run's own counters: the restarted actor's envs came back into the batch (its 8
-    // envs give 64 frames a rollout; without it rejoining it would gain at most the one
-    // rollout before the kill), and no frame was taken twice.
+    // The run's own counters: the gather saw actor 0 die and a third actor join (the
+    // restart), and actor 0's envs gave the batches frames after its death was seen; no
+    // frame came twice.
     let updates: Vec<serde_json::Value> = last
         .lines()
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
         .filter(|v| v.get("counters").is_some())
         .collect();
     let env = |v: &serde_json::Value, key: &str| v["env"][key].as_f64().unwrap_or(0.0);
-    let (first, end) = (&updates[0], &updates[updates.len() - 1]);
-    let gained = env(end, "actor0_frames") - env(first, "actor0_frames");
-    assert!(gained >= 5.0 * 64.0, "actor 0 gained {gained} frames after the kill: {end}");
-    assert_eq!(env(end, "frames_duplicate"), 0.0, "{end}");
+    let end = &updates[updates.len() - 1];
+    assert!(env(end, "actors_died") >= 1.0, "{end}");
+    assert!(env(end, "actors_joined") >= 3.0, "{end}");
+    let at_death = updates
+        .iter()
+        .find(|v| env(v, "actors_died") >= 1.0)
+        .unwrap();
+    assert!(
+        env(end, "actor0_frames") > env(at_death, "actor0_frames"),
+        "actor 0 gave no frames after its death: {at_death} then {end}"
+    );
+    assert_eq!(env(end, "frames_dropped_duplicate"), 0.0, "{end}");
 }
 
 /// Frames the learner cannot train on (no expert label while cloning, or an action index

@@ -41,10 +41,14 @@ pub struct GatherEnv {
     /// Questions of each env's running episode, for ARS/QR.
     tallies: HashMap<(u32, u32), QuestionTally>,
     scores: Vec<Option<EpisodeScore>>,
-    /// Frames each actor contributed to the batches read (what training saw of it).
+    /// Frames each actor contributed to the batches read (also those of rollouts dropped
+    /// when the batch changed).
     frames_by_actor: BTreeMap<u32, u64>,
-    /// Steps that ended an episode the actor reset for another reason ([`feedback_of`]).
+    /// Steps that ended an episode the actor reset for another reason ([`feedback_of`]),
+    /// counted when `step` hands their feedback over (not for a batch's first frames).
     episodes_cut: u64,
+    /// The cut steps of the held batch's feedback.
+    batch_cuts: u64,
 }
 
 /// K of an env's running episode (from its first observation) and its questions so far.
@@ -95,6 +99,7 @@ impl GatherEnv {
             scores: Vec::new(),
             frames_by_actor: BTreeMap::new(),
             episodes_cut: 0,
+            batch_cuts: 0,
         };
         env.keys = env
             .gather
@@ -121,6 +126,7 @@ impl GatherEnv {
         let mut feedback = Vec::with_capacity(batch.len());
         let mut scores = Vec::with_capacity(batch.len());
         let mut experts = Vec::with_capacity(batch.len());
+        let mut cuts = 0u64;
         for entry in &batch {
             let h = entry.header;
             let key = (entry.actor_id, entry.env_id);
@@ -181,13 +187,13 @@ impl GatherEnv {
                 valid_actions,
                 perception: (!view.is_empty()).then(|| view.to_owned()),
             });
-            let fb = feedback_of(h.flags, h.reward);
-            self.episodes_cut += u64::from(fb.done && h.flags & obs_flags::DONE == 0);
             *self.frames_by_actor.entry(entry.actor_id).or_default() += 1;
-            feedback.push(fb);
+            cuts += u64::from(has(obs_flags::EPISODE_START) && !has(obs_flags::DONE));
+            feedback.push(feedback_of(h.flags, h.reward));
         }
         self.current = Some(obs);
         self.feedback = feedback;
+        self.batch_cuts = cuts;
         self.scores = scores;
         self.experts = experts;
         Ok(())
@@ -274,6 +280,7 @@ impl VecEnv for GatherEnv {
             .wait_step()
             .map_err(|e| EnvError::Failed(e.to_string()))?;
         self.read_batch()?;
+        self.episodes_cut += self.batch_cuts;
         Ok(std::mem::take(&mut self.feedback))
     }
 
@@ -281,7 +288,6 @@ impl VecEnv for GatherEnv {
         std::mem::take(&mut self.scores)
     }
 
-    /// The actors' expert labels of the held batch (None if any frame has none).
     fn counters(&self) -> BTreeMap<String, f64> {
         let g = self.gather.stats();
         let mut out: BTreeMap<String, f64> = self
@@ -294,13 +300,14 @@ impl VecEnv for GatherEnv {
             ("actors_joined", g.actors_joined),
             ("actors_died", g.actors_died),
             ("frames_lost", g.frames_lost),
-            ("frames_duplicate", g.dropped_duplicate),
+            ("frames_dropped_duplicate", g.dropped_duplicate),
         ] {
             out.insert(name.to_owned(), n as f64);
         }
         out
     }
 
+    /// The actors' expert labels of the held batch (None if any frame has none).
     fn expert_actions(&self) -> Option<Vec<String>> {
         self.experts.iter().cloned().collect()
     }

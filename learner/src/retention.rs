@@ -46,11 +46,22 @@ pub fn remove_partial(dir: &Path) -> Vec<PathBuf> {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return Vec::new();
     };
-    entries
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.to_str().is_some_and(|s| s.ends_with(".safetensors.tmp")))
-        .filter(|p| std::fs::remove_file(p).is_ok())
-        .collect()
+    let mut removed = Vec::new();
+    for path in entries.filter_map(|e| e.ok().map(|e| e.path())) {
+        if !path
+            .to_str()
+            .is_some_and(|s| s.ends_with(".safetensors.tmp"))
+        {
+            continue;
+        }
+        match std::fs::remove_file(&path) {
+            Ok(()) => removed.push(path),
+            Err(e) => {
+                tracing::warn!(path = %path.display(), "cannot delete a partial checkpoint: {e}")
+            }
+        }
+    }
+    removed
 }
 
 /// The newest checkpoint in `dir`; None when there is none or `dir` cannot be read.

@@ -102,8 +102,8 @@ pub struct LearnerConfig {
     pub checkpoint_every: u64,
     /// Keep the newest this many checkpoints and the best held-out one (0 = keep all).
     pub keep_checkpoints: usize,
-    /// Spread each checkpoint's write over at least this many ms (0 = at once): lets a
-    /// test kill a run in the middle of a write.
+    /// Spread each checkpoint's write over about this many ms (0 = at once): lets a test
+    /// kill a run in the middle of a write.
     #[serde(skip_serializing_if = "is_zero")]
     pub checkpoint_write_ms: u64,
     /// Resume from this checkpoint.

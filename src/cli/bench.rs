@@ -81,13 +81,15 @@ pub struct Args {
     /// warm-up (default 6, 3 with --quick).
     #[arg(long)]
     pub e2e_updates: Option<u64>,
-    /// Learner: steps per synthetic episode (rung 1's are about 8, rung 2's about 22); the
-    /// config's perception and state lines, when on, add a view line of their length.
-    #[arg(long, default_value_t = 8)]
-    pub episode_len: usize,
+    /// Learner: steps per synthetic episode (rung 1's are about 8, rung 2's about 22). When
+    /// the config turns on the perception or state line, each step also gets a fixed
+    /// rung-2-sized sample of that line.
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u64).range(1..))]
+    pub episode_len: u64,
     /// Learner: the baseline is the config with these overrides as well
     /// (`learner.trainer.policy.truncate_keep=1`, repeatable) instead of the earlier
-    /// learner path.
+    /// learner path. Only the trainer's keys matter, and `--quick` sets both paths'
+    /// rollout length.
     #[arg(long = "baseline-set", value_name = "KEY=VALUE")]
     pub baseline_sets: Vec<String>,
 }
@@ -332,7 +334,7 @@ fn learner(args: &Args) -> anyhow::Result<Section> {
         actions,
         rounds: if args.quick { 2 } else { 6 },
         shape: learner::bench::EpisodeShape {
-            episode_len: args.episode_len,
+            episode_len: args.episode_len as usize,
             view: view_line(&cfg.sim.view),
         },
     };

@@ -7,8 +7,8 @@
 //! staleness bound blocks it) and the wait is counted, rather than collecting a rollout
 //! that would be two updates old.
 
-use std::collections::BTreeMap;
 use serde::Serialize;
+use std::collections::BTreeMap;
 
 use super::collect::{Collector, Rollout};
 use super::{IterationStats, TrainError, Trainer, VecEnv};
