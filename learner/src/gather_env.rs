@@ -240,6 +240,14 @@ fn frame_size_mismatch(height: u32, width: u32, size: i64) -> String {
     )
 }
 
+/// A termination request (SIGINT/SIGTERM seen by iceoryx2) is a stop, not a failure.
+fn gather_failed(e: gather::GatherError) -> EnvError {
+    match e {
+        gather::GatherError::Terminated => EnvError::Interrupted,
+        other => EnvError::Failed(other.to_string()),
+    }
+}
+
 impl VecEnv for GatherEnv {
     fn n_envs(&self) -> usize {
         self.keys.len()
@@ -247,9 +255,7 @@ impl VecEnv for GatherEnv {
 
     fn observe(&mut self) -> Result<Vec<Observation>, EnvError> {
         if self.current.is_none() {
-            self.gather
-                .wait_step()
-                .map_err(|e| EnvError::Failed(e.to_string()))?;
+            self.gather.wait_step().map_err(gather_failed)?;
             self.read_batch()?;
         }
         // Observations are rebuilt from the held batch so repeated calls agree.
@@ -272,13 +278,9 @@ impl VecEnv for GatherEnv {
                 ..Default::default()
             })
             .collect();
-        self.gather
-            .publish_actions(&outs)
-            .map_err(|e| EnvError::Failed(e.to_string()))?;
+        self.gather.publish_actions(&outs).map_err(gather_failed)?;
         self.current = None;
-        self.gather
-            .wait_step()
-            .map_err(|e| EnvError::Failed(e.to_string()))?;
+        self.gather.wait_step().map_err(gather_failed)?;
         self.read_batch()?;
         self.episodes_cut += self.batch_cuts;
         Ok(std::mem::take(&mut self.feedback))

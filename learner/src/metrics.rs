@@ -84,10 +84,103 @@ pub fn scalars(s: &IterationStats) -> Vec<(&'static str, f32)> {
     v
 }
 
+/// Where a resumed run starts its metrics: the checkpoint's update and env step, and
+/// whether it evaluates again at that update before training.
+#[derive(Debug, Clone, Copy)]
+pub struct ResumePoint {
+    pub update: u64,
+    pub global_step: u64,
+    pub eval_again: bool,
+}
+
+/// The file that keeps what a resume takes out of `metrics.jsonl`.
+pub const REWOUND_FILE: &str = "metrics.rewound.jsonl";
+
+/// The update a `metrics.jsonl` line belongs to, and whether it is an eval line; `None`
+/// for a line that does not parse (torn by a kill mid-write).
+fn line_update(line: &str) -> Option<(u64, bool)> {
+    let v: serde_json::Value = serde_json::from_str(line).ok()?;
+    if v.get("eval").is_some() {
+        return v.get("update")?.as_u64().map(|u| (u, true));
+    }
+    v.get("counters")?
+        .get("update")?
+        .as_u64()
+        .map(|u| (u, false))
+}
+
+/// Takes out of `dir/metrics.jsonl` every line written after the checkpoint a run
+/// resumes (those updates run again; an eval at the checkpoint's own update too when it
+/// runs again) and every torn line, appending them to [`REWOUND_FILE`] beside it, so the
+/// log has each update once and nothing is lost. Returns how many lines moved.
+pub fn rewind_jsonl(dir: &Path, at: ResumePoint) -> Result<usize, MetricsError> {
+    let path = dir.join("metrics.jsonl");
+    let err = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| MetricsError::Jsonl { path, source }
+    };
+    let text = match std::fs::read_to_string(&path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(e) => return Err(err(&path)(e)),
+    };
+    let (mut kept, mut moved) = (String::new(), String::new());
+    for line in text.lines().filter(|l| !l.trim().is_empty()) {
+        let keep = match line_update(line) {
+            Some((u, true)) => u < at.update || (u == at.update && !at.eval_again),
+            Some((u, false)) => u <= at.update,
+            None => false,
+        };
+        let out = if keep { &mut kept } else { &mut moved };
+        out.push_str(line);
+        out.push('\n');
+    }
+    if moved.is_empty() {
+        return Ok(0);
+    }
+    let rewound = dir.join(REWOUND_FILE);
+    let mut side = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&rewound)
+        .map_err(err(&rewound))?;
+    side.write_all(moved.as_bytes())
+        .and_then(|()| side.sync_all())
+        .map_err(err(&rewound))?;
+    // Written aside and renamed, so a kill here leaves the old log or the new one.
+    let tmp = dir.join("metrics.jsonl.tmp");
+    std::fs::write(&tmp, kept.as_bytes()).map_err(err(&tmp))?;
+    std::fs::rename(&tmp, &path).map_err(err(&path))?;
+    Ok(moved.lines().count())
+}
+
 impl Metrics {
     /// TensorBoard events and `metrics.jsonl` under `dir`.
     pub fn create(dir: &Path) -> Result<Self, MetricsError> {
-        let tb = EventWriter::create(dir)?;
+        Self::create_at(dir, None)
+    }
+
+    /// As [`Metrics::create`]; for a resumed run, first rewinds `metrics.jsonl` to the
+    /// checkpoint ([`rewind_jsonl`]) and marks the restart in TensorBoard, so neither
+    /// shows a step twice.
+    pub fn create_at(dir: &Path, resume: Option<ResumePoint>) -> Result<Self, MetricsError> {
+        if let Some(at) = resume {
+            let moved = rewind_jsonl(dir, at)?;
+            if moved > 0 {
+                tracing::warn!(
+                    lines = moved,
+                    update = at.update,
+                    file = %dir.join(REWOUND_FILE).display(),
+                    "metrics written after the resumed checkpoint set aside"
+                );
+            }
+        }
+        let mut tb = EventWriter::create(dir)?;
+        if let Some(at) = resume {
+            // One past the checkpoint's step: its own update's scalars stay shown.
+            tb.session_start(at.global_step as i64 + 1)?;
+            tb.flush()?;
+        }
         let jsonl_path = dir.join("metrics.jsonl");
         let file = std::fs::OpenOptions::new()
             .create(true)
@@ -162,5 +255,81 @@ impl Metrics {
             "global_step": global_step,
         });
         self.write_line(&line)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn update_line(update: u64) -> String {
+        format!(
+            "{{\"rollout\":{{}},\"counters\":{{\"update\":{update},\"global_step\":{}}}}}",
+            update * 128
+        )
+    }
+
+    fn eval_line(update: u64) -> String {
+        format!(
+            "{{\"eval\":{{}},\"global_step\":{},\"update\":{update}}}",
+            update * 128
+        )
+    }
+
+    #[test]
+    fn a_resume_sets_aside_what_came_after_its_checkpoint_and_torn_lines() {
+        let dir = tempfile::tempdir().unwrap();
+        let lines = [
+            eval_line(0),
+            update_line(1),
+            update_line(2),
+            eval_line(2),
+            update_line(3),
+            "{\"rollout\":{\"epis".to_string(),
+        ];
+        std::fs::write(dir.path().join("metrics.jsonl"), lines.join("\n") + "\n").unwrap();
+        let at = ResumePoint {
+            update: 2,
+            global_step: 256,
+            eval_again: true,
+        };
+        assert_eq!(rewind_jsonl(dir.path(), at).unwrap(), 3);
+        let kept = std::fs::read_to_string(dir.path().join("metrics.jsonl")).unwrap();
+        assert_eq!(kept, format!("{}\n{}\n{}\n", lines[0], lines[1], lines[2]));
+        let aside = std::fs::read_to_string(dir.path().join(REWOUND_FILE)).unwrap();
+        assert_eq!(aside, format!("{}\n{}\n{}\n", lines[3], lines[4], lines[5]));
+        // Nothing more to set aside the second time; without an eval again, the
+        // checkpoint's eval line stays.
+        assert_eq!(rewind_jsonl(dir.path(), at).unwrap(), 0);
+        std::fs::write(dir.path().join("metrics.jsonl"), lines[..4].join("\n")).unwrap();
+        let no_eval = ResumePoint {
+            eval_again: false,
+            ..at
+        };
+        assert_eq!(rewind_jsonl(dir.path(), no_eval).unwrap(), 0);
+        assert_eq!(
+            rewind_jsonl(tempfile::tempdir().unwrap().path(), at).unwrap(),
+            0
+        );
+    }
+
+    #[test]
+    fn a_resumed_log_appends_after_the_kept_lines() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(
+            dir.path().join("metrics.jsonl"),
+            format!("{}\n{}\n", update_line(1), update_line(2)),
+        )
+        .unwrap();
+        let at = ResumePoint {
+            update: 1,
+            global_step: 128,
+            eval_again: false,
+        };
+        let mut m = Metrics::create_at(dir.path(), Some(at)).unwrap();
+        m.write_line(&update_line(2)).unwrap();
+        let log = std::fs::read_to_string(dir.path().join("metrics.jsonl")).unwrap();
+        assert_eq!(log, format!("{}\n{}\n", update_line(1), update_line(2)));
+        assert!(dir.path().join(REWOUND_FILE).is_file());
     }
 }

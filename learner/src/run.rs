@@ -348,7 +348,18 @@ fn train(
     for partial in crate::retention::remove_partial(&cfg.run_dir.join("checkpoints")) {
         tracing::warn!(path = %partial.display(), "removed a partial checkpoint write");
     }
-    let mut metrics = Metrics::create(&cfg.run_dir.join("tb"))?;
+    let eval_every = match &cfg.source {
+        EnvSource::Sim(s) => s.eval_every,
+        EnvSource::Gather(g) => g.eval_every,
+        EnvSource::Toy { .. } => 0,
+    };
+    // A resume runs again what came after its checkpoint: the log keeps each update once.
+    let resumed_at = cfg.resume.as_ref().map(|_| crate::metrics::ResumePoint {
+        update: trainer.counters.update,
+        global_step: trainer.counters.global_step,
+        eval_again: eval_every > 0,
+    });
+    let mut metrics = Metrics::create_at(&cfg.run_dir.join("tb"), resumed_at)?;
     // SIGINT/SIGTERM (from the launcher or a person) end the run after the current
     // update, with a checkpoint, rather than losing it.
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -368,11 +379,6 @@ fn train(
         tracing::info!(path = %path.display(), "checkpoint written");
         crate::retention::prune(&cfg.run_dir.join("checkpoints"), cfg.keep_checkpoints);
         Ok(path)
-    };
-    let eval_every = match &cfg.source {
-        EnvSource::Sim(s) => s.eval_every,
-        EnvSource::Gather(g) => g.eval_every,
-        EnvSource::Toy { .. } => 0,
     };
     let mut evaluate = |trainer: &Trainer, metrics: &mut Metrics| -> Result<(), RunError> {
         let Some(eval_env) = eval_env.as_mut() else {
@@ -470,6 +476,11 @@ fn train(
                     });
                 }
                 continue;
+            }
+            Err(TrainError::Env(EnvError::Interrupted)) => {
+                // Only the rollout in flight is lost; the checkpoint below keeps the rest.
+                tracing::info!("stop requested while collecting: checkpointing");
+                break;
             }
             Err(TrainError::Env(e @ EnvError::BatchChanged { .. })) => {
                 tracing::warn!(error = %e, "rollout dropped");

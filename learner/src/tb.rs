@@ -59,7 +59,8 @@ fn put_bytes(out: &mut Vec<u8>, field: u32, bytes: &[u8]) {
     out.extend_from_slice(bytes);
 }
 
-/// `Event { wall_time = 1 (double), step = 2 (int64), file_version = 3 | summary = 5 }`.
+/// `Event { wall_time = 1 (double), step = 2 (int64), file_version = 3 | summary = 5 |
+/// session_log = 7 }`.
 fn event(wall_time: f64, step: i64, body: EventBody<'_>) -> Vec<u8> {
     let mut out = Vec::new();
     put_key(&mut out, 1, 1);
@@ -80,6 +81,13 @@ fn event(wall_time: f64, step: i64, body: EventBody<'_>) -> Vec<u8> {
             }
             put_bytes(&mut out, 5, &summary);
         }
+        EventBody::SessionStart => {
+            // SessionLog { status = 1 (enum): START = 1 }.
+            let mut log = Vec::new();
+            put_key(&mut log, 1, 0);
+            put_varint(&mut log, 1);
+            put_bytes(&mut out, 7, &log);
+        }
     }
     out
 }
@@ -87,6 +95,7 @@ fn event(wall_time: f64, step: i64, body: EventBody<'_>) -> Vec<u8> {
 enum EventBody<'a> {
     FileVersion(&'a str),
     Scalars(&'a [(&'a str, f32)]),
+    SessionStart,
 }
 
 fn frame(record: &[u8]) -> Vec<u8> {
@@ -158,6 +167,13 @@ impl EventWriter {
     /// Several scalars at one step, in one event.
     pub fn scalars(&mut self, step: i64, values: &[(&str, f32)]) -> Result<(), TbError> {
         self.write_record(&event(now_secs(), step, EventBody::Scalars(values)))
+    }
+
+    /// A session (re)start at `step`: TensorBoard drops every event of this run at
+    /// `step` or later written before it (its purge of orphaned data), so a resumed run
+    /// shows the steps after its checkpoint once, not the dead run's copy too.
+    pub fn session_start(&mut self, step: i64) -> Result<(), TbError> {
+        self.write_record(&event(now_secs(), step, EventBody::SessionStart))
     }
 
     pub fn flush(&mut self) -> Result<(), TbError> {
@@ -274,6 +290,23 @@ mod tests {
                 ("charts/episodic_return".into(), 1.5),
                 ("losses/value_loss".into(), -0.25)
             ]
+        );
+    }
+
+    #[test]
+    fn a_session_start_is_a_session_log_with_status_start_at_its_step() {
+        let record = event(1.0, 385, EventBody::SessionStart);
+        let top = fields(&record);
+        let step = top.iter().find(|(f, _, _)| *f == 2).unwrap();
+        assert_eq!(u64::from_le_bytes(step.2.clone().try_into().unwrap()), 385);
+        let (_, wire, log) = top.iter().find(|(f, _, _)| *f == 7).unwrap();
+        assert_eq!(*wire, 2);
+        let status = fields(log);
+        assert_eq!(status.len(), 1);
+        assert_eq!(status[0].0, 1);
+        assert_eq!(
+            u64::from_le_bytes(status[0].2.clone().try_into().unwrap()),
+            1
         );
     }
 }

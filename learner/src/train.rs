@@ -43,6 +43,10 @@ pub enum EnvError {
     BatchChanged { envs: usize },
     #[error("env batch failed: {0}")]
     Failed(String),
+    /// A stop was requested (SIGINT/SIGTERM) while waiting on the envs: the rollout in
+    /// flight is dropped and the run ends with a checkpoint.
+    #[error("stop requested while waiting on the envs")]
+    Interrupted,
 }
 
 /// A batch of envs stepped in lock-step (in-process sims, the toy task, or the

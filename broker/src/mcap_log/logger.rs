@@ -259,7 +259,7 @@ fn writer_loop(
             } => {
                 specs.fill(&mut meta, split, spec_hash);
                 let key = (meta.actor_id, meta.env_id, meta.episode_id);
-                let path = cfg.dir.join(episode_file_name(&meta));
+                let path = unused_path(&cfg.dir, &episode_file_name(&meta));
                 match EpisodeWriter::create(&path, cfg, &meta) {
                     Ok(writer) => {
                         bump(&counters.episodes_started);

@@ -406,3 +406,44 @@ fn replay_reads_timeline_and_refuses_to_verify_without_a_spec() {
     let pngs = replay::export_frames(&log, &dir.path().join("frames")).unwrap();
     assert_eq!(pngs.len(), 3);
 }
+
+/// An actor that restarts (or a resumed run) counts its episodes from 0 again: the
+/// second log of an episode id gets its own file, and the first stays whole.
+#[test]
+fn an_episode_id_logged_again_gets_a_new_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = McapLogConfig {
+        dir: dir.path().to_path_buf(),
+        ..McapLogConfig::default()
+    };
+    let logger = EpisodeLogger::spawn(cfg, sim::SimConfig::default()).unwrap();
+    let key = (1, 2, 7);
+    for steps in [2u64, 3] {
+        assert!(logger.send(begin(meta(7))));
+        for s in 0..steps {
+            logger.send(LogEvent::Step {
+                key,
+                record: Box::new(step(s)),
+            });
+        }
+        logger.send(LogEvent::End {
+            key,
+            final_metrics: serde_json::json!({"success": true}),
+        });
+    }
+    let stats = logger.close();
+    assert_eq!(stats.episodes_finished, 2);
+    let first = dir.path().join(episode_file_name(&meta(7)));
+    let again = unused_path(dir.path(), &episode_file_name(&meta(7)));
+    assert_eq!(
+        again.file_name().unwrap().to_str().unwrap(),
+        "episode-00000007-a1-e2.r2.mcap",
+        "the next free name after the two logged"
+    );
+    let second = dir.path().join("episode-00000007-a1-e2.r1.mcap");
+    for (path, steps) in [(first, 2), (second, 3)] {
+        let summary = summarize(&path).unwrap();
+        assert!(summary.complete, "{}", path.display());
+        assert_eq!(count(&summary, STEP_TOPIC), steps, "{}", path.display());
+    }
+}

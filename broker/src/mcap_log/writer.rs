@@ -63,6 +63,22 @@ pub fn episode_file_name(meta: &EpisodeMeta) -> String {
     )
 }
 
+/// `dir/name`, or, when a file is there already (an actor restarted, or the run was
+/// resumed, and counts its episodes from 0 again), the first free `stem.rK.mcap`: an
+/// earlier log is never overwritten.
+pub fn unused_path(dir: &Path, name: &str) -> PathBuf {
+    let first = dir.join(name);
+    if !first.exists() {
+        return first;
+    }
+    let stem = name.strip_suffix(".mcap").unwrap_or(name);
+    (1u32..)
+        .map(|k| dir.join(format!("{stem}.r{k}.mcap")))
+        .find(|p| !p.exists())
+        // The range is unbounded, so `find` returns only on a free name.
+        .unwrap_or(first)
+}
+
 impl EpisodeWriter {
     /// Creates `path` and writes the header, schemas, channels and the episode metadata.
     pub fn create(
