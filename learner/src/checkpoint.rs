@@ -82,6 +82,9 @@ pub enum CheckpointLoadError {
     },
 }
 
+/// Names of the KL reference's weights in a checkpoint (present once PPO took one).
+const REFERENCE_PREFIX: &str = "kl_reference.";
+
 fn prefixed(prefix: &str, vars: &BTreeMap<String, tch::Tensor>) -> Vec<(String, tch::Tensor)> {
     vars.iter()
         .map(|(k, v)| (format!("{prefix}{k}"), v.shallow_clone()))
@@ -115,6 +118,9 @@ pub fn save_spread(
             format!("adam.exp_avg_sq.{}", slot.name),
             slot.exp_avg_sq.shallow_clone(),
         ));
+    }
+    if let Some((reference, _)) = &trainer.reference {
+        named.extend(prefixed(REFERENCE_PREFIX, &weights::sorted_vars(reference)));
     }
     let tensors = named
         .iter()
@@ -214,7 +220,21 @@ pub fn load(trainer: &mut Trainer, path: &Path) -> Result<serde_json::Value, Che
             file.tensor(&format!("adam.exp_avg_sq.{}", slot.name), &shape)?,
         ));
     }
+    // PPO's KL reference, when the run had taken one, into a copy of its own.
+    let reference = if file
+        .names()?
+        .iter()
+        .any(|n| n.starts_with(REFERENCE_PREFIX))
+    {
+        let (vs, policy) = trainer.frozen_copy().map_err(|e| bad(e.to_string()))?;
+        let vars = weights::sorted_vars(&vs);
+        weights::load_into(&file, &vars, REFERENCE_PREFIX, ExtraTensors::Refuse)?;
+        Some((vs, policy))
+    } else {
+        None
+    };
     weights::load_into(&file, &model, "model.", ExtraTensors::Refuse)?;
+    trainer.reference = reference;
     let _guard = tch::no_grad_guard();
     for (slot, (m, v)) in trainer.adam.slots.iter_mut().zip(moments) {
         let device = slot.exp_avg.device();
@@ -262,6 +282,21 @@ mod tests {
     /// K updates straight == J updates, save, load into a fresh trainer, K − J more.
     #[test]
     fn resume_is_bit_exact() {
+        assert_resume_is_bit_exact(config());
+    }
+
+    /// PPO's KL reference (taken at its first update) comes back from the checkpoint:
+    /// were it taken again from the resumed policy, the KL term and so the weights after
+    /// the resume would differ.
+    #[test]
+    fn a_resume_keeps_the_kl_reference() {
+        let mut cfg = config();
+        cfg.ppo.ref_kl_coef = 0.5;
+        assert_resume_is_bit_exact(cfg);
+    }
+
+    fn assert_resume_is_bit_exact(config: TrainerConfig) {
+        let config = || config.clone();
         tch::set_num_threads(1);
         let (k, j) = (4, 2);
         let mut straight = Trainer::new(config(), tokenizer(), N_ENVS, Device::Cpu).unwrap();

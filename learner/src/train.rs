@@ -294,9 +294,9 @@ pub struct Trainer {
     /// When the first iteration began, and the step count then (a resume starts the
     /// clock anew): the origin of CleanRL's SPS.
     clock: Option<(std::time::Instant, u64)>,
-    /// A frozen copy of the policy PPO started from (or was resumed into), for
-    /// `ppo.ref_kl_coef`; taken at the first PPO update.
-    reference: Option<(VarStore, Policy)>,
+    /// A frozen copy of the policy PPO started from, for `ppo.ref_kl_coef`; taken at
+    /// the first PPO update and kept in checkpoints, so a resumed run keeps its anchor.
+    pub(crate) reference: Option<(VarStore, Policy)>,
     /// With `overlap_collection`: the weights that collect while an update runs, the
     /// rollout they collected for the next update, and how often the bound held one back.
     acting: Option<(VarStore, Policy)>,
@@ -476,7 +476,7 @@ impl Trainer {
     }
 
     /// The policy's weights now, in a VarStore of their own that nothing trains.
-    fn frozen_copy(&self) -> Result<(VarStore, Policy), TrainError> {
+    pub(crate) fn frozen_copy(&self) -> Result<(VarStore, Policy), TrainError> {
         let mut vs = VarStore::new(self.policy.device);
         // Seeded, so building it leaves libtorch's global generator alone.
         let policy = Policy::build_seeded(&vs.root(), &self.cfg.policy, 0)?;
