@@ -255,8 +255,10 @@ pub fn write_role_configs(
         source.expect_actors = cfg.train.actors;
     }
     let envs = u64::from(cfg.train.actors.max(1)) * u64::from(actor.n_envs.max(1));
-    let steps_per_update = envs * (learner.trainer.ppo.rollout_len as u64).max(1);
-    learner.total_updates = cfg.train.total_steps.div_ceil(steps_per_update).max(1);
+    learner.total_updates = learner
+        .trainer
+        .updates_for_steps(cfg.train.total_steps, 0, 0, envs as usize)
+        .max(1);
     // The learner counts the rest from the checkpoint's env steps when resuming (it may
     // have run at another number of env steps per update).
     learner.total_env_steps = cfg.train.total_steps.max(1);
@@ -328,6 +330,18 @@ mod tests {
         assert!(l2.sim.view.action_prefixes.is_empty());
         assert_eq!(l2.sim.view.state_text, l1.sim.view.state_text);
         assert_eq!(l2.learner.trainer.policy.truncate_keep, 0.5);
+        // Rung 2's PPO recipe (1,024 steps per update, KL 0.1 to the cloned policy).
+        assert_eq!(l2.learner.trainer.ppo.ref_kl_coef, 0.1);
+        assert_eq!(l2.learner.trainer.ppo.rollout_len, 64);
+        assert_eq!(l2.learner.trainer.warm_start_rollout_len, 8);
+        // 500 cloning updates of 128 steps, then 60 of 1,024 (2 critic, 58 PPO).
+        assert_eq!(
+            l2.learner
+                .trainer
+                .updates_for_steps(l2.train.total_steps, 0, 0, 16),
+            560
+        );
+        assert_eq!(l1.learner.trainer.ppo.ref_kl_coef, 0.0);
         assert_eq!(l1.learner.trainer.policy.truncate_keep, 1.0);
         let l3 = load("l3.toml");
         assert!(l3.sim.generation.task_types.is_empty());

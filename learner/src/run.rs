@@ -294,16 +294,17 @@ pub fn evaluate_checkpoint(
 }
 
 /// The update count to stop at: `total_updates`, or with `total_env_steps` the updates
-/// done plus those the remaining env steps need at `n_envs` × `rollout_len` per update.
+/// done plus those the remaining env steps need ([`TrainerConfig::updates_for_steps`]).
 fn updates_to_run(cfg: &LearnerConfig, trainer: &Trainer, n_envs: usize) -> u64 {
     if cfg.total_env_steps == 0 {
         return cfg.total_updates;
     }
-    let per_update = (n_envs * trainer.cfg.ppo.rollout_len).max(1) as u64;
-    let left = cfg
-        .total_env_steps
-        .saturating_sub(trainer.counters.global_step);
-    trainer.counters.update + left.div_ceil(per_update)
+    trainer.cfg.updates_for_steps(
+        cfg.total_env_steps,
+        trainer.counters.update,
+        trainer.counters.global_step,
+        n_envs,
+    )
 }
 
 /// `given` may be a checkpoint file, a directory of them or a run directory (the newest

@@ -842,6 +842,40 @@ mod tests {
         assert!(ppo.update.approx_kl.is_finite());
     }
 
+    /// Cloning updates collect `warm_start_rollout_len` steps per env, PPO updates
+    /// `ppo.rollout_len`, and the env-step budget counts each at its own length.
+    #[test]
+    fn cloning_and_ppo_rollouts_may_differ_in_length() {
+        let mut tcfg = crate::train::TrainerConfig {
+            warm_start_updates: 2,
+            warm_start_rollout_len: 2,
+            ..Default::default()
+        };
+        // small_trainer's PPO rollout length.
+        tcfg.ppo.rollout_len = 6;
+        let (cfg, mut trainer, mut env) = small_trainer(tcfg.clone());
+        let n = cfg.n_envs;
+        let lens: Vec<usize> = (0..3)
+            .map(|_| trainer.iterate(&mut env).unwrap().rollout.steps / n)
+            .collect();
+        assert_eq!(lens, [2, 2, 6]);
+        assert_eq!(trainer.counters.global_step, (10 * n) as u64);
+        // 2 cloning updates of 2 steps then PPO updates of 6, per env.
+        let total = |per_env: usize| (per_env * n) as u64;
+        assert_eq!(tcfg.updates_for_steps(total(4), 0, 0, n), 2);
+        assert_eq!(tcfg.updates_for_steps(total(3), 0, 0, n), 2);
+        assert_eq!(tcfg.updates_for_steps(total(16), 0, 0, n), 4);
+        assert_eq!(tcfg.updates_for_steps(total(17), 0, 0, n), 5);
+        // From a checkpoint after the cloning, or midway through PPO.
+        assert_eq!(tcfg.updates_for_steps(total(16), 2, total(4), n), 4);
+        assert_eq!(tcfg.updates_for_steps(total(16), 3, total(10), n), 4);
+        let one_len = crate::train::TrainerConfig {
+            warm_start_rollout_len: 0,
+            ..tcfg
+        };
+        assert_eq!(one_len.updates_for_steps(total(16), 0, 0, n), 3);
+    }
+
     /// DAgger: the policy acts and every step is labelled with the explorer's
     /// action in that state; cloning the labels makes them likelier, and the
     /// PPO cloning term (`bc_coef`) reports their NLL.

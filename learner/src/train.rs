@@ -35,6 +35,43 @@ pub struct StepFeedback {
     pub success: bool,
 }
 
+fn is_zero_usize(x: &usize) -> bool {
+    *x == 0
+}
+
+impl TrainerConfig {
+    /// Env steps per env in the rollout that update `u` trains on.
+    pub fn rollout_len_at(&self, u: u64) -> usize {
+        if u < self.warm_start_updates && self.warm_start_rollout_len > 0 {
+            self.warm_start_rollout_len
+        } else {
+            self.ppo.rollout_len
+        }
+    }
+
+    /// The update count at which `total_env_steps` env steps are reached, from update
+    /// `update` at `global_step`, with `n_envs` envs (cloning and PPO rollouts may differ
+    /// in length).
+    pub fn updates_for_steps(
+        &self,
+        total_env_steps: u64,
+        update: u64,
+        global_step: u64,
+        n_envs: usize,
+    ) -> u64 {
+        let per = |u: u64| (n_envs * self.rollout_len_at(u)).max(1) as u64;
+        let mut left = total_env_steps.saturating_sub(global_step);
+        let cloning = self.warm_start_updates.saturating_sub(update);
+        let cloning_steps = cloning.saturating_mul(per(update));
+        if left <= cloning_steps {
+            return update + left.div_ceil(per(update));
+        }
+        left -= cloning_steps;
+        let after = update + cloning;
+        after + left.div_ceil(per(after))
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
     /// The set of envs behind the batch changed mid-rollout (an actor joined, left or
@@ -109,6 +146,10 @@ pub struct TrainerConfig {
     /// its actions, plus the value loss) instead of PPO: a warm start standing
     /// in for the pretrained MLLM the paper fine-tunes. 0 = PPO from the start.
     pub warm_start_updates: u64,
+    /// Env steps per env in each cloning update's rollout (0 = `ppo.rollout_len`), so
+    /// a run can clone on short rollouts and run PPO on long ones (rung 2: 8 and 64).
+    #[serde(skip_serializing_if = "is_zero_usize")]
+    pub warm_start_rollout_len: usize,
     /// Then this many updates train only the value head on the policy's own
     /// returns (the cloned critic learnt the expert's), before PPO.
     pub value_warmup_updates: u64,
@@ -218,6 +259,11 @@ pub enum TrainError {
     /// Copying the weights into the KL reference or the acting copy failed.
     #[error("cannot copy the policy's weights into a frozen copy: {0}")]
     WeightCopy(String),
+    #[error(
+        "overlap_collection collects every rollout at ppo.rollout_len ({ppo}); \
+         warm_start_rollout_len {warm} would differ"
+    )]
+    OverlapRolloutLen { warm: usize, ppo: usize },
 }
 
 /// Episode outcomes seen during one rollout.
@@ -321,6 +367,13 @@ impl Trainer {
         n_envs: usize,
         device: Device,
     ) -> Result<Self, TrainError> {
+        let warm = cfg.warm_start_rollout_len;
+        if cfg.overlap_collection && warm > 0 && warm != cfg.ppo.rollout_len {
+            return Err(TrainError::OverlapRolloutLen {
+                warm,
+                ppo: cfg.ppo.rollout_len,
+            });
+        }
         let vs = VarStore::new(device);
         let mut policy = Policy::build_seeded(&vs.root(), &cfg.policy, cfg.seed as i64)?;
         policy
@@ -376,6 +429,7 @@ impl Trainer {
     ) -> Result<(Vec<Transition>, Vec<f32>, RolloutStats), TrainError> {
         let mut collector = Collector {
             cfg: &self.cfg,
+            rollout_len: self.cfg.rollout_len_at(self.counters.update),
             agent: &mut self.agent,
             sample_rng: &mut self.sample_rng,
             episode_return: &mut self.episode_return,

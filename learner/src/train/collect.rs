@@ -16,6 +16,8 @@ use crate::ppo::Transition;
 /// passed in, so they can be a copy while the trainer's own are being updated.
 pub(super) struct Collector<'a> {
     pub cfg: &'a TrainerConfig,
+    /// Env steps per env in this rollout ([`TrainerConfig::rollout_len_at`]).
+    pub rollout_len: usize,
     pub agent: &'a mut Agent,
     pub sample_rng: &'a mut ChaCha8Rng,
     pub episode_return: &'a mut [f64],
@@ -27,7 +29,7 @@ pub(super) struct Collector<'a> {
 pub(super) type Rollout = (Vec<Transition>, Vec<f32>, RolloutStats);
 
 impl Collector<'_> {
-    /// One rollout of `rollout_len` steps with `policy` acting, the env's expert acting or
+    /// One rollout of `self.rollout_len` steps with `policy` acting, the env's expert acting or
     /// labelling as `steer` says.
     pub fn collect(
         &mut self,
@@ -43,7 +45,7 @@ impl Collector<'_> {
             });
         }
         let start = std::time::Instant::now();
-        let mut out = Vec::with_capacity(self.cfg.ppo.rollout_len * n);
+        let mut out = Vec::with_capacity(self.rollout_len * n);
         let mut stats = RolloutStats::default();
         let mut returns = Vec::new();
         let mut lengths = Vec::new();
@@ -51,7 +53,7 @@ impl Collector<'_> {
         let (mut agreed, mut labelled) = (0usize, 0usize);
         let mut perf = RolloutPerf::default();
         let timed = std::time::Instant::now;
-        for _ in 0..self.cfg.ppo.rollout_len {
+        for _ in 0..self.rollout_len {
             let t = timed();
             let obs = env.observe()?;
             perf.env_s += t.elapsed().as_secs_f64();
@@ -148,7 +150,7 @@ impl Collector<'_> {
         stats.sps = out.len() as f64 / start.elapsed().as_secs_f64().max(1e-9);
         // Counted only once the rollout is whole: a rollout the caller drops midway (the
         // gather's batch changed) must not count towards `total_steps`.
-        self.counters.global_step += (self.cfg.ppo.rollout_len * n) as u64;
+        self.counters.global_step += (self.rollout_len * n) as u64;
         self.counters.episodes += stats.episodes as u64;
         Ok((out, next_values, stats))
     }

@@ -109,6 +109,8 @@ impl Trainer {
             let t = std::time::Instant::now();
             let mut collector = Collector {
                 cfg,
+                // One length throughout (Trainer::new refuses a different cloning one).
+                rollout_len: cfg.ppo.rollout_len,
                 agent,
                 sample_rng,
                 episode_return,
