@@ -10,13 +10,13 @@ use std::process::{Child, Command, Stdio};
 mod common;
 use common::askact;
 
-/// 12 updates of 2 actors x 8 envs x 8 steps, a checkpoint every 2.
-fn start(run_dir: &Path) -> Child {
+/// 12 updates of 2 actors x 8 envs x 8 steps, a checkpoint every `every`.
+fn start(run_dir: &Path, every: u32) -> Child {
     askact()
         .arg("train")
         .args(["--set", &format!("run.dir={}", run_dir.display())])
         .args(["--set", "train.total_steps=1536"])
-        .args(["--set", "learner.checkpoint_every=2"])
+        .args(["--set", &format!("learner.checkpoint_every={every}")])
         .args(["--set", "learner.source.eval_every=0"])
         .arg("--no-eval")
         .stderr(Stdio::piped())
@@ -139,7 +139,7 @@ fn assert_each_update_once(run_dir: &Path, logged_before: &[u64], checkpoint: u6
 fn a_killed_learner_stops_the_run_and_resume_runs_each_update_once() {
     let tmp = tempfile::tempdir().unwrap();
     let run_dir = tmp.path().join("run");
-    let mut child = start(&run_dir);
+    let mut child = start(&run_dir, 4);
     wait_for_updates(&mut child, &run_dir, 5);
     let prefix = prefix_of(&run_dir);
     kill_role(&run_dir, "learner");
@@ -178,7 +178,8 @@ fn a_killed_learner_stops_the_run_and_resume_runs_each_update_once() {
 fn a_killed_broker_stops_the_run_with_a_checkpoint_and_its_logs_read_back() {
     let tmp = tempfile::tempdir().unwrap();
     let run_dir = tmp.path().join("run");
-    let mut child = start(&run_dir);
+    // No periodic checkpoint before the end: the one there must be the stop's own.
+    let mut child = start(&run_dir, 100);
     wait_for_updates(&mut child, &run_dir, 3);
     let prefix = prefix_of(&run_dir);
     kill_role(&run_dir, "broker");

@@ -220,12 +220,12 @@ pub fn load(trainer: &mut Trainer, path: &Path) -> Result<serde_json::Value, Che
             file.tensor(&format!("adam.exp_avg_sq.{}", slot.name), &shape)?,
         ));
     }
-    // PPO's KL reference, when the run had taken one, into a copy of its own.
-    let reference = if file
+    // PPO's KL reference, when the run had taken one and this config uses it.
+    let has_reference = file
         .names()?
         .iter()
-        .any(|n| n.starts_with(REFERENCE_PREFIX))
-    {
+        .any(|n| n.starts_with(REFERENCE_PREFIX));
+    let reference = if has_reference && trainer.cfg.ppo.ref_kl_coef > 0.0 {
         let (vs, policy) = trainer.frozen_copy().map_err(|e| bad(e.to_string()))?;
         let vars = weights::sorted_vars(&vs);
         weights::load_into(&file, &vars, REFERENCE_PREFIX, ExtraTensors::Refuse)?;

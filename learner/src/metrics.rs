@@ -135,7 +135,14 @@ pub fn rewind_jsonl(dir: &Path, at: ResumePoint) -> Result<usize, MetricsError> 
         out.push_str(line);
         out.push('\n');
     }
+    // A whole last line whose newline was lost must not run into the next one.
+    if moved.is_empty() && (text.is_empty() || text.ends_with('\n')) {
+        return Ok(0);
+    }
     if moved.is_empty() {
+        let tmp = dir.join("metrics.jsonl.tmp");
+        std::fs::write(&tmp, kept.as_bytes()).map_err(err(&tmp))?;
+        std::fs::rename(&tmp, &path).map_err(err(&path))?;
         return Ok(0);
     }
     let rewound = dir.join(REWOUND_FILE);
@@ -161,8 +168,8 @@ impl Metrics {
     }
 
     /// As [`Metrics::create`]; for a resumed run, first rewinds `metrics.jsonl` to the
-    /// checkpoint ([`rewind_jsonl`]) and marks the restart in TensorBoard, so neither
-    /// shows a step twice.
+    /// checkpoint ([`rewind_jsonl`]), so it holds each update once, and marks the restart
+    /// in TensorBoard (see [`EventWriter::session_start`]).
     pub fn create_at(dir: &Path, resume: Option<ResumePoint>) -> Result<Self, MetricsError> {
         if let Some(at) = resume {
             let moved = rewind_jsonl(dir, at)?;

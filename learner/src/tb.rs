@@ -169,9 +169,12 @@ impl EventWriter {
         self.write_record(&event(now_secs(), step, EventBody::Scalars(values)))
     }
 
-    /// A session (re)start at `step`: TensorBoard drops every event of this run at
-    /// `step` or later written before it (its purge of orphaned data), so a resumed run
-    /// shows the steps after its checkpoint once, not the dead run's copy too.
+    /// A session (re)start at `step`: TensorBoard's Python event loader drops every
+    /// event of this run at `step` or later written before it (its purge of orphaned
+    /// data). Its Rust data server ignores the record, but when a tag gets a point at a
+    /// step it already passed, it drops that tag's points from there on, so a resumed run
+    /// shows the rerun updates once in both; an eval at the checkpoint's own step, run
+    /// again at the resume, may show twice.
     pub fn session_start(&mut self, step: i64) -> Result<(), TbError> {
         self.write_record(&event(now_secs(), step, EventBody::SessionStart))
     }

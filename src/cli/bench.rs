@@ -323,6 +323,8 @@ fn learner(args: &Args) -> anyhow::Result<Section> {
         _ => sim::action_space::global_actions(&cfg.sim).context("the world's action list")?,
     };
     let mut candidate = cfg.learner.trainer.clone();
+    // Every timed iteration runs at ppo.rollout_len, the length the report names.
+    candidate.warm_start_rollout_len = 0;
     if args.quick {
         candidate.ppo.rollout_len = 4;
     }

@@ -249,6 +249,8 @@ fn learner_alone(
     // The synchronous learner (rollout inference, then the update) is the bound the
     // pipeline is measured against, overlapped or not.
     trainer_cfg.overlap_collection = false;
+    // Every iteration at ppo.rollout_len, as the pipeline below and the report.
+    trainer_cfg.warm_start_rollout_len = 0;
     let image_size = trainer_cfg.policy.image_size;
     let mut trainer = learner::train::Trainer::new(trainer_cfg, tokenizer, n_envs, device)
         .context("building the learner")?;
@@ -409,6 +411,8 @@ fn pipeline(
         .arg(format!("train.total_steps={total_steps}"))
         .arg("--set")
         .arg("learner.checkpoint_every=0")
+        .arg("--set")
+        .arg("learner.trainer.warm_start_rollout_len=0")
         // Held-out evaluations are not the pipeline's throughput.
         .arg("--set")
         .arg("learner.source.eval_every=0");
