@@ -135,20 +135,38 @@ fn assert_each_update_once(run_dir: &Path, logged_before: &[u64], checkpoint: u6
     assert_eq!(rewound, after, "checkpoint {checkpoint}");
 }
 
+/// SIGKILLs `role` and waits for the launcher: it must fail naming the role and leave no
+/// shared memory of the run behind.
+fn kill_and_expect_stop(child: Child, run_dir: &Path, role: &str) {
+    let prefix = prefix_of(run_dir);
+    kill_role(run_dir, role);
+    let out = child.wait_with_output().expect("train's output");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(stderr.contains(&format!("{role} stopped")), "{stderr}");
+    let left = shm_schema::list_run_resources(&prefix);
+    assert!(left.is_empty(), "shared memory left: {left:?}");
+}
+
+/// Every episode log from before the resume is still there, byte for byte.
+fn assert_logs_kept(before: &BTreeMap<PathBuf, Vec<u8>>, after: &BTreeMap<PathBuf, Vec<u8>>) {
+    for (path, bytes) in before {
+        assert_eq!(
+            after.get(path),
+            Some(bytes),
+            "{} changed on resume",
+            path.display()
+        );
+    }
+}
+
 #[test]
 fn a_killed_learner_stops_the_run_and_resume_runs_each_update_once() {
     let tmp = tempfile::tempdir().unwrap();
     let run_dir = tmp.path().join("run");
     let mut child = start(&run_dir, 4);
     wait_for_updates(&mut child, &run_dir, 5);
-    let prefix = prefix_of(&run_dir);
-    kill_role(&run_dir, "learner");
-    let out = child.wait_with_output().unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "{stderr}");
-    assert!(stderr.contains("learner stopped"), "{stderr}");
-    let left = shm_schema::list_run_resources(&prefix);
-    assert!(left.is_empty(), "shared memory left: {left:?}");
+    kill_and_expect_stop(child, &run_dir, "learner");
 
     let logged = updates(&run_dir);
     let checkpoint = *checkpoint_updates(&run_dir).last().expect("a checkpoint");
@@ -160,14 +178,7 @@ fn a_killed_learner_stops_the_run_and_resume_runs_each_update_once() {
     resume(&run_dir);
     assert_each_update_once(&run_dir, &logged, checkpoint);
     let logs_after = episode_logs(&run_dir);
-    for (path, bytes) in &logs_before {
-        assert_eq!(
-            logs_after.get(path),
-            Some(bytes),
-            "{} changed on resume",
-            path.display()
-        );
-    }
+    assert_logs_kept(&logs_before, &logs_after);
     assert!(
         logs_after.len() > logs_before.len(),
         "the resumed run logged no episode"
@@ -181,14 +192,7 @@ fn a_killed_broker_stops_the_run_with_a_checkpoint_and_its_logs_read_back() {
     // No periodic checkpoint before the end: the one there must be the stop's own.
     let mut child = start(&run_dir, 100);
     wait_for_updates(&mut child, &run_dir, 3);
-    let prefix = prefix_of(&run_dir);
-    kill_role(&run_dir, "broker");
-    let out = child.wait_with_output().unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "{stderr}");
-    assert!(stderr.contains("broker stopped"), "{stderr}");
-    let left = shm_schema::list_run_resources(&prefix);
-    assert!(left.is_empty(), "shared memory left: {left:?}");
+    kill_and_expect_stop(child, &run_dir, "broker");
 
     // The learner was stopped with SIGINT, so it checkpointed its last update.
     let logged = updates(&run_dir);
@@ -237,12 +241,5 @@ fn a_killed_broker_stops_the_run_with_a_checkpoint_and_its_logs_read_back() {
     resume(&run_dir);
     assert_each_update_once(&run_dir, &logged, last);
     let logs_after = episode_logs(&run_dir);
-    for (path, bytes) in &logs_before {
-        assert_eq!(
-            logs_after.get(path),
-            Some(bytes),
-            "{} changed on resume",
-            path.display()
-        );
-    }
+    assert_logs_kept(&logs_before, &logs_after);
 }

@@ -139,21 +139,17 @@ pub fn rewind_jsonl(dir: &Path, at: ResumePoint) -> Result<usize, MetricsError> 
     if moved.is_empty() && (text.is_empty() || text.ends_with('\n')) {
         return Ok(0);
     }
-    if moved.is_empty() {
-        let tmp = dir.join("metrics.jsonl.tmp");
-        std::fs::write(&tmp, kept.as_bytes()).map_err(err(&tmp))?;
-        std::fs::rename(&tmp, &path).map_err(err(&path))?;
-        return Ok(0);
+    if !moved.is_empty() {
+        let rewound = dir.join(REWOUND_FILE);
+        let mut side = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&rewound)
+            .map_err(err(&rewound))?;
+        side.write_all(moved.as_bytes())
+            .and_then(|()| side.sync_all())
+            .map_err(err(&rewound))?;
     }
-    let rewound = dir.join(REWOUND_FILE);
-    let mut side = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&rewound)
-        .map_err(err(&rewound))?;
-    side.write_all(moved.as_bytes())
-        .and_then(|()| side.sync_all())
-        .map_err(err(&rewound))?;
     // Written aside and renamed, so a kill here leaves the old log or the new one.
     let tmp = dir.join("metrics.jsonl.tmp");
     std::fs::write(&tmp, kept.as_bytes()).map_err(err(&tmp))?;
