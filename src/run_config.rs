@@ -264,6 +264,11 @@ pub fn write_role_configs(
     learner.total_env_steps = cfg.train.total_steps.max(1);
     if resume {
         learner.resume = Some(layout.checkpoints.clone());
+        // New episodes after the checkpoint, not the first ones again; the same ones on
+        // another resume from the same checkpoint (the lost updates are redone alike).
+        actor.resumed_at_update = learner::retention::newest(&layout.checkpoints)
+            .and_then(|p| learner::retention::update_of(&p))
+            .unwrap_or(0);
     }
 
     let write = |name: &str, text: Result<String, toml::ser::Error>| -> anyhow::Result<PathBuf> {

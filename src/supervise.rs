@@ -98,7 +98,7 @@ impl Supervisor {
     }
 
     pub fn spawn(&mut self, spec: ChildSpec) -> Result<(), SpawnError> {
-        let child = start(&self.exe, &spec)?;
+        let child = start(&self.exe, &spec, 0)?;
         self.slots.push(Slot {
             spec,
             child: Some(child),
@@ -168,7 +168,7 @@ impl Supervisor {
                 }
             } else if slot.restart_at.is_some_and(|t| t <= now) {
                 slot.restart_at = None;
-                match start(&self.exe, &slot.spec) {
+                match start(&self.exe, &slot.spec, slot.restarts + 1) {
                     Ok(child) => {
                         slot.child = Some(child);
                         slot.restarts += 1;
@@ -244,7 +244,10 @@ impl Supervisor {
     }
 }
 
-fn start(exe: &PathBuf, spec: &ChildSpec) -> Result<Child, SpawnError> {
+/// The environment variable telling a child how often it was restarted (0 at first).
+pub const RESTARTS_ENV: &str = "ASKACT_RESTARTS";
+
+fn start(exe: &PathBuf, spec: &ChildSpec, restarts: u32) -> Result<Child, SpawnError> {
     let log = OpenOptions::new()
         .create(true)
         .append(true)
@@ -265,6 +268,7 @@ fn start(exe: &PathBuf, spec: &ChildSpec) -> Result<Child, SpawnError> {
     for (k, v) in &spec.env {
         cmd.env(k, v);
     }
+    cmd.env(RESTARTS_ENV, restarts.to_string());
     cmd.spawn().map_err(|source| SpawnError::Spawn {
         name: spec.name.clone(),
         source,

@@ -3,7 +3,7 @@
 //! was written stays readable; `--resume` runs each update once more, and no earlier
 //! episode log is overwritten.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
@@ -160,6 +160,23 @@ fn assert_logs_kept(before: &BTreeMap<PathBuf, Vec<u8>>, after: &BTreeMap<PathBu
     }
 }
 
+/// The episode seed each log's `askact replay` timeline names.
+fn episode_seeds<'a>(paths: impl Iterator<Item = &'a PathBuf>) -> BTreeSet<u64> {
+    paths
+        .map(|path| {
+            let info = askact()
+                .arg("replay")
+                .arg(path)
+                .output()
+                .expect("askact runs");
+            let text = String::from_utf8_lossy(&info.stdout).into_owned();
+            text.split_once("), seed ")
+                .and_then(|(_, rest)| rest.split(',').next()?.trim().parse().ok())
+                .unwrap_or_else(|| panic!("no seed in {}: {text}", path.display()))
+        })
+        .collect()
+}
+
 #[test]
 fn a_killed_learner_stops_the_run_and_resume_runs_each_update_once() {
     let tmp = tempfile::tempdir().unwrap();
@@ -183,6 +200,11 @@ fn a_killed_learner_stops_the_run_and_resume_runs_each_update_once() {
         logs_after.len() > logs_before.len(),
         "the resumed run logged no episode"
     );
+    // The resumed actors play new episodes, not their first ones again.
+    let before = episode_seeds(logs_before.keys());
+    let after = episode_seeds(logs_after.keys().filter(|p| !logs_before.contains_key(*p)));
+    let again: Vec<&u64> = before.intersection(&after).collect();
+    assert!(again.is_empty(), "replayed after the resume: {again:?}");
 }
 
 #[test]

@@ -504,7 +504,9 @@ fn train(
         if cfg.checkpoint_every > 0 && trainer.counters.update % cfg.checkpoint_every == 0 {
             last_checkpoint = Some(save(&trainer)?);
         }
-        if eval_every > 0 && trainer.counters.update % eval_every == 0 {
+        // After a stop, the checkpoint comes first; a resume evaluates it again.
+        let stopping = stop.load(std::sync::atomic::Ordering::Relaxed);
+        if eval_every > 0 && trainer.counters.update % eval_every == 0 && !stopping {
             evaluate(&trainer, &mut metrics)?;
         }
     }

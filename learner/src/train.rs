@@ -407,8 +407,9 @@ impl Trainer {
     pub fn resize_envs(&mut self, n: usize) {
         self.episode_return = vec![0.0; n];
         self.episode_len = vec![0; n];
-        // A rollout of the old batch cannot be trained with the new agent's contexts.
-        self.pending = None;
+        // A rollout of the old batch cannot be trained with the new agent's contexts; a
+        // failed collection's error is kept for the next call.
+        self.pending = self.pending.take().filter(|p| p.rollout.is_err());
     }
 
     /// One rollout of `rollout_len` steps; returns the transitions (time-major)

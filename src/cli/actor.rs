@@ -65,6 +65,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         None => ActorConfig::default(),
     };
+    if let Ok(v) = std::env::var(crate::supervise::RESTARTS_ENV) {
+        cfg.restarts = v
+            .parse()
+            .with_context(|| format!("{}={v} is not a count", crate::supervise::RESTARTS_ENV))?;
+    }
     if let Some(v) = args.prefix {
         cfg.transport.prefix = v;
     }

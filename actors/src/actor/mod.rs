@@ -75,6 +75,31 @@ pub struct ActorConfig {
     /// directory and under the source checkout ([`shm_schema::vocab::candidates`]).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub tokenizer: Option<std::path::PathBuf>,
+    /// The update of the checkpoint a resumed run starts from (`askact train --resume`
+    /// sets it). Mixed into the episode seeds with `restarts`, so that a resumed run or a
+    /// restarted actor plays new episodes instead of its first ones again; 0 and 0 (a
+    /// fresh start) leave the seeds as they were.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub resumed_at_update: u64,
+    /// How often the launcher restarted this actor (`askact actor` reads it from
+    /// `ASKACT_RESTARTS`); not part of a written config.
+    #[serde(skip)]
+    pub restarts: u32,
+}
+
+fn is_zero(v: &u64) -> bool {
+    *v == 0
+}
+
+impl ActorConfig {
+    /// The seed the episode seeds derive from: `seed` on a fresh start, another one for
+    /// each resume point and restart (the episode pool itself stays the one of `seed`).
+    pub fn episode_base_seed(&self) -> u64 {
+        if self.resumed_at_update == 0 && self.restarts == 0 {
+            return self.seed;
+        }
+        self.seed ^ splitmix(self.resumed_at_update.rotate_left(32) ^ u64::from(self.restarts))
+    }
 }
 
 fn is_default_sim(cfg: &sim::SimConfig) -> bool {
@@ -110,6 +135,8 @@ impl Default for ActorConfig {
             tick_ms: 100,
             sim: sim::SimConfig::default(),
             tokenizer: None,
+            resumed_at_update: 0,
+            restarts: 0,
         }
     }
 }
@@ -471,4 +498,47 @@ fn run_with(
     announce(&actor, announce_kind::LEAVE)?;
     tracing::info!(actor = cfg.actor_id, summary = ?actor.summary, "actor done");
     Ok(actor.summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A fresh start keeps the seeds it always had; each resume point and each restart
+    /// draws other ones, the same ones again for the same point.
+    #[test]
+    fn resumes_and_restarts_draw_new_episode_seeds() {
+        let fresh = ActorConfig {
+            seed: 9,
+            ..ActorConfig::default()
+        };
+        assert_eq!(fresh.episode_base_seed(), 9);
+        let at = |resumed_at_update, restarts| {
+            ActorConfig {
+                resumed_at_update,
+                restarts,
+                ..fresh.clone()
+            }
+            .episode_base_seed()
+        };
+        let seeds = [
+            at(0, 0),
+            at(0, 1),
+            at(0, 2),
+            at(500, 0),
+            at(500, 1),
+            at(1, 0),
+        ];
+        let distinct: std::collections::BTreeSet<u64> = seeds.iter().copied().collect();
+        assert_eq!(distinct.len(), seeds.len(), "{seeds:?}");
+        assert_eq!(at(500, 1), at(500, 1));
+        // A restart is not written into the role config it reads.
+        let text = serde_json::to_string(&ActorConfig {
+            restarts: 3,
+            ..fresh.clone()
+        })
+        .unwrap();
+        assert!(!text.contains("restarts"), "{text}");
+        assert!(!text.contains("resumed_at_update"), "{text}");
+    }
 }

@@ -15,7 +15,7 @@ impl Actor<'_> {
     pub(super) fn reset_env(&mut self, env_id: usize) {
         let slot = &mut self.envs[env_id];
         slot.episode_seed = episode_seed(
-            self.cfg.seed,
+            self.cfg.episode_base_seed(),
             self.cfg.actor_id,
             env_id as u32,
             slot.episodes,

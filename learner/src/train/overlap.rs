@@ -31,9 +31,11 @@ pub struct OverlapStats {
     pub blocked_total: u64,
 }
 
-/// A rollout collected beside the last update, for the next one.
+/// A rollout collected beside the last update, for the next one, or why its collection
+/// failed: the update beside it still went through and is reported first, so the error
+/// waits for the next call.
 pub(super) struct Pending {
-    pub rollout: Rollout,
+    pub rollout: Result<Rollout, TrainError>,
     pub n_envs: usize,
 }
 
@@ -49,10 +51,16 @@ impl Trainer {
         let u = self.counters.update;
         let n = self.agent.n_envs();
         let mut lag = 1;
-        let pending = match self.pending.take().filter(|p| p.n_envs == n) {
-            Some(p) => p.rollout,
+        let pending = match self.pending.take() {
+            Some(Pending {
+                rollout: Err(e), ..
+            }) => return Err(e),
+            Some(Pending {
+                rollout: Ok(rollout),
+                n_envs,
+            }) if n_envs == n => rollout,
             // The first call, a resume, or a batch of another size: collect up front.
-            None => {
+            _ => {
                 lag = 0;
                 self.collect_as(env, self.steer_at(u))?
             }
@@ -135,14 +143,15 @@ impl Trainer {
             update_idle_s: (collect_s - update_s).max(0.0),
             blocked_total: self.overlap_blocked,
         };
-        // The count follows the weights: an update that went through counts even if the
-        // collection beside it failed.
+        // The count follows the weights: an update that went through counts (and is
+        // reported now, so its metrics line is written) even if the collection beside it
+        // failed; that error is returned by the next call.
         if update.is_ok() {
             self.counters.update += 1;
         }
         // Keep the new rollout whatever the update did: its steps were taken.
         self.pending = Some(Pending {
-            rollout: collected?,
+            rollout: collected,
             n_envs: n,
         });
         let update: UpdateStats = update?;
@@ -165,8 +174,32 @@ mod tests {
     use tch::Device;
 
     use super::super::tests::{ppo_learns_the_nav_toy_task_with, tokenizer, toy_config};
-    use super::super::{Trainer, TrainerConfig};
+    use super::super::{
+        EnvError, Observation, StepFeedback, TrainError, Trainer, TrainerConfig, VecEnv,
+    };
     use crate::toy::NavToy;
+
+    /// The toy task, interrupted (as by a stop signal) after `steps_left` steps.
+    struct StopsAfter {
+        inner: NavToy,
+        steps_left: usize,
+    }
+
+    impl VecEnv for StopsAfter {
+        fn n_envs(&self) -> usize {
+            self.inner.n_envs()
+        }
+        fn observe(&mut self) -> Result<Vec<Observation>, EnvError> {
+            self.inner.observe()
+        }
+        fn step(&mut self, actions: &[String]) -> Result<Vec<StepFeedback>, EnvError> {
+            if self.steps_left == 0 {
+                return Err(EnvError::Interrupted);
+            }
+            self.steps_left -= 1;
+            self.inner.step(actions)
+        }
+    }
 
     fn overlapped() -> TrainerConfig {
         let mut cfg = toy_config(0);
@@ -227,5 +260,34 @@ mod tests {
             o.collect_blocked_s == 0.0 || o.update_idle_s == 0.0,
             "{o:?}"
         );
+    }
+
+    /// A stop that hits the collection beside an update: the update is reported (its
+    /// metrics line is written) and the stop comes back from the next call.
+    #[test]
+    fn an_interrupted_collection_still_reports_the_update_beside_it() {
+        tch::set_num_threads(1);
+        let n_envs = 4;
+        let cfg = overlapped();
+        let rollout_len = cfg.ppo.rollout_len;
+        let mut trainer = Trainer::new(cfg, tokenizer(), n_envs, Device::Cpu).unwrap();
+        // The first rollout, then half of the one collected beside update 0.
+        let mut env = StopsAfter {
+            inner: NavToy::new(n_envs, 5),
+            steps_left: rollout_len + rollout_len / 2,
+        };
+        let first = trainer.iterate(&mut env).unwrap();
+        assert_eq!(first.counters.update, 1, "update 0 went through");
+        assert_eq!(trainer.counters.update, 1);
+        // A batch change before the next call keeps the stop.
+        trainer.resize_envs(n_envs);
+        let next = trainer.iterate(&mut env);
+        assert!(
+            matches!(next, Err(TrainError::Env(EnvError::Interrupted))),
+            "{:?}",
+            next.map(|s| s.counters)
+        );
+        assert_eq!(trainer.counters.update, 1, "no update on the lost rollout");
+        assert!(trainer.pending.is_none());
     }
 }
