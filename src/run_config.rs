@@ -302,6 +302,22 @@ mod tests {
         assert_eq!(actor.sim.max_steps, 33);
         assert_eq!(broker.sim, actor.sim);
         assert_eq!(broker.config_hash, config_hash(&cfg));
+        let learner: learner::run::LearnerConfig =
+            toml::from_str(&std::fs::read_to_string(&roles.learner).unwrap()).unwrap();
+        match &learner.source {
+            learner::run::EnvSource::Gather(g) => assert_eq!(g.sim, cfg.sim),
+            other => panic!("{other:?}"),
+        }
+        // The run's config.toml shows the world once: the role copies are filled in later.
+        layout.write_config(&cfg).unwrap();
+        let written = std::fs::read_to_string(layout.config_path()).unwrap();
+        let sections: Vec<&str> = written
+            .lines()
+            .filter(|l| l.starts_with('[') && l.trim_end_matches(']').ends_with(".sim"))
+            .collect();
+        assert!(sections.is_empty(), "{sections:?}");
+        assert!(written.contains("\n[sim]\n"), "{written}");
+        assert!(written.contains("max_steps = 33"), "{written}");
         // Where the run lives is not part of the hash; what it simulates is.
         let mut moved = cfg.clone();
         moved.run.dir = "elsewhere".into();

@@ -28,7 +28,9 @@ pub struct GatherSourceConfig {
     /// in a scene are counted no-ops, as the sim defines. Sim actors list each
     /// episode's own on the wire.
     pub valid_actions: Vec<String>,
-    /// The actors' world (`askact train` copies `[sim]` here).
+    /// The actors' world (`askact train` copies `[sim]` here). Left out of written
+    /// configs while it is the default, so a run's config.toml shows the world once.
+    #[serde(skip_serializing_if = "is_default_sim")]
     pub sim: sim::SimConfig,
     /// The first step waits up to `expect_actors_s` for this many actors (`askact train`
     /// sets `train.actors`), so training starts on the whole batch, not on whichever actor
@@ -41,6 +43,10 @@ pub struct GatherSourceConfig {
     pub eval_episodes: usize,
     pub eval_split: sim::Split,
     pub eval_seed: u64,
+}
+
+fn is_default_sim(cfg: &sim::SimConfig) -> bool {
+    *cfg == sim::SimConfig::default()
 }
 
 impl GatherSourceConfig {
