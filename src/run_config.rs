@@ -294,6 +294,7 @@ mod tests {
         let layout = RunLayout::create(tmp.path()).unwrap();
         let mut cfg = RunConfig::default();
         cfg.sim.max_steps = 33;
+        cfg.learner.source = learner::run::EnvSource::Gather(Default::default());
         let roles = write_role_configs(&cfg, &layout, "r1", "p1", false).unwrap();
         let actor: actors::ActorConfig =
             toml::from_str(&std::fs::read_to_string(&roles.actor).unwrap()).unwrap();
