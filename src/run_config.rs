@@ -235,6 +235,20 @@ pub fn write_role_configs(
             anyhow::bail!("learner.source.sim differs from [sim]; set the world under [sim] only");
         }
     }
+    // Likewise `[transport]`: the launcher fills in each role's copy.
+    let gather_transport = match &cfg.learner.source {
+        learner::run::EnvSource::Gather(source) => Some(&source.gather.transport),
+        _ => None,
+    };
+    for (section, copy) in [
+        ("actor.transport", Some(&cfg.actor.transport)),
+        ("broker.transport", Some(&cfg.broker.transport)),
+        ("learner.source.gather.transport", gather_transport),
+    ] {
+        if copy.is_some_and(|c| !c.is_default() && *c != cfg.transport) {
+            anyhow::bail!("{section} differs from [transport]; set it under [transport] only");
+        }
+    }
     let mut actor = cfg.actor.clone();
     actor.transport = transport.clone();
     actor.seed = actor.seed.wrapping_add(cfg.run.seed);
@@ -314,7 +328,9 @@ mod tests {
         let written = std::fs::read_to_string(layout.config_path()).unwrap();
         let sections: Vec<&str> = written
             .lines()
-            .filter(|l| l.starts_with('[') && l.trim_end_matches(']').ends_with(".sim"))
+            .filter(|l| l.starts_with('[') && l.contains('.'))
+            .map(|l| l.trim_matches(|c| c == '[' || c == ']'))
+            .filter(|l| l.ends_with(".sim") || l.ends_with(".transport"))
             .collect();
         assert!(sections.is_empty(), "{sections:?}");
         assert!(written.contains("\n[sim]\n"), "{written}");
@@ -329,6 +345,15 @@ mod tests {
         cfg.actor.sim.max_steps = 12;
         let err = write_role_configs(&cfg, &layout, "r1", "p1", false).unwrap_err();
         assert!(err.to_string().contains("actor.sim"), "{err}");
+        cfg.actor.sim = cfg.sim.clone();
+        if let learner::run::EnvSource::Gather(g) = &mut cfg.learner.source {
+            g.gather.transport.max_subscribers = 5;
+        }
+        let err = write_role_configs(&cfg, &layout, "r1", "p1", false).unwrap_err();
+        assert!(
+            err.to_string().contains("learner.source.gather.transport"),
+            "{err}"
+        );
     }
 
     /// Every `askact train` config resolves, and the ladder's rungs differ where they say.

@@ -26,6 +26,7 @@ type ObsSample = Sample<Ipc, [u8], ObsHeader>;
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GatherConfig {
+    #[serde(skip_serializing_if = "TransportConfig::is_default")]
     pub transport: TransportConfig,
     /// How often the gather wakes without events to check actor liveness.
     pub tick_ms: u64,

@@ -82,6 +82,14 @@ pub struct TransportConfig {
     pub max_subscribers: usize,
 }
 
+impl TransportConfig {
+    /// Role configs leave their copy out of a written run config while it is the default
+    /// (the launcher fills it from `[transport]`), so the file shows it once.
+    pub fn is_default(&self) -> bool {
+        *self == TransportConfig::default()
+    }
+}
+
 impl Default for TransportConfig {
     fn default() -> Self {
         TransportConfig {

@@ -49,6 +49,7 @@ pub struct ActorConfig {
     pub env: EnvKind,
     /// Training episodes generated at start; resets draw from them by seed.
     pub episode_pool: usize,
+    #[serde(skip_serializing_if = "TransportConfig::is_default")]
     pub transport: TransportConfig,
     pub actor_id: u32,
     pub n_envs: u32,

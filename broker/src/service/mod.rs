@@ -38,6 +38,7 @@ use crate::mcap_log::{
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct BrokerConfig {
+    #[serde(skip_serializing_if = "TransportConfig::is_default")]
     pub transport: TransportConfig,
     pub judge: JudgeConfig,
     pub mcap: McapLogConfig,
