@@ -134,3 +134,63 @@ fn a_kill_during_a_checkpoint_write_leaves_the_last_whole_checkpoint_to_resume()
     assert!(!second_tmp.exists(), "the partial write was left behind");
     assert!(ckpts.join("checkpoint-000003.safetensors").exists());
 }
+
+/// A full disk during a checkpoint write (the temporary file is pointed at `/dev/full`,
+/// whose writes fail with ENOSPC): the run stops with an error naming the file and the
+/// reason, the partial file is removed, the earlier checkpoints stay whole and resume.
+#[test]
+fn a_full_disk_during_a_checkpoint_write_stops_with_a_clear_error_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    let ckpts = run_dir.join("checkpoints");
+    let run_dir_s = run_dir.to_str().unwrap();
+    let common = [
+        "--set",
+        "checkpoint_every=1",
+        "--set",
+        "threads=1",
+        "--set",
+        "trainer.ppo.rollout_len=2",
+    ];
+    // Each write takes 2 s, so the link is in place long before update 3's write begins.
+    let child = common::askact()
+        .args(["learner", "--toy", "2", "--updates", "6", "--cpu"])
+        .args(["--run-dir", run_dir_s])
+        .args(common)
+        .args([
+            "--set",
+            "checkpoint_write_ms=2000",
+            "--set",
+            "keep_checkpoints=0",
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let first = ckpts.join("checkpoint-000001.safetensors");
+    while !first.exists() {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let third_tmp = ckpts.join("checkpoint-000003.safetensors.tmp");
+    std::os::unix::fs::symlink("/dev/full", &third_tmp).unwrap();
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(stderr.contains("checkpoint-000003.safetensors"), "{stderr}");
+    assert!(stderr.contains("No space left on device"), "{stderr}");
+    assert!(
+        std::fs::symlink_metadata(&third_tmp).is_err(),
+        "the partial write was left behind"
+    );
+    assert!(!ckpts.join("checkpoint-000003.safetensors").exists());
+
+    let mut args = vec!["learner", "--toy", "2", "--updates", "4", "--cpu"];
+    args.extend(["--run-dir", run_dir_s, "--resume", run_dir_s]);
+    args.extend(common);
+    let out = askact(&args);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "resume failed: {stderr}");
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["updates"], 4, "{summary}");
+    assert!(ckpts.join("checkpoint-000003.safetensors").exists());
+}

@@ -250,18 +250,12 @@ pub fn save_f32_spread(
         })
         .collect::<Result<Vec<_>, _>>()?;
     let tmp = path.with_extension("safetensors.tmp");
-    if spread.is_zero() {
-        safetensors::serialize_to_file(views, Some(metadata), &tmp)
-            .map_err(|e| write_err(e.to_string()))?;
-    } else {
-        let bytes =
-            safetensors::serialize(views, Some(metadata)).map_err(|e| write_err(e.to_string()))?;
-        write_spread(&tmp, &bytes, spread).map_err(|e| write_err(e.to_string()))?;
+    let written = write_tmp(&tmp, views, metadata, spread).map_err(write_err);
+    if written.is_err() {
+        // A full disk: give back what the partial file took; the last whole file stays.
+        let _ = std::fs::remove_file(&tmp);
     }
-    // Synced before the rename, so a crash leaves the old file or the whole new one.
-    std::fs::File::open(&tmp)
-        .and_then(|f| f.sync_all())
-        .map_err(|e| write_err(e.to_string()))?;
+    written?;
     std::fs::rename(&tmp, path).map_err(|e| write_err(e.to_string()))?;
     if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
         // The rename itself is durable once the directory is synced.
@@ -270,6 +264,24 @@ pub fn save_f32_spread(
         }
     }
     Ok(())
+}
+
+/// Writes and syncs the temporary file, so a crash leaves the old file or the whole new one.
+fn write_tmp(
+    tmp: &Path,
+    views: Vec<(String, safetensors::tensor::TensorView<'_>)>,
+    metadata: HashMap<String, String>,
+    spread: std::time::Duration,
+) -> Result<(), String> {
+    if spread.is_zero() {
+        safetensors::serialize_to_file(views, Some(metadata), tmp).map_err(|e| e.to_string())?;
+    } else {
+        let bytes = safetensors::serialize(views, Some(metadata)).map_err(|e| e.to_string())?;
+        write_spread(tmp, &bytes, spread).map_err(|e| e.to_string())?;
+    }
+    std::fs::File::open(tmp)
+        .and_then(|f| f.sync_all())
+        .map_err(|e| e.to_string())
 }
 
 fn write_spread(path: &Path, bytes: &[u8], spread: std::time::Duration) -> std::io::Result<()> {
