@@ -200,7 +200,7 @@ fn a_killed_learner_stops_the_run_and_resume_runs_each_update_once() {
         logs_after.len() > logs_before.len(),
         "the resumed run logged no episode"
     );
-    // The resumed actors play new episodes, not their first ones again.
+    // The resumed actors draw new episode seeds, not their first ones again.
     let before = episode_seeds(logs_before.keys());
     let after = episode_seeds(logs_after.keys().filter(|p| !logs_before.contains_key(*p)));
     let again: Vec<&u64> = before.intersection(&after).collect();

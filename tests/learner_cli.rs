@@ -153,7 +153,7 @@ fn a_full_disk_during_a_checkpoint_write_stops_with_a_clear_error_and_resumes() 
         "trainer.ppo.rollout_len=2",
     ];
     // Each write takes 2 s, so the link is in place long before update 3's write begins.
-    let child = common::askact()
+    let mut child = common::askact()
         .args(["learner", "--toy", "2", "--updates", "6", "--cpu"])
         .args(["--run-dir", run_dir_s])
         .args(common)
@@ -169,6 +169,10 @@ fn a_full_disk_during_a_checkpoint_write_stops_with_a_clear_error_and_resumes() 
         .unwrap();
     let first = ckpts.join("checkpoint-000001.safetensors");
     while !first.exists() {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the learner ended early"
+        );
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
     let third_tmp = ckpts.join("checkpoint-000003.safetensors.tmp");

@@ -522,6 +522,11 @@ fn train(
     {
         last_checkpoint = Some(save(&trainer)?);
     }
+    // An env failure beside the last update is reported once that update is saved.
+    match trainer.take_pending_error() {
+        None | Some(TrainError::Env(EnvError::Interrupted | EnvError::BatchChanged { .. })) => {}
+        Some(e) => return Err(e.into()),
+    }
     Ok(RunSummary {
         updates: trainer.counters.update,
         env_steps: trainer.counters.global_step,

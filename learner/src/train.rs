@@ -403,6 +403,20 @@ impl Trainer {
         })
     }
 
+    /// The collection error an overlapped iteration kept for the next call, when the run
+    /// ends before that call (a stop, or the last update).
+    pub fn take_pending_error(&mut self) -> Option<TrainError> {
+        match self.pending.take() {
+            Some(overlap::Pending {
+                rollout: Err(e), ..
+            }) => Some(e),
+            other => {
+                self.pending = other;
+                None
+            }
+        }
+    }
+
     /// Re-sizes the per-env episode bookkeeping (after the agent was rebuilt).
     pub fn resize_envs(&mut self, n: usize) {
         self.episode_return = vec![0.0; n];

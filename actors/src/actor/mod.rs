@@ -78,8 +78,8 @@ pub struct ActorConfig {
     pub tokenizer: Option<std::path::PathBuf>,
     /// The update of the checkpoint a resumed run starts from (`askact train --resume`
     /// sets it). Mixed into the episode seeds with `restarts`, so that a resumed run or a
-    /// restarted actor plays new episodes instead of its first ones again; 0 and 0 (a
-    /// fresh start) leave the seeds as they were.
+    /// restarted actor draws new episode seeds instead of its first ones again; 0 and 0
+    /// (a fresh start) leave the seeds as they were.
     #[serde(skip_serializing_if = "is_zero")]
     pub resumed_at_update: u64,
     /// How often the launcher restarted this actor (`askact actor` reads it from

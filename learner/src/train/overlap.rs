@@ -263,24 +263,29 @@ mod tests {
     }
 
     /// A stop that hits the collection beside an update: the update is reported (its
-    /// metrics line is written) and the stop comes back from the next call.
+    /// metrics line is written) and the stop comes back from the next call, or from
+    /// `take_pending_error` when the run ends first; once either way.
     #[test]
     fn an_interrupted_collection_still_reports_the_update_beside_it() {
         tch::set_num_threads(1);
         let n_envs = 4;
-        let cfg = overlapped();
-        let rollout_len = cfg.ppo.rollout_len;
-        let mut trainer = Trainer::new(cfg, tokenizer(), n_envs, Device::Cpu).unwrap();
-        // The first rollout, then half of the one collected beside update 0.
-        let mut env = StopsAfter {
-            inner: NavToy::new(n_envs, 5),
-            steps_left: rollout_len + rollout_len / 2,
+        let interrupted = || {
+            let cfg = overlapped();
+            let rollout_len = cfg.ppo.rollout_len;
+            let mut trainer = Trainer::new(cfg, tokenizer(), n_envs, Device::Cpu).unwrap();
+            // The first rollout, then half of the one collected beside update 0.
+            let mut env = StopsAfter {
+                inner: NavToy::new(n_envs, 5),
+                steps_left: rollout_len + rollout_len / 2,
+            };
+            let first = trainer.iterate(&mut env).unwrap();
+            assert_eq!(first.counters.update, 1, "update 0 went through");
+            assert_eq!(trainer.counters.update, 1);
+            // A batch change before the next call keeps the stop.
+            trainer.resize_envs(n_envs);
+            (trainer, env)
         };
-        let first = trainer.iterate(&mut env).unwrap();
-        assert_eq!(first.counters.update, 1, "update 0 went through");
-        assert_eq!(trainer.counters.update, 1);
-        // A batch change before the next call keeps the stop.
-        trainer.resize_envs(n_envs);
+        let (mut trainer, mut env) = interrupted();
         let next = trainer.iterate(&mut env);
         assert!(
             matches!(next, Err(TrainError::Env(EnvError::Interrupted))),
@@ -288,6 +293,14 @@ mod tests {
             next.map(|s| s.counters)
         );
         assert_eq!(trainer.counters.update, 1, "no update on the lost rollout");
-        assert!(trainer.pending.is_none());
+        assert!(trainer.take_pending_error().is_none(), "returned once");
+
+        let (mut trainer, _) = interrupted();
+        let kept = trainer.take_pending_error();
+        assert!(
+            matches!(kept, Some(TrainError::Env(EnvError::Interrupted))),
+            "{kept:?}"
+        );
+        assert!(trainer.take_pending_error().is_none(), "returned once");
     }
 }
