@@ -828,12 +828,13 @@ pub(crate) mod tests {
         );
     }
 
-    /// Fails one `step` call, once, after `fail_after` good ones (as a gather does when
-    /// its batch changes).
-    struct FailsOnce {
-        inner: NavToy,
-        fail_after: usize,
-        steps: usize,
+    /// Fails one `step` call, once, after `fail_after` good ones, with `error` (as a
+    /// gather does when its batch changes or a stop reaches it).
+    pub(crate) struct FailsOnce {
+        pub inner: NavToy,
+        pub fail_after: usize,
+        pub steps: usize,
+        pub error: Option<EnvError>,
     }
 
     impl VecEnv for FailsOnce {
@@ -846,7 +847,9 @@ pub(crate) mod tests {
         fn step(&mut self, actions: &[String]) -> Result<Vec<StepFeedback>, EnvError> {
             self.steps += 1;
             if self.steps == self.fail_after + 1 {
-                return Err(EnvError::BatchChanged { envs: 0 });
+                if let Some(error) = self.error.take() {
+                    return Err(error);
+                }
             }
             self.inner.step(actions)
         }
@@ -863,6 +866,7 @@ pub(crate) mod tests {
             inner: NavToy::new(n_envs, 3),
             fail_after: rollout_len / 2,
             steps: 0,
+            error: Some(EnvError::BatchChanged { envs: 0 }),
         };
         assert!(trainer.collect(&mut env).is_err());
         assert_eq!(trainer.counters.global_step, 0);

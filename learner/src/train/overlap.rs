@@ -173,33 +173,9 @@ impl Trainer {
 mod tests {
     use tch::Device;
 
-    use super::super::tests::{ppo_learns_the_nav_toy_task_with, tokenizer, toy_config};
-    use super::super::{
-        EnvError, Observation, StepFeedback, TrainError, Trainer, TrainerConfig, VecEnv,
-    };
+    use super::super::tests::{ppo_learns_the_nav_toy_task_with, tokenizer, toy_config, FailsOnce};
+    use super::super::{EnvError, TrainError, Trainer, TrainerConfig};
     use crate::toy::NavToy;
-
-    /// The toy task, interrupted (as by a stop signal) after `steps_left` steps.
-    struct StopsAfter {
-        inner: NavToy,
-        steps_left: usize,
-    }
-
-    impl VecEnv for StopsAfter {
-        fn n_envs(&self) -> usize {
-            self.inner.n_envs()
-        }
-        fn observe(&mut self) -> Result<Vec<Observation>, EnvError> {
-            self.inner.observe()
-        }
-        fn step(&mut self, actions: &[String]) -> Result<Vec<StepFeedback>, EnvError> {
-            if self.steps_left == 0 {
-                return Err(EnvError::Interrupted);
-            }
-            self.steps_left -= 1;
-            self.inner.step(actions)
-        }
-    }
 
     fn overlapped() -> TrainerConfig {
         let mut cfg = toy_config(0);
@@ -274,9 +250,11 @@ mod tests {
             let rollout_len = cfg.ppo.rollout_len;
             let mut trainer = Trainer::new(cfg, tokenizer(), n_envs, Device::Cpu).unwrap();
             // The first rollout, then half of the one collected beside update 0.
-            let mut env = StopsAfter {
+            let mut env = FailsOnce {
                 inner: NavToy::new(n_envs, 5),
-                steps_left: rollout_len + rollout_len / 2,
+                fail_after: rollout_len + rollout_len / 2,
+                steps: 0,
+                error: Some(EnvError::Interrupted),
             };
             let first = trainer.iterate(&mut env).unwrap();
             assert_eq!(first.counters.update, 1, "update 0 went through");
