@@ -8,7 +8,7 @@ CONFIG ?= configs/default.toml
 export XDG_RUNTIME_DIR := $(shell d=/tmp/askact-xdg-$$(id -u); mkdir -p -m 700 $$d; echo $$d)
 export OMP_NUM_THREADS := 1
 
-.PHONY: setup train test bench lint fmt check-libtorch
+.PHONY: setup train test fuzz bench lint fmt check-libtorch
 
 setup:
 	@scripts/setup
@@ -23,6 +23,13 @@ train: setup check-libtorch
 
 test: setup check-libtorch lint
 	$(CARGO) test --workspace --all-targets --no-fail-fast
+
+# The property-based fuzzers of the parsers (actions, questions, episode files, judge
+# replies, episode logs, configs), longer than in `make test`: `make fuzz CASES=100000`.
+# A failure is saved under proptest-regressions/ (commit it) and replayed first.
+CASES ?= 20000
+fuzz: setup check-libtorch
+	PROPTEST_CASES=$(CASES) $(CARGO) test --workspace --lib --bins fuzz
 
 # `askact bench all` measures every target beside a baseline from the same run, prints
 # the Markdown and writes runs/bench/bench-all.{md,json} and the transport plot.

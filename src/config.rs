@@ -263,4 +263,190 @@ mod tests {
     fn embedded_default_parses() {
         load_table(None).unwrap();
     }
+
+    /// Fuzzing the loader: damaged config files and any `--set` resolve into the run's
+    /// config or fail with a typed error, and no value round-trips into another.
+    mod fuzz {
+        use proptest::prelude::*;
+
+        use super::*;
+        use crate::run_config::RunConfig;
+
+        const SEEDS: [&str; 3] = [
+            DEFAULT_TOML,
+            include_str!("../configs/l2.toml"),
+            include_str!("../configs/small.toml"),
+        ];
+
+        /// Edits a config file as a hand or a bad merge might: a line dropped, doubled
+        /// or moved, a value replaced, a few bytes typed in.
+        #[derive(Debug, Clone)]
+        enum LineEdit {
+            Drop(usize),
+            Double(usize),
+            Move(usize, usize),
+            Value(usize, String),
+            Type(usize, String),
+        }
+
+        fn line_edits() -> impl Strategy<Value = Vec<LineEdit>> {
+            let edit = prop_oneof![
+                any::<usize>().prop_map(LineEdit::Drop),
+                any::<usize>().prop_map(LineEdit::Double),
+                (any::<usize>(), any::<usize>()).prop_map(|(a, b)| LineEdit::Move(a, b)),
+                (any::<usize>(), literal()).prop_map(|(i, v)| LineEdit::Value(i, v)),
+                (any::<usize>(), "[\\[\\]=\"'.#a-z0-9 \\\\]{1,6}")
+                    .prop_map(|(i, t)| LineEdit::Type(i, t)),
+            ];
+            proptest::collection::vec(edit, 1..5)
+        }
+
+        /// A value as it might follow `=`: any TOML type, out of range or unparsable.
+        fn literal() -> impl Strategy<Value = String> {
+            prop_oneof![
+                any::<i64>().prop_map(|v| v.to_string()),
+                any::<f64>().prop_map(|v| format!("{v:?}")),
+                Just("nan".to_string()),
+                Just("-inf".to_string()),
+                Just("18446744073709551616".to_string()),
+                any::<bool>().prop_map(|v| v.to_string()),
+                "[a-z_/.]{0,12}",
+                "\"[a-z_ ]{0,12}\"",
+                Just("[]".to_string()),
+                Just("[1, \"a\"]".to_string()),
+                Just("{}".to_string()),
+                Just("{ a = 1 }".to_string()),
+                Just(String::new()),
+            ]
+        }
+
+        fn edit_lines(text: &str, edits: &[LineEdit]) -> String {
+            let mut lines: Vec<String> = text.lines().map(String::from).collect();
+            for edit in edits {
+                if lines.is_empty() {
+                    break;
+                }
+                let n = lines.len();
+                match edit {
+                    LineEdit::Drop(i) => {
+                        lines.remove(i % n);
+                    }
+                    LineEdit::Double(i) => lines.insert(i % n, lines[i % n].clone()),
+                    LineEdit::Move(a, b) => {
+                        let line = lines.remove(a % n);
+                        lines.insert(b % n, line);
+                    }
+                    LineEdit::Value(i, v) => {
+                        if let Some((key, _)) = lines[i % n].split_once('=') {
+                            lines[i % n] = format!("{key}= {v}");
+                        }
+                    }
+                    LineEdit::Type(i, t) => {
+                        let line = &mut lines[i % n];
+                        let at = line
+                            .char_indices()
+                            .map(|(j, _)| j)
+                            .nth(i % 7)
+                            .unwrap_or(line.len());
+                        line.insert_str(at, t);
+                    }
+                }
+            }
+            lines.join("\n")
+        }
+
+        /// The leaf keys of a table, as `a.b.c` paths.
+        fn leaf_keys(table: &toml::Table, prefix: &str, out: &mut Vec<(String, toml::Value)>) {
+            for (k, v) in table {
+                let path = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                match v {
+                    toml::Value::Table(t) => leaf_keys(t, &path, out),
+                    other => out.push((path, other.clone())),
+                }
+            }
+        }
+
+        fn default_leaves() -> Vec<(String, toml::Value)> {
+            let mut out = Vec::new();
+            leaf_keys(
+                &parse_table(DEFAULT_TOML, "default").expect("the default parses"),
+                "",
+                &mut out,
+            );
+            out
+        }
+
+        fn resolved_text(table: toml::Table) -> Result<String, ConfigError> {
+            let cfg: RunConfig = resolve(table, "fuzz")?;
+            Ok(toml::to_string(&cfg).expect("a resolved config serialises"))
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig::with_cases(256))]
+
+            /// A damaged file resolves or fails with a syntax or schema error; one that
+            /// resolves writes a config.toml that resolves to itself.
+            #[test]
+            fn damaged_config_files_resolve_or_fail_with_a_typed_error(
+                seed in proptest::sample::select(SEEDS.to_vec()),
+                edits in line_edits(),
+            ) {
+                let text = edit_lines(seed, &edits);
+                let table = match parse_table(&text, "fuzz") {
+                    Ok(mut t) => {
+                        t.remove("base");
+                        t
+                    }
+                    Err(e) => {
+                        prop_assert!(matches!(e, ConfigError::Syntax { .. }), "{e}");
+                        return Ok(());
+                    }
+                };
+                match resolved_text(table) {
+                    Ok(written) => {
+                        let again = resolved_text(parse_table(&written, "written")
+                            .expect("a written config parses"));
+                        prop_assert_eq!(again.ok(), Some(written));
+                    }
+                    Err(e) => prop_assert!(matches!(e, ConfigError::Schema { .. }), "{e}"),
+                }
+            }
+
+            /// `--set` on any key of the default config, with any value, resolves or is
+            /// refused with a typed error; a key set to its own value changes nothing.
+            #[test]
+            fn any_set_resolves_or_is_refused_and_a_key_set_to_itself_changes_nothing(
+                pick in any::<proptest::sample::Index>(),
+                value in literal(),
+                junk_key in "[a-z_.]{0,12}",
+            ) {
+                let leaves = default_leaves();
+                let (key, own) = pick.get(&leaves);
+                let default = parse_table(DEFAULT_TOML, "default").expect("the default parses");
+                let base = resolved_text(default.clone()).expect("the default resolves");
+
+                let mut same = default.clone();
+                apply_set(&mut same, &format!("{key}={own}")).expect("a key's own value");
+                prop_assert_eq!(resolved_text(same).ok(), Some(base));
+
+                for arg in [format!("{key}={value}"), format!("{key}.{junk_key}={value}"),
+                            format!("{junk_key}={value}"), junk_key.clone()] {
+                    let mut table = default.clone();
+                    match apply_set(&mut table, &arg) {
+                        Ok(()) => {
+                            if let Err(e) = resolved_text(table) {
+                                prop_assert!(matches!(e, ConfigError::Schema { .. }), "{e}");
+                            }
+                        }
+                        Err(e) => prop_assert!(matches!(e, ConfigError::SetSyntax { .. }
+                            | ConfigError::SetThroughValue { .. }), "{e}"),
+                    }
+                }
+            }
+        }
+    }
 }

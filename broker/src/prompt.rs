@@ -493,4 +493,61 @@ pub(crate) mod tests {
             }
         );
     }
+
+    /// Fuzzing the reply parser: any content or body is a verdict or a typed error, and
+    /// a verdict object survives the prose and fences servers wrap it in.
+    mod fuzz {
+        use proptest::prelude::*;
+
+        use super::*;
+
+        proptest! {
+            #![proptest_config(ProptestConfig::with_cases(512))]
+
+            #[test]
+            fn any_reply_content_is_a_verdict_or_a_typed_error(content in any::<String>()) {
+                if let Ok(v) = parse_verdict_content(&content) {
+                    prop_assert!(!v.answer.is_empty() && v.answer == v.answer.trim());
+                }
+            }
+
+            #[test]
+            fn a_verdict_survives_the_prose_around_it(
+                answer in "\\PC{0,40}",
+                useful in any::<bool>(),
+                quoted in any::<bool>(),
+                before in "[^{}]{0,30}",
+                after in "\\PC{0,30}",
+            ) {
+                prop_assume!(!answer.trim().is_empty());
+                let useful_value = if quoted { json!(useful.to_string()) } else { json!(useful) };
+                let object = json!({"answer": answer, "useful": useful_value});
+                let content = format!("{before}```json\n{object}\n```{after}");
+                let v = parse_verdict_content(&content);
+                prop_assert_eq!(v, Ok(Verdict { answer: answer.trim().to_string(), useful }));
+            }
+
+            #[test]
+            fn damaged_response_bodies_are_verdicts_or_typed_errors(
+                flips in proptest::collection::vec((any::<proptest::sample::Index>(), 1..=255u8), 0..4),
+                cut in proptest::option::of(any::<proptest::sample::Index>()),
+            ) {
+                let body = json!({"choices": [{"message": {"content":
+                    "Here: {\"answer\": \"on the sofa\", \"useful\": true}"}}]}).to_string();
+                let mut bytes = body.into_bytes();
+                let len = bytes.len();
+                for (at, xor) in &flips {
+                    bytes[at.index(len)] ^= xor;
+                }
+                if let Some(cut) = cut {
+                    bytes.truncate(cut.index(len));
+                }
+                if flips.is_empty() && cut.is_none() {
+                    prop_assert!(parse_chat_response(&bytes).is_ok());
+                } else {
+                    let _ = parse_chat_response(&bytes);
+                }
+            }
+        }
+    }
 }

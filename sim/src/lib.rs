@@ -23,6 +23,9 @@ pub mod stats;
 pub mod view;
 pub mod world;
 
+#[cfg(test)]
+mod fuzz_tests;
+
 pub use config::{BudgetMode, RewardConfig, SimConfig};
 pub use env::{
     Action, Env, EnvBuildError, EpisodeMetrics, Proprio, RewardTerms, StepOutcome, StepResult,

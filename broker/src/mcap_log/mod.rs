@@ -23,4 +23,6 @@ pub use summary::*;
 pub use writer::*;
 
 #[cfg(test)]
+mod fuzz_tests;
+#[cfg(test)]
 mod tests;

@@ -46,7 +46,7 @@ pub struct McapLogConfig {
     pub dir: PathBuf,
     pub frame_format: FrameFormat,
     pub compression: ChunkCompression,
-    /// Target uncompressed chunk size.
+    /// Target uncompressed chunk size (at most `MAX_CHUNK_BYTES / 2`, 128 MiB).
     pub chunk_size_bytes: u64,
     /// Close the current chunk and flush after this many messages (crash-safety bound).
     pub flush_every_messages: u32,

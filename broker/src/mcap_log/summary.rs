@@ -6,6 +6,64 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+/// The largest uncompressed chunk a reader inflates. The writer closes a chunk near
+/// `chunk_size_bytes` (capped at half this) plus one message, so a header claiming more is
+/// damage.
+pub const MAX_CHUNK_BYTES: u64 = 256 << 20;
+
+/// Calls `f` on each record of one chunk. The chunk is inflated here rather than by the
+/// mcap crate's chunk reader, which allocates whatever size a damaged header or a damaged
+/// record length inside the chunk claims (fuzzing found 28 PB and 216 PB requests, which
+/// abort the process). Here the header's size is checked against [`MAX_CHUNK_BYTES`], the
+/// inflated bytes against the header's size and CRC, and the records are read with a
+/// length limit of the inflated bytes.
+pub(crate) fn for_each_chunk_record(
+    header: &mcap::records::ChunkHeader,
+    data: &[u8],
+    mut f: impl FnMut(mcap::records::Record<'_>) -> Result<(), mcap::McapError>,
+) -> Result<(), mcap::McapError> {
+    use std::io::Read;
+    let claimed = header.uncompressed_size;
+    let size = usize::try_from(claimed)
+        .ok()
+        .filter(|_| claimed <= MAX_CHUNK_BYTES)
+        .ok_or(mcap::McapError::ChunkTooLarge(claimed))?;
+    let decompression = |e: std::io::Error| mcap::McapError::DecompressionError(e.to_string());
+    let inflated = match header.compression.as_str() {
+        "" => std::borrow::Cow::Borrowed(data),
+        "zstd" => zstd::bulk::decompress(data, size)
+            .map_err(decompression)?
+            .into(),
+        "lz4" => {
+            let mut out = Vec::with_capacity(size);
+            lz4::Decoder::new(data)
+                .map_err(decompression)?
+                .take(claimed.saturating_add(1))
+                .read_to_end(&mut out)
+                .map_err(decompression)?;
+            out.into()
+        }
+        other => return Err(mcap::McapError::UnsupportedCompression(other.to_string())),
+    };
+    if inflated.len() != size {
+        return Err(mcap::McapError::DecompressionError(format!(
+            "the chunk inflates to {} bytes, its header says {size}",
+            inflated.len()
+        )));
+    }
+    let calculated = crc32fast::hash(&inflated);
+    if header.uncompressed_crc != 0 && calculated != header.uncompressed_crc {
+        return Err(mcap::McapError::BadChunkCrc {
+            saved: header.uncompressed_crc,
+            calculated,
+        });
+    }
+    for record in mcap::read::LinearReader::sans_magic(&inflated) {
+        f(record?)?;
+    }
+    Ok(())
+}
+
 /// One channel of a log, with its message count.
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq, Eq)]
 pub struct ChannelSummary {
@@ -113,6 +171,15 @@ pub fn summarize(path: &Path) -> Result<McapSummary, SummarizeError> {
         if let Some(stats) = &summary.stats {
             let mut metadata = BTreeMap::new();
             for index in &summary.metadata_indexes {
+                // mcap::read::metadata adds offset and length unchecked: a damaged index
+                // overflows or slices backwards and panics (found by fuzzing).
+                let in_file = index
+                    .offset
+                    .checked_add(index.length)
+                    .is_some_and(|end| end <= buf.len() as u64);
+                if !in_file {
+                    continue;
+                }
                 if let Ok(record) = mcap::read::metadata(&buf, index) {
                     metadata.insert(record.name, record.metadata);
                 }
@@ -227,8 +294,7 @@ impl LinearTally {
                     schema_of: std::mem::take(&mut self.schema_of),
                     ..LinearTally::default()
                 };
-                let result = mcap::read::ChunkReader::new(header, &data)
-                    .and_then(|mut records| records.try_for_each(|r| r.and_then(|r| inner.add(r))));
+                let result = for_each_chunk_record(&header, &data, |r| inner.add(r));
                 self.schemas = inner.schemas;
                 self.channels = inner.channels;
                 self.schema_of = inner.schema_of;

@@ -64,7 +64,7 @@ fn step(step: u64) -> StepRecord {
     }
 }
 
-fn write_episode(dir: &Path, cfg: &McapLogConfig, steps: u64) -> PathBuf {
+pub(super) fn write_episode(dir: &Path, cfg: &McapLogConfig, steps: u64) -> PathBuf {
     let path = dir.join(episode_file_name(&meta(7)));
     let mut writer = EpisodeWriter::create(&path, cfg, &meta(7)).unwrap();
     for s in 0..steps {

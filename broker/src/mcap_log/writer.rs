@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use serde_json::Value;
 
 use super::schema::*;
+use super::summary::MAX_CHUNK_BYTES;
 use super::{png, proto};
 
 #[derive(Debug, thiserror::Error)]
@@ -102,7 +103,7 @@ impl EpisodeWriter {
         let mut writer = mcap::WriteOptions::new()
             .profile("")
             .compression(compression)
-            .chunk_size(Some(cfg.chunk_size_bytes.max(1)))
+            .chunk_size(Some(cfg.chunk_size_bytes.clamp(1, MAX_CHUNK_BYTES / 2)))
             // Single-threaded zstd: deterministic bytes, and no extra threads on 2 cores.
             .compression_threads(0)
             .create(BufWriter::with_capacity(1 << 20, file))

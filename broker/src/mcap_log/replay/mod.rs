@@ -85,8 +85,7 @@ impl RawLog {
             Record::Chunk { header, data } => {
                 // Keep a chunk only when all of it decodes (a torn chunk adds nothing).
                 let mut inner = RawLog::default();
-                mcap::read::ChunkReader::new(header, &data)?
-                    .try_for_each(|r| r.and_then(|r| inner.add(r)))?;
+                super::summary::for_each_chunk_record(&header, &data, |r| inner.add(r))?;
                 self.topics.append(&mut inner.topics);
                 self.messages.append(&mut inner.messages);
             }
