@@ -198,3 +198,51 @@ fn a_full_disk_during_a_checkpoint_write_stops_with_a_clear_error_and_resumes() 
     assert_eq!(summary["updates"], 4, "{summary}");
     assert!(ckpts.join("checkpoint-000003.safetensors").exists());
 }
+
+#[test]
+fn a_full_disk_for_the_metrics_stops_with_a_clear_error_and_resumes_once_space_returns() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    // Two pages: the TensorBoard file and metrics.jsonl fill up within a few updates,
+    // while the checkpoints (outside tb/) still fit.
+    let Some(disk) = common::SmallDisk::mount(&run_dir.join("tb"), 8 << 10) else {
+        return;
+    };
+    let run_dir_s = run_dir.to_str().unwrap();
+    let mut args = vec!["learner", "--toy", "2", "--updates", "12", "--cpu"];
+    args.extend(["--run-dir", run_dir_s]);
+    args.extend(["--set", "checkpoint_every=1", "--set", "keep_checkpoints=2"]);
+    args.extend(["--set", "threads=1", "--set", "trainer.ppo.rollout_len=2"]);
+    let out = askact(&args);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(stderr.contains("No space left on device"), "{stderr}");
+    assert!(
+        stderr.contains("metrics.jsonl") || stderr.contains("events.out.tfevents"),
+        "{stderr}"
+    );
+    let updates_in = |text: &str| -> Vec<u64> {
+        text.lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .filter_map(|v| v["counters"]["update"].as_u64())
+            .collect()
+    };
+    let jsonl = run_dir.join("tb/metrics.jsonl");
+    let before = updates_in(&std::fs::read_to_string(&jsonl).unwrap());
+    assert!(!before.is_empty() && before.len() < 12, "{before:?}");
+
+    disk.grow(1 << 20);
+    let resume: Vec<&str> = args
+        .iter()
+        .copied()
+        .chain(["--resume", run_dir_s])
+        .collect();
+    let out = askact(&resume);
+    assert!(
+        out.status.success(),
+        "resume failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let after = updates_in(&std::fs::read_to_string(&jsonl).unwrap());
+    assert_eq!(after, (1..=12).collect::<Vec<u64>>());
+}

@@ -1,7 +1,7 @@
 //! The logging thread: episode events in, one file per episode out, with the episode
 //! spec resolved from its pool.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{mpsc, Arc};
@@ -41,6 +41,17 @@ pub enum LogEvent {
     },
 }
 
+impl LogEvent {
+    fn key(&self) -> EpisodeKey {
+        match self {
+            LogEvent::Begin { meta, .. } => (meta.actor_id, meta.env_id, meta.episode_id),
+            LogEvent::Frame { key, .. }
+            | LogEvent::Step { key, .. }
+            | LogEvent::End { key, .. } => *key,
+        }
+    }
+}
+
 /// Counters of the logging thread.
 #[derive(Default, Debug)]
 pub struct LoggerCounters {
@@ -50,6 +61,9 @@ pub struct LoggerCounters {
     pub frames_dropped: AtomicU64,
     pub steps_written: AtomicU64,
     pub write_errors: AtomicU64,
+    /// Episodes whose log failed (a full disk, an I/O error): each is reported once,
+    /// closed as far as it got, and its later events are skipped.
+    pub episodes_abandoned: AtomicU64,
     pub events_without_episode: AtomicU64,
     queued_frame_bytes: AtomicUsize,
 }
@@ -63,6 +77,8 @@ pub struct LoggerStats {
     pub frames_dropped: u64,
     pub steps_written: u64,
     pub write_errors: u64,
+    #[serde(default)]
+    pub episodes_abandoned: u64,
     pub events_without_episode: u64,
 }
 
@@ -76,6 +92,7 @@ impl LoggerCounters {
             frames_dropped: get(&self.frames_dropped),
             steps_written: get(&self.steps_written),
             write_errors: get(&self.write_errors),
+            episodes_abandoned: get(&self.episodes_abandoned),
             events_without_episode: get(&self.events_without_episode),
         }
     }
@@ -243,6 +260,8 @@ fn writer_loop(
     counters: &LoggerCounters,
 ) {
     let mut open: HashMap<EpisodeKey, EpisodeWriter> = HashMap::new();
+    // Episodes whose log failed; their later events are expected, not orphans.
+    let mut abandoned: HashSet<EpisodeKey> = HashSet::new();
     let bump = |c: &AtomicU64| {
         c.fetch_add(1, Ordering::Relaxed);
     };
@@ -250,7 +269,28 @@ fn writer_loop(
         bump(&counters.write_errors);
         tracing::warn!(%err, "MCAP episode log write failed");
     };
+    // One failed write ends that episode's log: close it as far as it got (a torn file
+    // reads up to its last whole chunk) rather than fail again on every frame.
+    let abandon = |writer: Option<EpisodeWriter>, err: McapLogError| {
+        report(err);
+        bump(&counters.episodes_abandoned);
+        if let Some(writer) = writer {
+            let _ = writer.finish(&serde_json::json!({"status": "abandoned"}));
+        }
+    };
     while let Ok(event) = rx.recv() {
+        let key = event.key();
+        if !matches!(event, LogEvent::Begin { .. }) && abandoned.contains(&key) {
+            if let LogEvent::Frame { rgb, .. } = &event {
+                counters
+                    .queued_frame_bytes
+                    .fetch_sub(rgb.len(), Ordering::Relaxed);
+            }
+            if matches!(event, LogEvent::End { .. }) {
+                abandoned.remove(&key);
+            }
+            continue;
+        }
         match event {
             LogEvent::Begin {
                 mut meta,
@@ -258,7 +298,7 @@ fn writer_loop(
                 spec_hash,
             } => {
                 specs.fill(&mut meta, split, spec_hash);
-                let key = (meta.actor_id, meta.env_id, meta.episode_id);
+                abandoned.remove(&key);
                 let path = unused_path(&cfg.dir, &episode_file_name(&meta));
                 match EpisodeWriter::create(&path, cfg, &meta) {
                     Ok(writer) => {
@@ -267,15 +307,18 @@ fn writer_loop(
                             let _ = previous.finish(&serde_json::json!({"status": "replaced"}));
                         }
                     }
-                    Err(err) => report(err),
+                    Err(err) => {
+                        abandoned.insert(key);
+                        abandon(open.remove(&key), err);
+                    }
                 }
             }
             LogEvent::Frame {
-                key,
                 step,
                 width,
                 height,
                 rgb,
+                ..
             } => {
                 counters
                     .queued_frame_bytes
@@ -286,10 +329,13 @@ fn writer_loop(
                 };
                 match writer.write_frame(step, cfg.log_time_ns(step), width, height, &rgb) {
                     Ok(()) => bump(&counters.frames_written),
-                    Err(err) => report(err),
+                    Err(err) => {
+                        abandoned.insert(key);
+                        abandon(open.remove(&key), err);
+                    }
                 }
             }
-            LogEvent::Step { key, mut record } => {
+            LogEvent::Step { mut record, .. } => {
                 if !cfg.wall_clock_fields {
                     if let Some(judge) = &mut record.judge {
                         judge.latency_us = 0;
@@ -302,10 +348,13 @@ fn writer_loop(
                 };
                 match writer.write_step(cfg.log_time_ns(record.step), &record) {
                     Ok(()) => bump(&counters.steps_written),
-                    Err(err) => report(err),
+                    Err(err) => {
+                        abandoned.insert(key);
+                        abandon(open.remove(&key), err);
+                    }
                 }
             }
-            LogEvent::End { key, final_metrics } => {
+            LogEvent::End { final_metrics, .. } => {
                 let Some(writer) = open.remove(&key) else {
                     bump(&counters.events_without_episode);
                     continue;
@@ -315,7 +364,7 @@ fn writer_loop(
                         bump(&counters.episodes_finished);
                         tracing::debug!(path = %path.display(), "episode log written");
                     }
-                    Err(err) => report(err),
+                    Err(err) => abandon(None, err),
                 }
             }
         }

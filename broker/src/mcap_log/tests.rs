@@ -331,6 +331,119 @@ fn logger_drops_frames_beyond_its_queue_budget() {
     assert_eq!(logger.close().frames_dropped, 1);
 }
 
+/// A small tmpfs mounted for one test, unmounted when dropped; None where mounting is
+/// not allowed (not root, or no mount namespace), and the test says so and skips.
+struct SmallDisk(tempfile::TempDir);
+
+impl SmallDisk {
+    fn mount(bytes: u64) -> Option<SmallDisk> {
+        let dir = tempfile::tempdir().unwrap();
+        let status = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={bytes}"), "tmpfs"])
+            .arg(dir.path())
+            .stderr(std::process::Stdio::null())
+            .status();
+        match status {
+            Ok(s) if s.success() => Some(SmallDisk(dir)),
+            _ => {
+                eprintln!("skipped: cannot mount a tmpfs here (needs root)");
+                None
+            }
+        }
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount")
+            .arg(self.0.path())
+            .status();
+    }
+}
+
+#[test]
+fn a_full_disk_abandons_each_episode_once_and_logging_resumes_when_space_returns() {
+    let Some(disk) = SmallDisk::mount(256 << 10) else {
+        return;
+    };
+    let cfg = McapLogConfig {
+        dir: disk.0.path().to_path_buf(),
+        compression: ChunkCompression::None,
+        flush_every_messages: 2,
+        ..McapLogConfig::default()
+    };
+    let (width, height) = (64u32, 64u32);
+    let episode = |logger: &EpisodeLogger, id: u64| {
+        let mut m = meta(id);
+        (m.image_width, m.image_height) = (width, height);
+        assert!(logger.send(begin(m)));
+        let key = (1, 2, id);
+        for s in 0..5 {
+            let rgb = (0..width * height * 3)
+                .map(|i| (i as u64 * 31 + s) as u8)
+                .collect();
+            logger.send(LogEvent::Frame {
+                key,
+                step: s,
+                width,
+                height,
+                rgb,
+            });
+            logger.send(LogEvent::Step {
+                key,
+                record: Box::new(step(s)),
+            });
+        }
+        logger.send(LogEvent::End {
+            key,
+            final_metrics: serde_json::json!({"success": true}),
+        });
+    };
+    // 20 episodes of ~61 KB each into 256 KiB.
+    let logger = EpisodeLogger::spawn(cfg.clone(), sim::SimConfig::default()).unwrap();
+    for id in 0..20 {
+        episode(&logger, id);
+    }
+    let done = |s: &LoggerStats| s.episodes_finished + s.episodes_abandoned;
+    while done(&logger.stats()) < 20 {
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    let full = logger.stats();
+    assert!(full.episodes_finished >= 1, "{full:?}");
+    assert!(full.episodes_abandoned >= 10, "{full:?}");
+    // Reported once per episode, not once per frame.
+    assert_eq!(full.write_errors, full.episodes_abandoned, "{full:?}");
+    assert_eq!(full.events_without_episode, 0, "{full:?}");
+    let mut whole = 0;
+    for entry in std::fs::read_dir(disk.0.path()).unwrap() {
+        let path = entry.unwrap().path();
+        // Every file reads (a torn one up to its last whole chunk) or is a clear error.
+        match replay::read_episode(&path) {
+            Ok(log) if log.torn.is_none() => {
+                assert_eq!(log.frames.len(), 5, "{}", path.display());
+                whole += 1;
+            }
+            Ok(_) => {}
+            Err(e) => assert!(e.to_string().contains(&*path.to_string_lossy()), "{e}"),
+        }
+    }
+    assert_eq!(whole, full.episodes_finished);
+
+    // Space comes back: the same logger writes the next episode whole.
+    for entry in std::fs::read_dir(disk.0.path()).unwrap() {
+        std::fs::remove_file(entry.unwrap().path()).unwrap();
+    }
+    episode(&logger, 20);
+    let stats = logger.close();
+    assert_eq!(
+        stats.episodes_finished,
+        full.episodes_finished + 1,
+        "{stats:?}"
+    );
+    let path = disk.0.path().join(episode_file_name(&meta(20)));
+    assert_eq!(replay::read_episode(&path).unwrap().frames.len(), 5);
+}
+
 #[test]
 fn spec_source_regenerates_and_checks_the_actors_hash() {
     let sim_cfg = sim::SimConfig::default();
