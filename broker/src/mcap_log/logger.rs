@@ -253,6 +253,30 @@ impl SpecSource {
     }
 }
 
+/// Whether `event` belongs to an episode whose log was abandoned (its End forgets it).
+fn skip_abandoned(
+    event: &LogEvent,
+    abandoned: &mut HashSet<EpisodeKey>,
+    counters: &LoggerCounters,
+) -> bool {
+    let key = event.key();
+    if matches!(event, LogEvent::Begin { .. }) || !abandoned.contains(&key) {
+        return false;
+    }
+    match event {
+        LogEvent::Frame { rgb, .. } => {
+            counters
+                .queued_frame_bytes
+                .fetch_sub(rgb.len(), Ordering::Relaxed);
+        }
+        LogEvent::End { .. } => {
+            abandoned.remove(&key);
+        }
+        _ => {}
+    }
+    true
+}
+
 fn writer_loop(
     cfg: &McapLogConfig,
     mut specs: SpecSource,
@@ -280,15 +304,7 @@ fn writer_loop(
     };
     while let Ok(event) = rx.recv() {
         let key = event.key();
-        if !matches!(event, LogEvent::Begin { .. }) && abandoned.contains(&key) {
-            if let LogEvent::Frame { rgb, .. } = &event {
-                counters
-                    .queued_frame_bytes
-                    .fetch_sub(rgb.len(), Ordering::Relaxed);
-            }
-            if matches!(event, LogEvent::End { .. }) {
-                abandoned.remove(&key);
-            }
+        if skip_abandoned(&event, &mut abandoned, counters) {
             continue;
         }
         match event {
