@@ -876,6 +876,24 @@ mod tests {
         assert_eq!(one_len.updates_for_steps(total(16), 0, 0, n), 3);
     }
 
+    /// Cloning updates split their batch into `warm_start_num_minibatches`, PPO updates
+    /// into `ppo.num_minibatches`.
+    #[test]
+    fn cloning_may_use_its_own_minibatch_count() {
+        let mut tcfg = crate::train::TrainerConfig {
+            warm_start_updates: 1,
+            warm_start_num_minibatches: 1,
+            ..Default::default()
+        };
+        tcfg.ppo.num_minibatches = 2;
+        let epochs = tcfg.ppo.update_epochs;
+        let (_, mut trainer, mut env) = small_trainer(tcfg);
+        let steps: Vec<usize> = (0..2)
+            .map(|_| trainer.iterate(&mut env).unwrap().update.minibatch_steps)
+            .collect();
+        assert_eq!(steps, [epochs, 2 * epochs]);
+    }
+
     /// DAgger: the policy acts and every step is labelled with the explorer's
     /// action in that state; cloning the labels makes them likelier, and the
     /// PPO cloning term (`bc_coef`) reports their NLL.

@@ -150,6 +150,11 @@ pub struct TrainerConfig {
     /// a run can clone on short rollouts and run PPO on long ones (rung 2: 8 and 64).
     #[serde(skip_serializing_if = "is_zero_usize")]
     pub warm_start_rollout_len: usize,
+    /// Minibatches per epoch of a cloning update (0 = `ppo.num_minibatches`), so PPO's
+    /// minibatch count does not silently change the cloning (rung 2: session 20's SFT,
+    /// the checkpoint PPO improved, cloned with 4; configs/l2.toml's PPO uses 8).
+    #[serde(skip_serializing_if = "is_zero_usize")]
+    pub warm_start_num_minibatches: usize,
     /// Then this many updates train only the value head on the policy's own
     /// returns (the cloned critic learnt the expert's), before PPO.
     pub value_warmup_updates: u64,
@@ -187,6 +192,18 @@ impl TrainerConfig {
         cfg.ppo.lazy_embedding = false;
         cfg.ppo.minibatch_by_env = false;
         cfg
+    }
+
+    /// The update settings for `objective`: PPO's, with the cloning minibatch count when
+    /// cloning.
+    pub fn ppo_for(&self, objective: ppo::Objective) -> std::borrow::Cow<'_, PpoConfig> {
+        if objective == ppo::Objective::Clone && self.warm_start_num_minibatches > 0 {
+            let mut cfg = self.ppo.clone();
+            cfg.num_minibatches = self.warm_start_num_minibatches;
+            std::borrow::Cow::Owned(cfg)
+        } else {
+            std::borrow::Cow::Borrowed(&self.ppo)
+        }
     }
 
     /// The cloning learning rate at update `u` (< `warm_start_updates`).
@@ -584,7 +601,7 @@ impl Trainer {
             steps,
             advantages,
             returns,
-            &self.cfg.ppo,
+            &self.cfg.ppo_for(objective),
             objective,
             self.reference.as_ref().map(|(_, p)| p),
             &mut self.shuffle_rng,

@@ -107,7 +107,7 @@ impl Trainer {
                     &steps,
                     &adv,
                     &ret,
-                    &cfg.ppo,
+                    &cfg.ppo_for(objective),
                     objective,
                     reference.as_ref().map(|(_, p)| p),
                     shuffle_rng,
