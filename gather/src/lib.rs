@@ -292,7 +292,15 @@ impl Gather {
             if slot.announce.actor_instance == announce.actor_instance {
                 return Ok(());
             }
-            tracing::info!(actor_id, "actor restarted; replacing its envs");
+            // Its restart announced itself before the liveness check saw it die: it died
+            // all the same (counted, and its late frames refused).
+            tracing::warn!(
+                actor_id,
+                pid = slot.announce.pid,
+                "actor restarted; replacing its envs"
+            );
+            self.dead_instances.insert(slot.announce.actor_instance);
+            self.stats.actors_died += 1;
             self.actors.remove(&actor_id);
         }
         let names = self.transport.names().clone();

@@ -1,4 +1,4 @@
-//! `askact bench [transport|env|render|learner|broker|e2e|all]`: runs the benchmarks in
+//! `askact bench [transport|env|render|learner|broker|e2e|chaos|all]`: runs the benchmarks in
 //! this process (transport and broker spawn children of this binary), puts every figure
 //! beside its same-run baseline with the ratio and goal, and writes one report:
 //! Markdown (also printed), JSON, and an SVG of transport throughput against actors.
@@ -9,6 +9,7 @@ use std::sync::Arc;
 use anyhow::Context;
 use serde::Serialize;
 
+use super::bench_chaos::{self, ChaosSettings};
 use super::bench_e2e::{self, E2eSettings};
 use super::bench_report::{svg_plot, Cmp, Goal, Report, Row, Section};
 use super::bench_transport;
@@ -21,6 +22,8 @@ pub enum Target {
     Learner,
     Broker,
     E2e,
+    /// A long training run under faults (not part of `all`: it lasts `--chaos-minutes`).
+    Chaos,
     All,
 }
 
@@ -33,6 +36,7 @@ impl Target {
             Target::Learner => "learner",
             Target::Broker => "broker",
             Target::E2e => "e2e",
+            Target::Chaos => "chaos",
             Target::All => "all",
         }
     }
@@ -92,6 +96,15 @@ pub struct Args {
     /// rollout length.
     #[arg(long = "baseline-set", value_name = "KEY=VALUE")]
     pub baseline_sets: Vec<String>,
+    /// Chaos: minutes of faults (after training has started; 1.5 with --quick).
+    #[arg(long)]
+    pub chaos_minutes: Option<f64>,
+    /// Chaos: actor processes of the run.
+    #[arg(long, default_value_t = 4)]
+    pub chaos_actors: u32,
+    /// Chaos: seed of the kill schedule.
+    #[arg(long, default_value_t = 0)]
+    pub chaos_seed: u64,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -134,6 +147,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             Target::Learner => learner(&args),
             Target::Broker => broker(&args),
             Target::E2e => e2e(&args),
+            Target::Chaos => chaos(&args),
             Target::All => unreachable_all(),
         };
         match section {
@@ -526,6 +540,24 @@ fn broker(args: &Args) -> anyhow::Result<Section> {
         notes: vec![],
         raw: raw(&r),
     })
+}
+
+fn chaos(args: &Args) -> anyhow::Result<Section> {
+    let q = args.quick;
+    let settings = ChaosSettings {
+        minutes: args.chaos_minutes.unwrap_or(if q { 1.5 } else { 20.0 }),
+        actors: args.chaos_actors,
+        seed: args.chaos_seed,
+        config: args.config.clone(),
+        sets: args.sets.clone(),
+        work_dir: args.out.join("chaos-work"),
+        actor_kill_s: if q { (10.0, 20.0) } else { (30.0, 90.0) },
+        judge_kill_s: if q { (30.0, 40.0) } else { (120.0, 240.0) },
+        judge_down_s: if q { 3.0 } else { 10.0 },
+        warmup_s: if q { 20.0 } else { 120.0 },
+        settle_s: if q { 15.0 } else { 45.0 },
+    };
+    bench_chaos::section(&settings)
 }
 
 fn e2e(args: &Args) -> anyhow::Result<Section> {

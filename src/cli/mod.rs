@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 mod actor;
 mod bench;
 mod bench_broker;
+mod bench_chaos;
 mod bench_e2e;
 mod bench_env;
 mod bench_learner;
