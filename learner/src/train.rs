@@ -150,9 +150,8 @@ pub struct TrainerConfig {
     /// a run can clone on short rollouts and run PPO on long ones (rung 2: 8 and 64).
     #[serde(skip_serializing_if = "is_zero_usize")]
     pub warm_start_rollout_len: usize,
-    /// Minibatches per epoch of a cloning update (0 = `ppo.num_minibatches`), so PPO's
-    /// minibatch count does not silently change the cloning (rung 2: session 20's SFT,
-    /// the checkpoint PPO improved, cloned with 4; configs/l2.toml's PPO uses 8).
+    /// Minibatches per epoch of a cloning update (0 = `ppo.num_minibatches`), so a PPO
+    /// setting does not also change the cloning.
     #[serde(skip_serializing_if = "is_zero_usize")]
     pub warm_start_num_minibatches: usize,
     /// Then this many updates train only the value head on the policy's own

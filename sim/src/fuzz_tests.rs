@@ -168,12 +168,13 @@ proptest! {
         for (pick, edits) in &picks {
             let action = mutate_text(pick.get::<String>(&s.actions), edits);
             let parsed = parse_action(&action);
-            let before = env.steps();
+            let (before, over) = (env.steps(), env.is_done());
             let outcome = env.step_with_oracle(&action);
             if parsed.is_none() {
                 prop_assert!(!outcome.valid, "{action:?} does not parse but was valid");
             }
-            prop_assert!(env.steps() >= before);
+            // Every call on a live episode is one step, a no-op too; none after its end.
+            prop_assert_eq!(env.steps(), before + u32::from(!over), "{:?}", action);
         }
     }
 

@@ -75,10 +75,10 @@ pub struct Args {
     /// Learner: run on CUDA when available.
     #[arg(long)]
     pub cuda: bool,
-    /// e2e: the run config (the embedded configs/default.toml when omitted).
+    /// e2e and chaos: the run config (the embedded configs/default.toml when omitted).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// e2e: override a config key, as for `askact train` (repeatable).
+    /// e2e and chaos: override a config key, as for `askact train` (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
     /// e2e: PPO iterations of the pipeline and of the learner alone; the first is
@@ -100,7 +100,7 @@ pub struct Args {
     #[arg(long)]
     pub chaos_minutes: Option<f64>,
     /// Chaos: actor processes of the run.
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=64))]
     pub chaos_actors: u32,
     /// Chaos: seed of the kill schedule.
     #[arg(long, default_value_t = 0)]

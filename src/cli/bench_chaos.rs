@@ -7,6 +7,7 @@
 
 use std::io::Read;
 use std::net::{TcpListener, TcpStream};
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -231,11 +232,23 @@ pub fn run(s: &ChaosSettings) -> anyhow::Result<ChaosReport> {
             .with_context(|| format!("clearing {}", run_dir.display()))?;
     }
     let port = free_port()?;
+    if !(s.minutes.is_finite() && s.minutes > 0.0 && s.minutes <= 24.0 * 60.0) {
+        bail!(
+            "--chaos-minutes must be above 0 and at most a day, not {}",
+            s.minutes
+        );
+    }
+    if s.actors == 0 {
+        bail!("--chaos-actors must be at least 1");
+    }
+    // Both are stopped when dropped, also on an early error.
     let mut judge = Judge::start(&exe, port, &s.work_dir)?;
-    let mut train = start_train(&exe, s, &run_dir, port)?;
-    let outcome = soak(s, &run_dir, &mut judge, &mut train);
-    // Whatever happened, nothing is left running.
-    let stopped_cleanly = stop(&mut train, Duration::from_secs(120));
+    let mut train = Train(Some(start_train(&exe, s, &run_dir, port)?));
+    let outcome = match train.0.as_mut() {
+        Some(child) => soak(s, &run_dir, &mut judge, child),
+        None => bail!("askact train was not started"),
+    };
+    let stopped_cleanly = train.stop(Duration::from_secs(120));
     judge.kill();
     let (t0, mut memory, learner_memory, events, actor_kills, judge_kills) = outcome?;
     // A role whose end could not be sampled (an actor killed just then) has no figure.
@@ -256,8 +269,15 @@ fn soak(
     train: &mut Child,
 ) -> anyhow::Result<SoakOutcome> {
     let metrics = RunLayout::at(run_dir).metrics_path();
+    let first_by = Instant::now() + Duration::from_secs(600);
     while !std::fs::read_to_string(&metrics).is_ok_and(|t| t.contains("\"counters\"")) {
         alive(train, run_dir)?;
+        if Instant::now() > first_by {
+            bail!(
+                "no update in {} within 10 minutes of the start",
+                metrics.display()
+            );
+        }
         std::thread::sleep(Duration::from_millis(200));
     }
     let warm = Instant::now() + Duration::from_secs_f64(s.warmup_s);
@@ -409,11 +429,51 @@ fn start_train(exe: &Path, s: &ChaosSettings, run_dir: &Path, port: u16) -> anyh
     let log_path = s.work_dir.join("train.log");
     let log = std::fs::File::create(&log_path)
         .with_context(|| format!("creating {}", log_path.display()))?;
+    // Its own process group, so a launcher that does not stop can be killed with its roles.
     cmd.stdin(Stdio::null())
         .stdout(log.try_clone()?)
         .stderr(log)
+        .process_group(0)
         .spawn()
         .context("starting askact train")
+}
+
+/// `askact train`, stopped (SIGTERM, then SIGKILL to its whole process group) on drop.
+struct Train(Option<Child>);
+
+impl Train {
+    /// SIGTERM, then waits up to `within` for a clean exit; after it, SIGKILL to the
+    /// launcher's process group (its roles too). Whether it stopped by itself.
+    fn stop(&mut self, within: Duration) -> bool {
+        let Some(mut child) = self.0.take() else {
+            return true;
+        };
+        if child.try_wait().ok().flatten().is_some() {
+            return true;
+        }
+        let pid = i32::try_from(child.id()).unwrap_or(0);
+        if pid > 0 {
+            signal(pid, libc::SIGTERM);
+        }
+        let deadline = Instant::now() + within;
+        while Instant::now() < deadline {
+            if child.try_wait().ok().flatten().is_some() {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        if pid > 0 {
+            signal(-pid, libc::SIGKILL);
+        }
+        let _ = child.wait();
+        false
+    }
+}
+
+impl Drop for Train {
+    fn drop(&mut self) {
+        self.stop(Duration::from_secs(120));
+    }
 }
 
 /// Fails, with the end of the run's log, if `askact train` has exited.
@@ -434,29 +494,9 @@ fn alive(train: &mut Child, run_dir: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// SIGTERM, then waits up to `within` for a clean exit (SIGKILL after it).
-fn stop(child: &mut Child, within: Duration) -> bool {
-    if child.try_wait().ok().flatten().is_some() {
-        return true;
-    }
-    if let Ok(pid) = i32::try_from(child.id()) {
-        signal(pid, libc::SIGTERM);
-    }
-    let deadline = Instant::now() + within;
-    while Instant::now() < deadline {
-        if child.try_wait().ok().flatten().is_some() {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    let _ = child.kill();
-    let _ = child.wait();
-    false
-}
-
 fn signal(pid: i32, sig: i32) {
-    // SAFETY: kill(2) with a pid this process found running; a stale pid is an error
-    // return, not undefined behaviour.
+    // SAFETY: kill(2) takes any pid (negative: a process group); a stale one is an
+    // error return, not undefined behaviour.
     unsafe {
         libc::kill(pid, sig);
     }
@@ -495,9 +535,15 @@ impl Judge {
             .stderr(log)
             .spawn()
             .context("starting askact judge-serve")?;
-        self.child = Some(child);
+        let child = self.child.insert(child);
         let deadline = Instant::now() + Duration::from_secs(30);
         while TcpStream::connect(("127.0.0.1", self.port)).is_err() {
+            if let Some(status) = child.try_wait()? {
+                bail!(
+                    "askact judge-serve exited at start ({status}); see {}",
+                    self.log.display()
+                );
+            }
             if Instant::now() > deadline {
                 bail!(
                     "askact judge-serve did not listen on port {} within 30 s",
@@ -514,6 +560,12 @@ impl Judge {
             let _ = child.kill();
             let _ = child.wait();
         }
+    }
+}
+
+impl Drop for Judge {
+    fn drop(&mut self) {
+        self.kill();
     }
 }
 

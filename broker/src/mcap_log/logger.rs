@@ -315,17 +315,18 @@ fn writer_loop(
             } => {
                 specs.fill(&mut meta, split, spec_hash);
                 abandoned.remove(&key);
+                if let Some(previous) = open.remove(&key) {
+                    let _ = previous.finish(&serde_json::json!({"status": "replaced"}));
+                }
                 let path = unused_path(&cfg.dir, &episode_file_name(&meta));
                 match EpisodeWriter::create(&path, cfg, &meta) {
                     Ok(writer) => {
                         bump(&counters.episodes_started);
-                        if let Some(previous) = open.insert(key, writer) {
-                            let _ = previous.finish(&serde_json::json!({"status": "replaced"}));
-                        }
+                        open.insert(key, writer);
                     }
                     Err(err) => {
                         abandoned.insert(key);
-                        abandon(open.remove(&key), err);
+                        abandon(None, err);
                     }
                 }
             }

@@ -24,10 +24,11 @@ pub(crate) fn for_each_chunk_record(
 ) -> Result<(), mcap::McapError> {
     use std::io::Read;
     let claimed = header.uncompressed_size;
-    let size = usize::try_from(claimed)
-        .ok()
-        .filter(|_| claimed <= MAX_CHUNK_BYTES)
-        .ok_or(mcap::McapError::ChunkTooLarge(claimed))?;
+    // Only an inflated chunk is allocated; an uncompressed one is already in memory.
+    let size = match usize::try_from(claimed) {
+        Ok(size) if claimed <= MAX_CHUNK_BYTES || header.compression.is_empty() => size,
+        _ => return Err(mcap::McapError::ChunkTooLarge(claimed)),
+    };
     let decompression = |e: std::io::Error| mcap::McapError::DecompressionError(e.to_string());
     let inflated = match header.compression.as_str() {
         "" => std::borrow::Cow::Borrowed(data),

@@ -405,7 +405,18 @@ fn a_full_disk_abandons_each_episode_once_and_logging_resumes_when_space_returns
         episode(&logger, id);
     }
     let done = |s: &LoggerStats| s.episodes_finished + s.episodes_abandoned;
+    // Not a time limit on the work: a stall (no episode settled for a minute) fails.
+    let (mut last, mut since) = (0, std::time::Instant::now());
     while done(&logger.stats()) < 20 {
+        let now = done(&logger.stats());
+        if now != last {
+            (last, since) = (now, std::time::Instant::now());
+        }
+        assert!(
+            since.elapsed().as_secs() < 60,
+            "the logger stalled: {:?}",
+            logger.stats()
+        );
         std::thread::sleep(std::time::Duration::from_millis(10));
     }
     let full = logger.stats();
