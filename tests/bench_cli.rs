@@ -195,4 +195,15 @@ fn bad_targets_and_settings_are_named() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("at least 1"), "{err}");
+    let out = bench(&["chaos", "--chaos-actors", "0"], dir.path());
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--chaos-actors") && err.contains("1..=64"),
+        "{err}"
+    );
+    let out = bench(&["chaos", "--chaos-minutes", "0"], dir.path());
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--chaos-minutes must be above 0"), "{err}");
 }
