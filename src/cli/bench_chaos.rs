@@ -407,14 +407,7 @@ fn report(
 }
 
 fn start_train(exe: &Path, s: &ChaosSettings, run_dir: &Path, port: u16) -> anyhow::Result<Child> {
-    let mut cmd = Command::new(exe);
-    cmd.arg("train").arg("--no-eval");
-    if let Some(c) = &s.config {
-        cmd.arg("--config").arg(c);
-    }
-    for set in &s.sets {
-        cmd.arg("--set").arg(set);
-    }
+    let mut cmd = super::bench_e2e::train_command(exe, s.config.as_deref(), &s.sets);
     for set in [
         format!("run.dir={}", run_dir.display()),
         format!("train.actors={}", s.actors),

@@ -387,6 +387,20 @@ fn env_alone(
     result
 }
 
+/// `askact train --no-eval` with a bench's config and overrides (the benches that run
+/// the whole pipeline add their own `--set`s after these).
+pub(super) fn train_command(exe: &Path, config: Option<&Path>, sets: &[String]) -> Command {
+    let mut cmd = Command::new(exe);
+    cmd.arg("train").arg("--no-eval");
+    if let Some(c) = config {
+        cmd.arg("--config").arg(c);
+    }
+    for set in sets {
+        cmd.arg("--set").arg(set);
+    }
+    cmd
+}
+
 fn pipeline(
     s: &E2eSettings,
     dir: &Path,
@@ -397,14 +411,7 @@ fn pipeline(
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let run_dir = dir.join("run");
     let total_steps = total_envs * rollout_len as u64 * s.updates;
-    let mut cmd = Command::new(exe);
-    cmd.arg("train").arg("--no-eval");
-    if let Some(c) = &s.config {
-        cmd.arg("--config").arg(c);
-    }
-    for set in &s.sets {
-        cmd.arg("--set").arg(set);
-    }
+    let mut cmd = train_command(&exe, s.config.as_deref(), &s.sets);
     cmd.arg("--set")
         .arg(format!("run.dir={}", run_dir.display()))
         .arg("--set")
