@@ -124,9 +124,7 @@ pub fn save_spread(
     }
     let tensors = named
         .iter()
-        .map(|(name, t)| {
-            weights::f32_bytes(name, t).map(|(shape, bytes)| (name.clone(), shape, bytes))
-        })
+        .map(|(name, t)| weights::F32View::new(name, t).map(|view| (name.clone(), view)))
         .collect::<Result<Vec<_>, _>>()?;
     let meta = CheckpointMeta {
         format: FORMAT.into(),
@@ -144,7 +142,7 @@ pub fn save_spread(
     })?;
     weights::save_f32_spread(
         path,
-        &tensors,
+        tensors,
         HashMap::from([(META_KEY.to_owned(), json)]),
         spread,
     )

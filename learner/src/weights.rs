@@ -205,35 +205,76 @@ pub enum SaveWeightsError {
 
 /// f32 little-endian bytes and shape of a tensor.
 pub fn f32_bytes(name: &str, t: &Tensor) -> Result<(Vec<usize>, Vec<u8>), SaveWeightsError> {
-    let flat = t
-        .detach()
-        .to_device(tch::Device::Cpu)
-        .to_kind(Kind::Float)
-        .contiguous()
-        .flatten(0, -1);
-    let values = Vec::<f32>::try_from(&flat).map_err(|e| SaveWeightsError::Convert {
-        name: name.to_owned(),
-        reason: e.to_string(),
-    })?;
-    let shape = t.size().iter().map(|&d| d as usize).collect();
-    Ok((shape, values.iter().flat_map(|v| v.to_le_bytes()).collect()))
+    let view = F32View::new(name, t)?;
+    Ok((view.shape.clone(), view.bytes()))
 }
 
-/// Writes named f32 tensors plus string metadata; the file appears atomically
-/// (written beside, then renamed) so a crash never leaves a half checkpoint.
-pub fn save_f32(
-    path: &Path,
-    tensors: &[(String, Vec<usize>, Vec<u8>)],
-    metadata: HashMap<String, String>,
-) -> Result<(), SaveWeightsError> {
-    save_f32_spread(path, tensors, metadata, std::time::Duration::ZERO)
+/// A tensor that becomes f32 little-endian bytes only when the writer reaches it, so a
+/// checkpoint (model, Adam's moments, the reference policy: ~118 MB on rung 2) is written one
+/// tensor at a time instead of being built whole in memory first.
+pub struct F32View {
+    tensor: Tensor,
+    shape: Vec<usize>,
+    numel: usize,
 }
 
-/// [`save_f32`] with the write of the temporary file spread over `spread` (in 16 pieces,
-/// a pause before each), so that a test can kill the process in the middle of a write.
+impl F32View {
+    /// Checks what can fail (device, kind, layout) now, so that [`Self::bytes`] cannot.
+    /// A CPU f32 contiguous tensor is not copied here: the view shares its storage.
+    pub fn new(name: &str, t: &Tensor) -> Result<Self, SaveWeightsError> {
+        let convert = |e: tch::TchError| SaveWeightsError::Convert {
+            name: name.to_owned(),
+            reason: e.to_string(),
+        };
+        let tensor = t
+            .detach()
+            .f_to_device(tch::Device::Cpu)
+            .and_then(|t| t.f_to_kind(Kind::Float))
+            .and_then(|t| t.f_contiguous())
+            .map_err(convert)?;
+        let shape: Vec<usize> = t.size().iter().map(|&d| d as usize).collect();
+        let numel = shape.iter().product();
+        Ok(Self {
+            tensor,
+            shape,
+            numel,
+        })
+    }
+
+    fn bytes(&self) -> Vec<u8> {
+        let mut bytes = vec![0u8; self.numel * 4];
+        // Cannot fail: `new` made a contiguous CPU f32 tensor of `numel` elements, and `bytes`
+        // holds exactly that many.
+        self.tensor.copy_data_u8(&mut bytes, self.numel);
+        if cfg!(target_endian = "big") {
+            bytes.chunks_exact_mut(4).for_each(<[u8]>::reverse);
+        }
+        bytes
+    }
+}
+
+impl safetensors::View for F32View {
+    fn dtype(&self) -> Dtype {
+        Dtype::F32
+    }
+    fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+    fn data(&self) -> std::borrow::Cow<'_, [u8]> {
+        std::borrow::Cow::Owned(self.bytes())
+    }
+    fn data_len(&self) -> usize {
+        self.numel * 4
+    }
+}
+
+/// Writes named f32 tensors plus string metadata; the file appears atomically (written
+/// beside, then renamed) so a crash never leaves a half checkpoint. A non-zero `spread`
+/// spreads the write over that time (16 pieces, a pause before each), so that a test can
+/// kill the process in the middle of a write.
 pub fn save_f32_spread(
     path: &Path,
-    tensors: &[(String, Vec<usize>, Vec<u8>)],
+    tensors: Vec<(String, F32View)>,
     metadata: HashMap<String, String>,
     spread: std::time::Duration,
 ) -> Result<(), SaveWeightsError> {
@@ -241,16 +282,8 @@ pub fn save_f32_spread(
         path: path.to_path_buf(),
         reason,
     };
-    let views = tensors
-        .iter()
-        .map(|(name, shape, bytes)| {
-            safetensors::tensor::TensorView::new(Dtype::F32, shape.clone(), bytes)
-                .map(|v| (name.clone(), v))
-                .map_err(|e| write_err(e.to_string()))
-        })
-        .collect::<Result<Vec<_>, _>>()?;
     let tmp = path.with_extension("safetensors.tmp");
-    let written = write_tmp(&tmp, views, metadata, spread).map_err(write_err);
+    let written = write_tmp(&tmp, tensors, metadata, spread).map_err(write_err);
     if written.is_err() {
         // A full disk: give back what the partial file took; the last whole file stays.
         let _ = std::fs::remove_file(&tmp);
@@ -269,11 +302,12 @@ pub fn save_f32_spread(
 /// Writes and syncs the temporary file, so a crash leaves the old file or the whole new one.
 fn write_tmp(
     tmp: &Path,
-    views: Vec<(String, safetensors::tensor::TensorView<'_>)>,
+    views: Vec<(String, F32View)>,
     metadata: HashMap<String, String>,
     spread: std::time::Duration,
 ) -> Result<(), String> {
     if spread.is_zero() {
+        // Header first, then each tensor's bytes as it is reached: one tensor in memory.
         safetensors::serialize_to_file(views, Some(metadata), tmp).map_err(|e| e.to_string())?;
     } else {
         let bytes = safetensors::serialize(views, Some(metadata)).map_err(|e| e.to_string())?;
@@ -294,4 +328,36 @@ fn write_spread(path: &Path, bytes: &[u8], spread: std::time::Duration) -> std::
         file.flush()?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A transposed (non-contiguous) tensor and an f64 one are written as their f32 values
+    /// in row-major order, tensor by tensor, and read back equal, with the metadata.
+    #[test]
+    fn tensors_written_lazily_read_back_equal() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("w.safetensors");
+        let transposed = Tensor::arange(6, (Kind::Float, tch::Device::Cpu))
+            .view([2, 3])
+            .transpose(0, 1);
+        assert!(!transposed.is_contiguous());
+        let double = Tensor::from_slice(&[0.5f64, -1.25, 3.0]);
+        let tensors = vec![
+            ("a".to_owned(), F32View::new("a", &transposed).unwrap()),
+            ("b".to_owned(), F32View::new("b", &double).unwrap()),
+        ];
+        let meta = HashMap::from([("k".to_owned(), "v".to_owned())]);
+        save_f32_spread(&path, tensors, meta, std::time::Duration::ZERO).unwrap();
+
+        let file = WeightFile::read(&path).unwrap();
+        assert_eq!(file.metadata().unwrap()["k"], "v");
+        let a = Vec::<f32>::try_from(file.tensor("a", &[3, 2]).unwrap().flatten(0, -1)).unwrap();
+        assert_eq!(a, [0.0, 3.0, 1.0, 4.0, 2.0, 5.0]);
+        let b = Vec::<f32>::try_from(file.tensor("b", &[3]).unwrap()).unwrap();
+        assert_eq!(b, [0.5, -1.25, 3.0]);
+        assert!(!path.with_extension("safetensors.tmp").exists());
+    }
 }

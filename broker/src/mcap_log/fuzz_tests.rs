@@ -170,3 +170,60 @@ fn a_metadata_index_pointing_outside_the_file_is_skipped() {
         5
     );
 }
+
+fn record(op: u8, body: &[u8]) -> Vec<u8> {
+    let mut bytes = vec![op];
+    bytes.extend_from_slice(&(body.len() as u64).to_le_bytes());
+    bytes.extend_from_slice(body);
+    bytes
+}
+
+/// A chunk nested inside a chunk (which the crate's reader would inflate with whatever
+/// allocation it claims) is refused by opcode; a private record is skipped; a record cut
+/// short ends the chunk with an error.
+#[test]
+fn a_chunk_holds_only_schemas_channels_and_messages() {
+    let header = |data: &[u8]| mcap::records::ChunkHeader {
+        message_start_time: 0,
+        message_end_time: 0,
+        uncompressed_size: data.len() as u64,
+        uncompressed_crc: 0,
+        compression: String::new(),
+        compressed_size: data.len() as u64,
+    };
+    let mut nested_body = vec![0u8; 16];
+    nested_body.extend_from_slice(&(1u64 << 54).to_le_bytes());
+    let nested = record(mcap::records::op::CHUNK, &nested_body);
+    let err = summary::for_each_chunk_record(&header(&nested), &nested, |_| Ok(()))
+        .expect_err("a nested chunk");
+    assert!(err.to_string().contains("opcode 0x06"), "{err}");
+
+    let seed = &seed_files()[2]; // raw frames, uncompressed chunks
+    let mut whole = Vec::new();
+    let mut records = 0;
+    for rec in mcap::read::LinearReader::new(seed).expect("a whole file") {
+        if let mcap::records::Record::Chunk { header, data } = rec.expect("a record") {
+            whole = data.to_vec();
+            summary::for_each_chunk_record(&header, &data, |_| {
+                records += 1;
+                Ok(())
+            })
+            .expect("a whole chunk reads");
+            break;
+        }
+    }
+    assert!(records > 0);
+    let mut with_private = record(0x80, b"not for us");
+    with_private.extend_from_slice(&whole);
+    let mut again = 0;
+    summary::for_each_chunk_record(&header(&with_private), &with_private, |_| {
+        again += 1;
+        Ok(())
+    })
+    .expect("a private record is skipped");
+    assert_eq!(again, records);
+    let cut = &whole[..whole.len() - 3];
+    let err = summary::for_each_chunk_record(&header(cut), cut, |_| Ok(()))
+        .expect_err("a record cut short");
+    assert!(matches!(err, mcap::McapError::UnexpectedEoc), "{err}");
+}

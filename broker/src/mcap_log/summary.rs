@@ -15,12 +15,12 @@ pub const MAX_CHUNK_BYTES: u64 = 256 << 20;
 /// mcap crate's chunk reader, which allocates whatever size a damaged header or a damaged
 /// record length inside the chunk claims (fuzzing found 28 PB and 216 PB requests, which
 /// abort the process). Here the header's size is checked against [`MAX_CHUNK_BYTES`], the
-/// inflated bytes against the header's size and CRC, and the records are read with a
-/// length limit of the inflated bytes.
+/// inflated bytes against the header's size and CRC, and each record's length against the
+/// bytes left.
 pub(crate) fn for_each_chunk_record(
     header: &mcap::records::ChunkHeader,
     data: &[u8],
-    mut f: impl FnMut(mcap::records::Record<'_>) -> Result<(), mcap::McapError>,
+    f: impl FnMut(mcap::records::Record<'_>) -> Result<(), mcap::McapError>,
 ) -> Result<(), mcap::McapError> {
     use std::io::Read;
     let claimed = header.uncompressed_size;
@@ -59,10 +59,42 @@ pub(crate) fn for_each_chunk_record(
             calculated,
         });
     }
-    for record in mcap::read::LinearReader::sans_magic(&inflated) {
-        f(record?)?;
+    chunk_records(&inflated, f)
+}
+
+/// The records of an inflated chunk, read here too: the crate's linear reader would inflate
+/// a chunk nested inside this one with its own allocation. Only schemas, channels and
+/// messages belong in a chunk; another known record there is damage, and an unknown or
+/// private opcode is skipped, as the format asks of readers.
+fn chunk_records(
+    mut rest: &[u8],
+    mut f: impl FnMut(mcap::records::Record<'_>) -> Result<(), mcap::McapError>,
+) -> Result<(), mcap::McapError> {
+    use mcap::records::op;
+    while !rest.is_empty() {
+        let (op, body, tail) = split_record(rest).ok_or(mcap::McapError::UnexpectedEoc)?;
+        match op {
+            op::SCHEMA | op::CHANNEL | op::MESSAGE => f(mcap::read::parse_record(op, body)?)?,
+            op if op > op::DATA_END => {}
+            op => {
+                return Err(mcap::McapError::DecompressionError(format!(
+                    "the chunk holds a record of opcode {op:#04x}; only schemas, channels and \
+                     messages belong in a chunk"
+                )))
+            }
+        }
+        rest = tail;
     }
     Ok(())
+}
+
+/// One record's opcode, body and what follows it, or `None` if the bytes end inside it.
+fn split_record(bytes: &[u8]) -> Option<(u8, &[u8], &[u8])> {
+    let (&op, rest) = bytes.split_first()?;
+    let len = rest.get(..8)?;
+    let len = usize::try_from(u64::from_le_bytes(len.try_into().ok()?)).ok()?;
+    let rest = &rest[8..];
+    (len <= rest.len()).then(|| (op, &rest[..len], &rest[len..]))
 }
 
 /// One channel of a log, with its message count.
