@@ -1,4 +1,5 @@
-//! What the learner's gather requires of a frame beyond a well-formed header.
+//! What the learner's gather requires of a frame beyond a well-formed header, and what a
+//! frame's sequence number says about it.
 
 use shm_schema::ObsHeader;
 
@@ -44,6 +45,56 @@ impl FrameChecks {
         }
         None
     }
+}
+
+/// What a frame's sequence number says about it.
+pub(crate) enum SeqCheck {
+    /// The next frame of its env (or its env's first).
+    InOrder,
+    /// A duplicate or a resent copy of a frame already here: dropped, counted.
+    Drop,
+    /// Frames were lost before it: dropped, counted, and its env is to be reset.
+    Gap,
+}
+
+pub(crate) fn check_seq(
+    env: &mut crate::EnvState,
+    stats: &mut crate::GatherStats,
+    header: &shm_schema::ObsHeader,
+) -> SeqCheck {
+    let Some(expected) = env.expected_seq else {
+        return SeqCheck::InOrder;
+    };
+    let (actor_id, env_id, seq) = (header.actor_id, header.env_id, header.seq);
+    if seq < expected && header.has(shm_schema::obs_flags::RESENT) {
+        tracing::debug!(
+            actor_id,
+            env_id,
+            seq,
+            "ignored a resent copy of an obs already here"
+        );
+        stats.ignored_resent += 1;
+        return SeqCheck::Drop;
+    }
+    if seq < expected {
+        tracing::warn!(actor_id, env_id, seq, expected, "dropped a duplicate frame");
+        stats.dropped_duplicate += 1;
+        return SeqCheck::Drop;
+    }
+    if seq > expected {
+        tracing::warn!(
+            actor_id,
+            env_id,
+            seq,
+            expected,
+            "sequence gap: frames lost; dropped the frame and reset the env"
+        );
+        stats.seq_gaps += 1;
+        stats.frames_lost += seq - expected;
+        env.expected_seq = Some(seq + 1);
+        return SeqCheck::Gap;
+    }
+    SeqCheck::InOrder
 }
 
 #[cfg(test)]

@@ -20,6 +20,7 @@ pub mod frame_checks;
 pub mod policy;
 
 pub use crate::frame_checks::FrameChecks;
+use crate::frame_checks::{check_seq, SeqCheck};
 
 type ObsSample = Sample<Ipc, [u8], ObsHeader>;
 
@@ -447,39 +448,10 @@ impl Gather {
             && u64::from(header.frame_bytes) == expected_frame
             && u64::from(header.frame_bytes) == slot.announce.frame_bytes
             && header.validate_fields().is_ok();
-        if let Some(expected) = env.expected_seq {
-            if header.seq < expected && header.has(shm_schema::obs_flags::RESENT) {
-                tracing::debug!(
-                    actor_id = header.actor_id,
-                    env_id,
-                    seq = header.seq,
-                    "ignored a resent copy of an obs already here"
-                );
-                self.stats.ignored_resent += 1;
-                return None;
-            }
-            if header.seq < expected {
-                tracing::warn!(
-                    actor_id = header.actor_id,
-                    env_id,
-                    seq = header.seq,
-                    expected,
-                    "dropped a duplicate frame"
-                );
-                self.stats.dropped_duplicate += 1;
-                return None;
-            }
-            if header.seq > expected {
-                tracing::warn!(
-                    actor_id = header.actor_id,
-                    env_id,
-                    seq = header.seq,
-                    expected,
-                    "sequence gap: frames lost; dropped the frame and reset the env"
-                );
-                self.stats.seq_gaps += 1;
-                self.stats.frames_lost += header.seq - expected;
-                env.expected_seq = Some(header.seq + 1);
+        match check_seq(env, &mut self.stats, &header) {
+            SeqCheck::InOrder => {}
+            SeqCheck::Drop => return None,
+            SeqCheck::Gap => {
                 drop(sample);
                 self.send_reset(header.actor_id, header.env_id, header.seq);
                 return None;

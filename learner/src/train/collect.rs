@@ -25,6 +25,9 @@ pub(super) struct Collector<'a> {
     pub counters: &'a mut Counters,
 }
 
+/// Per env, the expert's action where it acts, and the expert's labels.
+type Steered = (Vec<Option<String>>, Vec<Option<String>>);
+
 /// A rollout: its transitions (time-major), the values after its last step, its stats.
 pub(super) type Rollout = (Vec<Transition>, Vec<f32>, RolloutStats);
 
@@ -57,26 +60,7 @@ impl Collector<'_> {
             let t = timed();
             let obs = env.observe()?;
             perf.env_s += t.elapsed().as_secs_f64();
-            let mut forced: Vec<Option<String>> = Vec::new();
-            let mut labels: Vec<Option<String>> = Vec::new();
-            if steer.expert_share > 0.0 || steer.label {
-                let expert = env.expert_actions().ok_or(TrainError::NoExpert {
-                    updates: self.cfg.warm_start_updates,
-                })?;
-                // Draw only for a true mixture, so pure cloning keeps its stream.
-                forced = expert
-                    .iter()
-                    .map(|a| {
-                        let acts = steer.expert_share >= 1.0
-                            || (steer.expert_share > 0.0
-                                && self.sample_rng.random::<f64>() < steer.expert_share);
-                        acts.then(|| a.clone())
-                    })
-                    .collect();
-                if steer.label {
-                    labels = expert.into_iter().map(Some).collect();
-                }
-            }
+            let (forced, labels) = self.steer(&*env, steer)?;
             let t = timed();
             let records = self
                 .agent
@@ -153,6 +137,33 @@ impl Collector<'_> {
         self.counters.global_step += (self.rollout_len * n) as u64;
         self.counters.episodes += stats.episodes as u64;
         Ok((out, next_values, stats))
+    }
+
+    /// This step's expert actions where the expert acts (`forced`) and, when it labels,
+    /// every env's expert action (`labels`); both empty when `steer` uses no expert.
+    fn steer(&mut self, env: &dyn VecEnv, steer: Steering) -> Result<Steered, TrainError> {
+        if steer.expert_share <= 0.0 && !steer.label {
+            return Ok((Vec::new(), Vec::new()));
+        }
+        let expert = env.expert_actions().ok_or(TrainError::NoExpert {
+            updates: self.cfg.warm_start_updates,
+        })?;
+        // Draw only for a true mixture, so pure cloning keeps its stream.
+        let forced = expert
+            .iter()
+            .map(|a| {
+                let acts = steer.expert_share >= 1.0
+                    || (steer.expert_share > 0.0
+                        && self.sample_rng.random::<f64>() < steer.expert_share);
+                acts.then(|| a.clone())
+            })
+            .collect();
+        let labels = if steer.label {
+            expert.into_iter().map(Some).collect()
+        } else {
+            Vec::new()
+        };
+        Ok((forced, labels))
     }
 
     fn bootstrap_values(
