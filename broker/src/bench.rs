@@ -170,6 +170,32 @@ where
     phase_report(latencies, failures, seconds)
 }
 
+/// One judge request straight to a server, the baseline's unit of work: whether a
+/// well-formed reply came back.
+async fn direct_request(http: &reqwest::Client, url: &str, i: u64) -> bool {
+    let prompt = build_prompt(&numbered_context(i), &PromptOptions::default());
+    let body = request_body(
+        "askact-oracle",
+        &prompt,
+        Default::default(),
+        &Default::default(),
+    );
+    let body = serde_json::to_vec(&body).unwrap_or_default();
+    let sent = http
+        .post(url)
+        .header(reqwest::header::CONTENT_TYPE, "application/json")
+        .body(body)
+        .send()
+        .await;
+    match sent {
+        Ok(response) => match response.bytes().await {
+            Ok(bytes) => parse_chat_response(&bytes).is_ok(),
+            Err(_) => false,
+        },
+        Err(_) => false,
+    }
+}
+
 /// Runs the benchmark (spawns the servers, runs both phases, stops the servers).
 pub fn run(cfg: BrokerBenchConfig) -> Result<BrokerBenchReport, BrokerBenchError> {
     for (field, ok) in [
@@ -223,30 +249,7 @@ pub fn run(cfg: BrokerBenchConfig) -> Result<BrokerBenchReport, BrokerBenchError
         let direct = run_phase(clients, &cfg, move |client, i| {
             let http = http.clone();
             let urls = Arc::clone(&direct_urls);
-            async move {
-                let prompt = build_prompt(&numbered_context(i), &PromptOptions::default());
-                let body = request_body(
-                    "askact-oracle",
-                    &prompt,
-                    Default::default(),
-                    &Default::default(),
-                );
-                let body = serde_json::to_vec(&body).unwrap_or_default();
-                let url = &urls[client % urls.len()];
-                match http
-                    .post(url)
-                    .header(reqwest::header::CONTENT_TYPE, "application/json")
-                    .body(body)
-                    .send()
-                    .await
-                {
-                    Ok(response) => match response.bytes().await {
-                        Ok(bytes) => parse_chat_response(&bytes).is_ok(),
-                        Err(_) => false,
-                    },
-                    Err(_) => false,
-                }
-            }
+            async move { direct_request(&http, &urls[client % urls.len()], i).await }
         })
         .await;
 

@@ -43,6 +43,64 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut sup = Supervisor::new(exe);
     let roles =
         run_config::write_role_configs(&cfg, &layout, &run_id, &prefix, args.resume.is_some())?;
+    spawn_roles(&mut sup, &cfg, &roles, &layout)?;
+
+    let interrupted = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&interrupted))
+        .context("installing the SIGINT handler")?;
+    signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&interrupted))
+        .context("installing the SIGTERM handler")?;
+
+    let mut progress = Progress::new(
+        cfg.train.total_steps,
+        layout.metrics_path(),
+        layout.logs.join("broker_stats.json"),
+    );
+    let outcome = supervise(&mut sup, &interrupted, &mut progress, &layout);
+
+    // The learner checkpoints on SIGINT; the broker closes its MCAP files on SIGINT.
+    let killed = sup.stop(
+        &["learner", "actor", "broker"],
+        libc::SIGINT,
+        Duration::from_secs(20),
+    );
+    progress.finish();
+    let swept =
+        shm_schema::sweep_run_resources(&prefix).context("cleaning shared memory at exit")?;
+    tracing::debug!("exit sweep: {swept:?}");
+    if !killed.is_empty() {
+        tracing::warn!("had to SIGKILL: {}", killed.join(", "));
+    }
+    let restarts = sup.total_restarts();
+    match outcome {
+        Outcome::Failed(cause) => bail!("training stopped: {cause}"),
+        Outcome::Interrupted => {
+            eprintln!(
+                "interrupted: checkpoint and episode logs are in {}",
+                run_dir.display()
+            );
+            Ok(())
+        }
+        Outcome::Finished => {
+            eprintln!(
+                "finished: {} (actor restarts: {restarts})",
+                run_dir.display()
+            );
+            if !args.no_eval {
+                final_eval(&cfg, &layout)?;
+            }
+            Ok(())
+        }
+    }
+}
+
+/// The broker, then the learner (waiting until it is ready), then the actors.
+fn spawn_roles(
+    sup: &mut Supervisor,
+    cfg: &RunConfig,
+    roles: &run_config::RoleConfigs,
+    layout: &run_config::RunLayout,
+) -> anyhow::Result<()> {
     let role_args = |role: &str, file: &Path| -> Vec<std::ffi::OsString> {
         vec![role.into(), "--config".into(), file.as_os_str().to_owned()]
     };
@@ -60,7 +118,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         policy: RestartPolicy::Essential,
         log_path: layout.logs.join("learner.log"),
     })?;
-    wait_for_learner(&mut sup, &layout)?;
+    wait_for_learner(sup, layout)?;
     for actor_id in 0..cfg.train.actors {
         let mut a = role_args("actor", &roles.actor);
         a.push("--actor-id".into());
@@ -77,19 +135,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             log_path: layout.logs.join(format!("actor-{actor_id}.log")),
         })?;
     }
+    Ok(())
+}
 
-    let interrupted = Arc::new(AtomicBool::new(false));
-    signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&interrupted))
-        .context("installing the SIGINT handler")?;
-    signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&interrupted))
-        .context("installing the SIGTERM handler")?;
-
-    let mut progress = Progress::new(
-        cfg.train.total_steps,
-        layout.metrics_path(),
-        layout.logs.join("broker_stats.json"),
-    );
-    let outcome = loop {
+/// Watches the roles until the learner finishes, an essential role stops or a signal
+/// arrives, noting crashes and restarts on the progress line.
+fn supervise(
+    sup: &mut Supervisor,
+    interrupted: &AtomicBool,
+    progress: &mut Progress,
+    layout: &run_config::RunLayout,
+) -> Outcome {
+    loop {
         if interrupted.load(Ordering::Relaxed) {
             break Outcome::Interrupted;
         }
@@ -127,41 +184,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             break outcome;
         }
         std::thread::sleep(Duration::from_millis(100));
-    };
-
-    // The learner checkpoints on SIGINT; the broker closes its MCAP files on SIGINT.
-    let killed = sup.stop(
-        &["learner", "actor", "broker"],
-        libc::SIGINT,
-        Duration::from_secs(20),
-    );
-    progress.finish();
-    let swept =
-        shm_schema::sweep_run_resources(&prefix).context("cleaning shared memory at exit")?;
-    tracing::debug!("exit sweep: {swept:?}");
-    if !killed.is_empty() {
-        tracing::warn!("had to SIGKILL: {}", killed.join(", "));
-    }
-    let restarts = sup.total_restarts();
-    match outcome {
-        Outcome::Failed(cause) => bail!("training stopped: {cause}"),
-        Outcome::Interrupted => {
-            eprintln!(
-                "interrupted: checkpoint and episode logs are in {}",
-                run_dir.display()
-            );
-            Ok(())
-        }
-        Outcome::Finished => {
-            eprintln!(
-                "finished: {} (actor restarts: {restarts})",
-                run_dir.display()
-            );
-            if !args.no_eval {
-                final_eval(&cfg, &layout)?;
-            }
-            Ok(())
-        }
     }
 }
 
