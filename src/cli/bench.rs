@@ -361,52 +361,15 @@ fn learner(args: &Args) -> anyhow::Result<Section> {
     let mut rows = Vec::new();
     let mut notes = Vec::new();
     for b in &r.batches {
-        let c = &b.candidate;
-        let mut row = Row::new(
-            format!("learner steps/s (rollout + PPO update), {} envs", b.batch),
-            "steps/s",
-            c.steps_per_s,
+        let against_earlier = args.baseline_sets.is_empty();
+        learner_batch_rows(
+            b,
+            r.matmul_gflops,
+            &baseline_name,
+            against_earlier,
+            &mut rows,
         );
-        if let Some(base) = &b.baseline {
-            row = row.vs(&baseline_name, base.steps_per_s);
-        }
-        // The 8x goal is against the earlier path, not against another setting.
-        rows.push(if args.baseline_sets.is_empty() {
-            row.goal(Goal::ratio(Cmp::AtLeast, 8.0))
-        } else {
-            row
-        });
-        rows.push(
-            Row::new(
-                "model FLOPs per env step",
-                "MFLOP",
-                c.flops_per_env_step / 1e6,
-            )
-            .vs(
-                &baseline_name,
-                b.baseline
-                    .as_ref()
-                    .map_or(0.0, |p| p.flops_per_env_step / 1e6),
-            ),
-        );
-        rows.push(
-            Row::new("achieved model FLOP/s", "GFLOP/s", c.achieved_gflops)
-                .vs("1024² sgemm, same run", r.matmul_gflops),
-        );
-        for (label, p) in
-            std::iter::once(("this path", c)).chain(b.baseline.iter().map(|p| ("earlier path", p)))
-        {
-            notes.push(format!(
-                "{label}: iteration {:.3} s = rollout {:.3} s (policy acting {:.3}, bootstrap values {:.3}) + update {:.3} s (forward {:.3}, backward {:.3}, optimizer {:.3}); {:.2} decoded tokens per step",
-                p.rollout_s + p.update_s, p.rollout_s, p.act_s, p.bootstrap_s, p.update_s,
-                p.update_forward_s, p.update_backward_s, p.update_optimizer_s, p.decode_tokens_per_step
-            ));
-        }
-        if let Some(x) = b.speedup {
-            notes.push(format!(
-                "median over rounds of (baseline ÷ this) iteration time: {x:.2}×; baseline: {baseline_name}"
-            ));
-        }
+        learner_batch_notes(b, &baseline_name, &mut notes);
     }
     for l in &r.logits {
         rows.push(
@@ -455,6 +418,72 @@ fn learner(args: &Args) -> anyhow::Result<Section> {
         notes,
         raw: raw(&r),
     })
+}
+
+/// The learner bench's rows for one batch size: steps/s against the baseline (with the 8×
+/// goal when the baseline is the earlier path), FLOPs per env step, achieved FLOP/s.
+fn learner_batch_rows(
+    b: &learner::bench::BatchResult,
+    matmul_gflops: f64,
+    baseline_name: &str,
+    against_earlier: bool,
+    rows: &mut Vec<Row>,
+) {
+    let c = &b.candidate;
+    let mut row = Row::new(
+        format!("learner steps/s (rollout + PPO update), {} envs", b.batch),
+        "steps/s",
+        c.steps_per_s,
+    );
+    if let Some(base) = &b.baseline {
+        row = row.vs(baseline_name, base.steps_per_s);
+    }
+    // The 8x goal is against the earlier path, not against another setting.
+    rows.push(if against_earlier {
+        row.goal(Goal::ratio(Cmp::AtLeast, 8.0))
+    } else {
+        row
+    });
+    rows.push(
+        Row::new(
+            "model FLOPs per env step",
+            "MFLOP",
+            c.flops_per_env_step / 1e6,
+        )
+        .vs(
+            baseline_name,
+            b.baseline
+                .as_ref()
+                .map_or(0.0, |p| p.flops_per_env_step / 1e6),
+        ),
+    );
+    rows.push(
+        Row::new("achieved model FLOP/s", "GFLOP/s", c.achieved_gflops)
+            .vs("1024² sgemm, same run", matmul_gflops),
+    );
+}
+
+/// Where each path's iteration time goes, and the speedup, for one batch size.
+fn learner_batch_notes(
+    b: &learner::bench::BatchResult,
+    baseline_name: &str,
+    notes: &mut Vec<String>,
+) {
+    let c = &b.candidate;
+    for (label, p) in
+        std::iter::once(("this path", c)).chain(b.baseline.iter().map(|p| ("earlier path", p)))
+    {
+        notes.push(format!(
+            "{label}: iteration {:.3} s = rollout {:.3} s (policy acting {:.3}, bootstrap values {:.3}) + update {:.3} s (forward {:.3}, backward {:.3}, optimizer {:.3}); {:.2} decoded tokens per step",
+            p.rollout_s + p.update_s, p.rollout_s, p.act_s, p.bootstrap_s, p.update_s,
+            p.update_forward_s, p.update_backward_s, p.update_optimizer_s, p.decode_tokens_per_step
+        ));
+    }
+    if let Some(x) = b.speedup {
+        notes.push(format!(
+            "median over rounds of (baseline ÷ this) iteration time: {x:.2}×; baseline: {baseline_name}"
+        ));
+    }
 }
 
 /// The learner bench's baseline: the earlier learner path, or with `--baseline-set` the
