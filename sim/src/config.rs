@@ -52,6 +52,11 @@ pub struct RewardConfig {
     /// tells a repeated failing `pick` from progress. Not in the paper; 0 = off.
     #[serde(skip_serializing_if = "is_zero")]
     pub invalid_penalty: f32,
+    /// Added to the question-cost term (`over_budget`) for a question the judge found not
+    /// useful, within the budget or not: the paper's budget penalty alone lets a policy buy
+    /// success with questions ARS counts as irrelevant. Not in the paper; 0 = off.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub irrelevant_penalty: f32,
     /// Also count reaching the target's receptacle, and then the goal with the
     /// target in hand, as subgoals (the paper's examples of subgoals include
     /// navigating to the target and to its goal).
@@ -67,6 +72,7 @@ impl Default for RewardConfig {
             over_budget: 0.05,
             step_penalty: 0.01,
             invalid_penalty: 0.0,
+            irrelevant_penalty: 0.0,
             nav_subgoals: true,
         }
     }

@@ -225,6 +225,30 @@ fn the_invalid_penalty_costs_only_no_ops() {
 }
 
 #[test]
+fn the_irrelevant_penalty_costs_only_questions_judged_not_useful() {
+    let mut cfg = SimConfig::default();
+    cfg.reward.irrelevant_penalty = 0.5;
+    let mut env = Env::new(&small_episode(), &cfg).unwrap();
+    // Both cups are small: within the budget (K = 1) but not useful.
+    let size = env.step_with_oracle("ask(Is target object the small one?)");
+    assert!((size.terms.over_budget + 0.5).abs() < 1e-6, "{:?}", size.terms);
+    assert_eq!(env.metrics().q_irrelevant, 1);
+    // Over the budget now, so a useful question pays nothing and costs only the budget term.
+    let colour = env.step_with_oracle("ask(What color is the cup?)");
+    assert!(
+        colour.terms.useful.abs() < 1e-6 && (colour.terms.over_budget + 0.05).abs() < 1e-6,
+        "{:?}",
+        colour.terms
+    );
+    // Asked again it resolves nothing: both terms.
+    let again = env.step_with_oracle("ask(What color is the cup?)");
+    assert!((again.terms.over_budget + 0.55).abs() < 1e-6, "{:?}", again.terms);
+    assert!(!serde_json::to_string(&SimConfig::default())
+        .unwrap()
+        .contains("irrelevant_penalty"));
+}
+
+#[test]
 fn step_limit_truncates() {
     let cfg = SimConfig {
         max_steps: 5,

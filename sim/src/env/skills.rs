@@ -370,6 +370,9 @@ impl Env {
         } else if verdict.useful && self.k > 0 {
             terms.useful = self.cfg.reward.useful_total / self.k as f32;
         }
+        if !verdict.useful {
+            terms.over_budget -= self.cfg.reward.irrelevant_penalty;
+        }
         self.history.push(QaTurn {
             question: question.clone(),
             answer: verdict.answer.clone(),
