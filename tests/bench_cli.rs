@@ -176,6 +176,25 @@ fn e2e_bench_names_the_bounding_stage() {
     }
     let ratio = raw["ratio_vs_bound"].as_f64().unwrap();
     assert!(ratio.is_finite() && ratio > 0.0, "{raw}");
+    // Both learner stages say where their time went; the learner alone ran episodes of
+    // the pipeline's length (rounded), or of the step limit when none finished.
+    for stage in ["pipeline", "learner_alone"] {
+        let p = &raw[stage]["phases"];
+        assert!(p["iteration_s"].as_f64().unwrap() > 0.0, "{raw}");
+        assert!(p["update_s"].as_f64().unwrap() > 0.0, "{raw}");
+    }
+    let piped = raw["pipeline"]["phases"]["mean_episode_len"]
+        .as_f64()
+        .unwrap();
+    let alone = raw["learner_episode_steps"].as_u64().unwrap();
+    // 12: the default world's step limit.
+    let expected = if piped >= 0.5 {
+        piped.round() as u64
+    } else {
+        12
+    };
+    assert_eq!(alone, expected, "{raw}");
+    assert!(raw["env_alone"]["phases"].is_null(), "{raw}");
     let row = &report["sections"][0]["rows"][0];
     assert_eq!(row["ratio"].as_f64().unwrap(), ratio);
 }

@@ -231,7 +231,11 @@ fn the_irrelevant_penalty_costs_only_questions_judged_not_useful() {
     let mut env = Env::new(&small_episode(), &cfg).unwrap();
     // Both cups are small: within the budget (K = 1) but not useful.
     let size = env.step_with_oracle("ask(Is target object the small one?)");
-    assert!((size.terms.over_budget + 0.5).abs() < 1e-6, "{:?}", size.terms);
+    assert!(
+        (size.terms.over_budget + 0.5).abs() < 1e-6,
+        "{:?}",
+        size.terms
+    );
     assert_eq!(env.metrics().q_irrelevant, 1);
     // Over the budget now, so a useful question pays nothing and costs only the budget term.
     let colour = env.step_with_oracle("ask(What color is the cup?)");
@@ -242,7 +246,11 @@ fn the_irrelevant_penalty_costs_only_questions_judged_not_useful() {
     );
     // Asked again it resolves nothing: both terms.
     let again = env.step_with_oracle("ask(What color is the cup?)");
-    assert!((again.terms.over_budget + 0.55).abs() < 1e-6, "{:?}", again.terms);
+    assert!(
+        (again.terms.over_budget + 0.55).abs() < 1e-6,
+        "{:?}",
+        again.terms
+    );
     assert!(!serde_json::to_string(&SimConfig::default())
         .unwrap()
         .contains("irrelevant_penalty"));

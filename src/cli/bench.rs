@@ -609,7 +609,7 @@ fn e2e(args: &Args) -> anyhow::Result<Section> {
         config: args.config.clone(),
         sets,
         updates: args.e2e_updates.unwrap_or(if args.quick { 3 } else { 6 }),
-        episode_steps: 6,
+        episode_steps: None,
         env_min_seconds: if args.quick { 0.5 } else { 3.0 },
         work_dir: args.out.join("e2e-work"),
     };
@@ -650,9 +650,30 @@ fn e2e(args: &Args) -> anyhow::Result<Section> {
                 "timed: pipeline {} steps in {:.2} s, learner alone {} steps in {:.2} s, env alone {} steps in {:.2} s",
                 r.pipeline.env_steps, r.pipeline.seconds, r.learner_alone.env_steps, r.learner_alone.seconds, r.env_alone.env_steps, r.env_alone.seconds
             ),
+            format!("seconds per iteration, {}", e2e_phases("pipeline", &r.pipeline)),
+            format!("seconds per iteration, {}", e2e_phases("learner alone", &r.learner_alone)),
         ],
         raw: raw(&r),
     })
+}
+
+/// One stage's time per iteration by phase, for the e2e notes.
+fn e2e_phases(name: &str, stage: &bench_e2e::StageResult) -> String {
+    match &stage.phases {
+        Some(p) => format!(
+            "{name}: wall {:.2} (iteration {:.2}: act {:.2}, env wait {:.2}, bootstrap {:.2}, \
+             update {:.2} of which optimizer {:.3}), episodes of {:.1} steps",
+            p.wall_s,
+            p.iteration_s,
+            p.act_s,
+            p.env_s,
+            p.bootstrap_s,
+            p.update_s,
+            p.optimizer_s,
+            p.mean_episode_len
+        ),
+        None => format!("{name}: no iteration records"),
+    }
 }
 
 /// Now as `YYYY-MM-DD HH:MM:SS` (UTC), without a date crate.

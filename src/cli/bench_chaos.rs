@@ -33,8 +33,10 @@ pub struct ChaosSettings {
     /// Seconds between judge-server kills, and how long it stays down.
     pub judge_kill_s: (f64, f64),
     pub judge_down_s: f64,
-    /// Seconds of training before the first memory sample and the first fault (the
-    /// first allocations and the switch from cloning to PPO are not growth).
+    /// Seconds of PPO before the first memory sample and the first fault (the first
+    /// allocations are not growth). The warm-up starts at the learner's first PPO
+    /// record: cloning's steady state is lighter, so a window across the switch measures
+    /// the heavier phase, not a leak.
     pub warmup_s: f64,
     /// No actor is killed in this last stretch, so every killed one has rejoined.
     pub settle_s: f64,
@@ -52,6 +54,23 @@ impl Memory {
     pub fn growth_pct(&self) -> f64 {
         100.0 * (self.end_kib as f64 / self.start_kib.max(1) as f64 - 1.0)
     }
+}
+
+/// Growth of a sampled series' level: the median of its last quarter over the median of
+/// its first (None under 8 samples). A leak raises the level; a transient peak (a
+/// held-out eval's 50 envs, an update's activations) moves one sample, not the median.
+pub fn level_growth_pct(samples: &[(f64, u64)]) -> Option<f64> {
+    if samples.len() < 8 {
+        return None;
+    }
+    let q = samples.len() / 4;
+    let median = |part: &[(f64, u64)]| {
+        let mut v: Vec<u64> = part.iter().map(|(_, kib)| *kib).collect();
+        v.sort_unstable();
+        v[v.len() / 2] as f64
+    };
+    let (first, last) = (median(&samples[..q]), median(&samples[samples.len() - q..]));
+    Some(100.0 * (last / first.max(1.0) - 1.0))
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -193,12 +212,26 @@ fn rows(r: &ChaosReport) -> Vec<Row> {
         ),
         Row::new("env steps trained", "steps", r.env_steps as f64),
     ];
+    let learner_level = level_growth_pct(&r.learner_memory);
     for m in &r.memory {
+        let row = Row::new(
+            format!("{} resident memory growth", m.role),
+            "%",
+            m.growth_pct(),
+        );
+        // The learner's goal is on its sampled level: its end point can land on a peak.
+        rows.push(if m.role == "learner" && learner_level.is_some() {
+            row
+        } else {
+            row.goal(Goal::value(Cmp::Below, 10.0))
+        });
+    }
+    if let Some(pct) = learner_level {
         rows.push(
             Row::new(
-                format!("{} resident memory growth", m.role),
+                "learner memory level growth (median of the last quarter of samples ÷ the first)",
                 "%",
-                m.growth_pct(),
+                pct,
             )
             .goal(Goal::value(Cmp::Below, 10.0)),
         );
@@ -280,6 +313,22 @@ fn soak(
         }
         std::thread::sleep(Duration::from_millis(200));
     }
+    // Then the first PPO update (cloning and critic warm-up before it are lighter).
+    let mut waited = 0u64;
+    while !std::fs::read_to_string(&metrics).is_ok_and(|t| t.contains("\"phase\":\"ppo\"")) {
+        alive(train, run_dir)?;
+        std::thread::sleep(Duration::from_millis(200));
+        waited += 1;
+        if waited == 5 * 60 * 5 {
+            tracing::warn!("chaos: no PPO update after 5 minutes of training; still waiting");
+        } else if waited == 60 * 60 * 5 {
+            bail!(
+                "no PPO update in {} within an hour of the first update (is \
+                 learner.trainer.warm_start_updates set high?)",
+                metrics.display()
+            );
+        }
+    }
     let warm = Instant::now() + Duration::from_secs_f64(s.warmup_s);
     while Instant::now() < warm {
         alive(train, run_dir)?;
@@ -347,6 +396,9 @@ fn soak(
         judge.restart()?;
     }
     for (role, kib) in roles(run_dir) {
+        if role == "learner" {
+            learner_memory.push((t0.elapsed().as_secs_f64(), kib));
+        }
         if let Some(m) = memory.iter_mut().find(|m| m.role == role) {
             m.end_kib = kib;
         }
@@ -407,7 +459,14 @@ fn report(
 }
 
 fn start_train(exe: &Path, s: &ChaosSettings, run_dir: &Path, port: u16) -> anyhow::Result<Child> {
-    let mut cmd = super::bench_e2e::train_command(exe, s.config.as_deref(), &s.sets);
+    // Short cloning and critic phases by default (a `--set` overrides them): the soak is
+    // of the PPO loop, and the warm-up waits for it.
+    let mut sets = vec![
+        "learner.trainer.warm_start_updates=2".to_owned(),
+        "learner.trainer.value_warmup_updates=1".to_owned(),
+    ];
+    sets.extend(s.sets.iter().cloned());
+    let mut cmd = super::bench_e2e::train_command(exe, s.config.as_deref(), &sets);
     for set in [
         format!("run.dir={}", run_dir.display()),
         format!("train.actors={}", s.actors),
@@ -629,4 +688,25 @@ fn transport_prefix(run_dir: &Path) -> anyhow::Result<String> {
         t.values().find_map(find)
     }
     find(&value).with_context(|| format!("no transport prefix in {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::level_growth_pct;
+
+    #[test]
+    fn a_peak_does_not_move_the_level_but_a_rise_does() {
+        let flat: Vec<(f64, u64)> = (0..12).map(|i| (i as f64, 1000)).collect();
+        let mut peaked = flat.clone();
+        peaked[11].1 = 1300; // the end sample lands on an eval
+        assert_eq!(level_growth_pct(&peaked), Some(0.0));
+        let rising: Vec<(f64, u64)> = (0..12).map(|i| (i as f64, 1000 + 30 * i)).collect();
+        let pct = level_growth_pct(&rising).unwrap();
+        // First quarter's median 1030, last's 1300.
+        assert!(
+            (pct - (1300.0 / 1030.0 - 1.0) * 100.0).abs() < 1e-9,
+            "{pct}"
+        );
+        assert_eq!(level_growth_pct(&flat[..7]), None);
+    }
 }

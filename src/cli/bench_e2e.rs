@@ -4,13 +4,16 @@
 //!
 //! - **learner-bound**: this process runs the learner's own `Trainer::iterate` (policy
 //!   inference for every env, then the PPO update) on a synthetic batch of the run's
-//!   shape (envs, rollout length, policy input size, the world's action vocabulary);
-//!   no IPC, no frame resize.
+//!   shape (envs, rollout length, policy input size, the world's action vocabulary,
+//!   episodes as long as the pipeline's on average); no IPC, no frame resize.
 //! - **env-bound**: the broker and the actors as `askact train` starts them, into a
 //!   gather in this process that answers with a model-free random policy; no learner.
 //! - **pipeline**: `askact train` itself (broker + learner + actors, checkpoint only at
 //!   the end, no final eval); SPS is taken between the learner's first and last
 //!   iteration records, timed by polling its metrics file, so start-up is excluded.
+//!
+//! Both learner stages also report their time per iteration by phase (inference, env
+//! wait, update), which says where the pipeline loses to the learner alone.
 
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
@@ -33,8 +36,9 @@ pub struct E2eSettings {
     pub sets: Vec<String>,
     /// PPO iterations the pipeline and the learner-alone stage run (the first is warm-up).
     pub updates: u64,
-    /// Steps per synthetic episode in the learner-alone stage.
-    pub episode_steps: usize,
+    /// Steps per synthetic episode in the learner-alone stage; None: the pipeline's mean
+    /// episode length (rounded), so both stages run contexts of the same length.
+    pub episode_steps: Option<usize>,
     /// The env-alone stage runs at least this long (it is fast; short runs are noisy).
     pub env_min_seconds: f64,
     /// Run directories and logs of the env-alone and pipeline stages (emptied first).
@@ -46,6 +50,65 @@ pub struct StageResult {
     pub env_steps: u64,
     pub seconds: f64,
     pub sps: f64,
+    /// Per-iteration means of the timed iterations (None for the env-alone stage).
+    pub phases: Option<PhaseMeans>,
+}
+
+/// Where a timed iteration's wall time went, in seconds per iteration (means over the
+/// iterations after the first), and how long its episodes were.
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct PhaseMeans {
+    pub iterations: usize,
+    /// Wall time between iteration records over their count: `iteration_s` plus what
+    /// happens between iterations (metrics, logging).
+    pub wall_s: f64,
+    pub iteration_s: f64,
+    /// Policy inference in the rollout.
+    pub act_s: f64,
+    /// The env source's `observe` and `step`: for the pipeline, waiting on the actors.
+    pub env_s: f64,
+    pub bootstrap_s: f64,
+    /// The update: forward, backward and optimizer.
+    pub update_s: f64,
+    /// The optimizer step alone: the same work whatever the data, so a pipeline figure
+    /// above the learner-alone one is CPU taken by the other processes.
+    pub optimizer_s: f64,
+    /// Steps per finished episode (weighted by episodes).
+    pub mean_episode_len: f64,
+}
+
+impl PhaseMeans {
+    /// From iteration records as the learner writes them (`IterationStats` as JSON).
+    fn from_records(records: &[serde_json::Value], wall_s: f64) -> Self {
+        let n = records.len().max(1) as f64;
+        let f = |v: &serde_json::Value, path: &[&str]| {
+            path.iter().fold(v, |v, k| &v[*k]).as_f64().unwrap_or(0.0)
+        };
+        let mean = |path: &[&str]| records.iter().map(|r| f(r, path)).sum::<f64>() / n;
+        let (mut steps, mut episodes) = (0.0, 0.0);
+        for r in records {
+            let e = f(r, &["rollout", "episodes"]);
+            steps += e * f(r, &["rollout", "mean_length"]);
+            episodes += e;
+        }
+        PhaseMeans {
+            iterations: records.len(),
+            wall_s: wall_s / n,
+            iteration_s: mean(&["iteration_s"]),
+            act_s: mean(&["rollout", "perf", "act_s"]),
+            env_s: mean(&["rollout", "perf", "env_s"]),
+            bootstrap_s: mean(&["rollout", "perf", "bootstrap_s"]),
+            update_s: mean(&["update", "perf", "forward_s"])
+                + mean(&["update", "perf", "backward_s"])
+                + mean(&["update", "perf", "optimizer_s"]),
+            optimizer_s: mean(&["update", "perf", "optimizer_s"]),
+            mean_episode_len: if episodes > 0.0 {
+                steps / episodes
+            } else {
+                0.0
+            },
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -63,6 +126,8 @@ pub struct E2eReport {
     pub judge: String,
     pub device: String,
     pub learner_alone: StageResult,
+    /// Steps per synthetic episode the learner alone ran.
+    pub learner_episode_steps: usize,
     pub env_alone: StageResult,
     pub pipeline: StageResult,
     /// "learner" or "env": the slower stage alone.
@@ -95,8 +160,25 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
         std::fs::remove_dir_all(work).with_context(|| format!("emptying {}", work.display()))?;
     }
 
-    eprintln!("e2e: learner alone ({total_envs} envs, rollout {rollout_len}, {device:?})");
-    let learner_alone = learner_alone(&cfg, total_envs as usize, s, device)?;
+    // The pipeline first: the learner alone then runs episodes of the pipeline's length,
+    // since a decision's cost grows with its episode's context.
+    eprintln!("e2e: pipeline (askact train, {} iterations)", s.updates);
+    let pipeline = pipeline(s, &work.join("pipeline"), total_envs, rollout_len)?;
+    eprintln!("e2e: pipeline {:.1} SPS", pipeline.sps);
+
+    // No finished episode in the timed rollouts: they last longer than a rollout, so
+    // the step limit is the better guess.
+    let episode_steps = s.episode_steps.unwrap_or_else(|| {
+        match pipeline.phases.as_ref().map_or(0.0, |p| p.mean_episode_len) {
+            len if len >= 0.5 => len.round() as usize,
+            _ => cfg.sim.max_steps.max(1) as usize,
+        }
+    });
+    eprintln!(
+        "e2e: learner alone ({total_envs} envs, rollout {rollout_len}, episodes of \
+         {episode_steps} steps, {device:?})"
+    );
+    let learner_alone = learner_alone(&cfg, total_envs as usize, s.updates, episode_steps, device)?;
     eprintln!("e2e: learner alone {:.1} SPS", learner_alone.sps);
 
     eprintln!(
@@ -106,10 +188,6 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
     let env_steps = rollout_len as u64 * (s.updates - 1);
     let env_alone = env_alone(&cfg, &work.join("env"), env_steps, s.env_min_seconds)?;
     eprintln!("e2e: env alone {:.1} SPS", env_alone.sps);
-
-    eprintln!("e2e: pipeline (askact train, {} iterations)", s.updates);
-    let pipeline = pipeline(s, &work.join("pipeline"), total_envs, rollout_len)?;
-    eprintln!("e2e: pipeline {:.1} SPS", pipeline.sps);
 
     let (bound_by, bound_sps) = if learner_alone.sps <= env_alone.sps {
         ("learner", learner_alone.sps)
@@ -139,6 +217,7 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
         serial_sps,
         ratio_vs_serial: pipeline.sps / serial_sps.max(1e-9),
         learner_alone,
+        learner_episode_steps: episode_steps,
         env_alone,
         pipeline,
     })
@@ -233,7 +312,8 @@ impl learner::train::VecEnv for SyntheticBatch {
 fn learner_alone(
     cfg: &RunConfig,
     n_envs: usize,
-    s: &E2eSettings,
+    updates: u64,
+    episode_steps: usize,
     device: Device,
 ) -> anyhow::Result<StageResult> {
     let tokenizer = Arc::new(learner::tokenizer::Tokenizer::load_default(
@@ -254,19 +334,22 @@ fn learner_alone(
     let image_size = trainer_cfg.policy.image_size;
     let mut trainer = learner::train::Trainer::new(trainer_cfg, tokenizer, n_envs, device)
         .context("building the learner")?;
-    let mut env = SyntheticBatch::new(n_envs, image_size, s.episode_steps, actions, &cfg.sim.view);
+    let mut env = SyntheticBatch::new(n_envs, image_size, episode_steps, actions, &cfg.sim.view);
     trainer.iterate(&mut env).context("warm-up iteration")?;
     let start = Instant::now();
     let mut steps = 0u64;
-    for _ in 1..s.updates {
+    let mut records = Vec::new();
+    for _ in 1..updates {
         let it = trainer.iterate(&mut env).context("learner iteration")?;
         steps += it.rollout.steps as u64;
+        records.push(serde_json::to_value(&it).context("an iteration record")?);
     }
     let seconds = start.elapsed().as_secs_f64();
     Ok(StageResult {
         env_steps: steps,
         seconds,
         sps: steps as f64 / seconds.max(1e-9),
+        phases: Some(PhaseMeans::from_records(&records, seconds)),
     })
 }
 
@@ -380,6 +463,7 @@ fn env_alone(
             env_steps,
             seconds,
             sps: env_steps as f64 / seconds.max(1e-9),
+            phases: None,
         })
     })();
     sup.stop(&["actor", "broker"], libc::SIGINT, Duration::from_secs(10));
@@ -435,6 +519,7 @@ fn pipeline(
     let metrics = run_config::RunLayout::at(&run_dir).metrics_path();
     let mut reader = None;
     let mut marks: Vec<(u64, Instant)> = Vec::new();
+    let mut records = Vec::new();
     let mut pending = String::new();
     let status = loop {
         let exited = child.try_wait()?;
@@ -457,6 +542,7 @@ fn pipeline(
                         if let Ok(v) = serde_json::from_str::<serde_json::Value>(&pending) {
                             if let Some(step) = v["counters"]["global_step"].as_u64() {
                                 marks.push((step, now));
+                                records.push(v);
                             }
                         }
                         pending.clear();
@@ -492,12 +578,36 @@ fn pipeline(
         env_steps,
         seconds,
         sps: env_steps as f64 / seconds.max(1e-9),
+        // The first record closes the untimed warm-up iteration.
+        phases: Some(PhaseMeans::from_records(&records[1..], seconds)),
     })
 }
 
 #[cfg(test)]
 mod tests {
     use std::path::Path;
+
+    #[test]
+    fn phase_means_weigh_episode_length_by_episodes() {
+        let rec = |episodes: u64, len: f64, act: f64| {
+            serde_json::json!({
+                "iteration_s": 2.0,
+                "rollout": {"episodes": episodes, "mean_length": len,
+                            "perf": {"act_s": act, "env_s": 0.5, "bootstrap_s": 0.1}},
+                "update": {"perf": {"forward_s": 0.4, "backward_s": 0.5, "optimizer_s": 0.1}},
+                "counters": {"global_step": 64},
+            })
+        };
+        let p = super::PhaseMeans::from_records(&[rec(3, 10.0, 1.0), rec(1, 6.0, 2.0)], 5.0);
+        assert_eq!(p.iterations, 2);
+        assert!((p.mean_episode_len - 9.0).abs() < 1e-9, "{p:?}");
+        assert!((p.act_s - 1.5).abs() < 1e-9 && (p.update_s - 1.0).abs() < 1e-9);
+        assert!((p.optimizer_s - 0.1).abs() < 1e-9);
+        assert!((p.wall_s - 2.5).abs() < 1e-9 && (p.env_s - 0.5).abs() < 1e-9);
+        // No finished episode: length 0, not NaN.
+        let p = super::PhaseMeans::from_records(&[rec(0, 0.0, 1.0)], 1.0);
+        assert_eq!(p.mean_episode_len, 0.0);
+    }
 
     use crate::run_config::RunConfig;
 
