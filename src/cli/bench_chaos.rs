@@ -125,7 +125,7 @@ pub fn section(s: &ChaosSettings) -> anyhow::Result<Section> {
         target: "chaos".into(),
         method: format!(
             "`askact train` with {} actors and the judge in openai mode against `askact judge-serve`, \
-             {:.1} min of faults (seed {}) after {:.0} s of warm-up: a random actor SIGKILLed \
+             {:.1} min of faults (seed {}) after the first PPO update and {:.0} s of warm-up: a random actor SIGKILLed \
              every {:.0}–{:.0} s (none in the last {:.0} s, so each rejoins), the judge server \
              every {:.0}–{:.0} s (down {:.0} s); figures from the run's own counters.",
             r.actors,
