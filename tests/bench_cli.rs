@@ -182,6 +182,7 @@ fn e2e_bench_names_the_bounding_stage() {
         let p = &raw[stage]["phases"];
         assert!(p["iteration_s"].as_f64().unwrap() > 0.0, "{raw}");
         assert!(p["update_s"].as_f64().unwrap() > 0.0, "{raw}");
+        assert!(p["mean_context_tokens"].as_f64().unwrap() > 0.0, "{raw}");
     }
     let piped = raw["pipeline"]["phases"]["mean_episode_len"]
         .as_f64()

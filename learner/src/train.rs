@@ -290,6 +290,9 @@ pub struct RolloutStats {
     pub mean_return: f64,
     pub mean_length: f64,
     pub steps: usize,
+    /// Tokens per decision's context (visual tokens included) plus its action: what the
+    /// update's cost grows with, so benches can compare workloads.
+    pub mean_context_tokens: f64,
     pub sps: f64,
     /// Means over the finished episodes whose env reports [`EpisodeScore`]s.
     pub ars: Option<f64>,

@@ -75,6 +75,8 @@ pub struct PhaseMeans {
     pub optimizer_s: f64,
     /// Steps per finished episode (weighted by episodes).
     pub mean_episode_len: f64,
+    /// Tokens per decision (context and action): the two stages' workloads compared.
+    pub mean_context_tokens: f64,
 }
 
 impl PhaseMeans {
@@ -102,6 +104,7 @@ impl PhaseMeans {
                 + mean(&["update", "perf", "backward_s"])
                 + mean(&["update", "perf", "optimizer_s"]),
             optimizer_s: mean(&["update", "perf", "optimizer_s"]),
+            mean_context_tokens: mean(&["rollout", "mean_context_tokens"]),
             mean_episode_len: if episodes > 0.0 {
                 steps / episodes
             } else {

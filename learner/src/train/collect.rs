@@ -131,6 +131,12 @@ impl Collector<'_> {
         }
         stats.expert_agreement = (labelled > 0).then(|| agreed as f64 / labelled as f64);
         stats.steps = out.len();
+        let k = policy.cfg.visual_tokens_per_frame();
+        let tokens: usize = out
+            .iter()
+            .map(|t| crate::policy::segments_len(&t.record.context, k) + t.record.tokens.len())
+            .sum();
+        stats.mean_context_tokens = tokens as f64 / out.len().max(1) as f64;
         stats.sps = out.len() as f64 / start.elapsed().as_secs_f64().max(1e-9);
         // Counted only once the rollout is whole: a rollout the caller drops midway (the
         // gather's batch changed) must not count towards `total_steps`.
