@@ -662,14 +662,16 @@ fn e2e_phases(name: &str, stage: &bench_e2e::StageResult) -> String {
     match &stage.phases {
         Some(p) => format!(
             "{name}: wall {:.2} (iteration {:.2}: act {:.2}, env wait {:.2}, bootstrap {:.2}, \
-             update {:.2} of which optimizer {:.3}), episodes of {:.1} steps, {:.0} tokens per \
-             decision",
+             update {:.2}: forward {:.2}, backward {:.2}, optimizer {:.3}), episodes of {:.1} \
+             steps, {:.0} tokens per decision",
             p.wall_s,
             p.iteration_s,
             p.act_s,
             p.env_s,
             p.bootstrap_s,
             p.update_s,
+            p.forward_s,
+            p.backward_s,
             p.optimizer_s,
             p.mean_episode_len,
             p.mean_context_tokens

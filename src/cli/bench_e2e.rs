@@ -70,6 +70,9 @@ pub struct PhaseMeans {
     pub bootstrap_s: f64,
     /// The update: forward, backward and optimizer.
     pub update_s: f64,
+    /// The update's re-evaluation of the minibatches and its backward pass.
+    pub forward_s: f64,
+    pub backward_s: f64,
     /// The optimizer step alone: the same work whatever the data, so a pipeline figure
     /// above the learner-alone one is CPU taken by the other processes.
     pub optimizer_s: f64,
@@ -103,6 +106,8 @@ impl PhaseMeans {
             update_s: mean(&["update", "perf", "forward_s"])
                 + mean(&["update", "perf", "backward_s"])
                 + mean(&["update", "perf", "optimizer_s"]),
+            forward_s: mean(&["update", "perf", "forward_s"]),
+            backward_s: mean(&["update", "perf", "backward_s"]),
             optimizer_s: mean(&["update", "perf", "optimizer_s"]),
             mean_context_tokens: mean(&["rollout", "mean_context_tokens"]),
             mean_episode_len: if episodes > 0.0 {
