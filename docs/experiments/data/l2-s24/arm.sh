@@ -9,11 +9,12 @@ bin=$1 cfg=$2 name=$3 seed=$4 ckpt=$5
 shift 5
 sets=()
 for kv in "$@"; do sets+=(--set "$kv"); done
-mkdir -p runs/l2s24
-d=runs/l2s24/$name-s$seed
+runs=${RUNS:-runs/l2s24}
+mkdir -p $runs
+d=$runs/$name-s$seed
 rm -rf $d
 cmd=($bin train --config $cfg --set learner.resume=$ckpt --set run.dir=$d --set run.seed=$seed
   --set train.eval_episodes=500 "${sets[@]}")
-echo "$(date -u +%FT%TZ) binary from $(cat $bin.commit): ${cmd[*]}" >> runs/l2s24/commands.txt
+echo "$(date -u +%FT%TZ) binary from $(cat $bin.commit): ${cmd[*]}" >> $runs/commands.txt
 "${cmd[@]}" > $d.out 2>&1
-echo "$(date -u +%FT%TZ) $d rc=$? $(grep -o 'fnv1a64:[0-9a-f]*' $d/logs/roles/broker.toml | head -1)" >> runs/l2s24/commands.txt
+echo "$(date -u +%FT%TZ) $d rc=$? $(grep -o 'fnv1a64:[0-9a-f]*' $d/logs/roles/broker.toml | head -1)" >> $runs/commands.txt
