@@ -29,6 +29,10 @@ impl BudgetMode {
 
 // Off-by-default terms stay out of the serialized config, so config hashes of runs
 // that do not use them do not change.
+fn is_false(b: &bool) -> bool {
+    !*b
+}
+
 fn is_zero(x: &f32) -> bool {
     *x == 0.0
 }
@@ -57,6 +61,13 @@ pub struct RewardConfig {
     /// success with questions ARS counts as irrelevant. Not in the paper; 0 = off.
     #[serde(skip_serializing_if = "is_zero")]
     pub irrelevant_penalty: f32,
+    /// Scale the success reward by the episode's ARS factor, 1 / (1 + |useful − K| +
+    /// not useful), counted from the judge's verdicts. The paper's success term pays the
+    /// same whatever was asked, so a question that makes success likelier pays far more
+    /// than the budget penalty costs; this makes the success term the metric's. Not in the
+    /// paper; false = off.
+    #[serde(skip_serializing_if = "is_false")]
+    pub success_scaled_by_ars: bool,
     /// Also count reaching the target's receptacle, and then the goal with the
     /// target in hand, as subgoals (the paper's examples of subgoals include
     /// navigating to the target and to its goal).
@@ -73,6 +84,7 @@ impl Default for RewardConfig {
             step_penalty: 0.01,
             invalid_penalty: 0.0,
             irrelevant_penalty: 0.0,
+            success_scaled_by_ars: false,
             nav_subgoals: true,
         }
     }

@@ -256,6 +256,46 @@ fn the_irrelevant_penalty_costs_only_questions_judged_not_useful() {
         .contains("irrelevant_penalty"));
 }
 
+/// Solves `small_episode` after `questions`, returning the success term and the metrics' ARS.
+fn success_term_after(questions: &[&str], scaled: bool) -> (f32, f32) {
+    let mut cfg = SimConfig::default();
+    cfg.reward.success_scaled_by_ars = scaled;
+    let mut env = Env::new(&small_episode(), &cfg).unwrap();
+    for a in ["nav(left counter drawer)", "open(left counter drawer)"] {
+        assert!(env.step_with_oracle(a).valid, "{a}");
+    }
+    for q in questions {
+        env.step_with_oracle(q);
+    }
+    for a in ["pick(green cup)", "nav(sofa)"] {
+        assert!(env.step_with_oracle(a).valid, "{a}");
+    }
+    let done = env.step_with_oracle("place(sofa)");
+    assert!(done.success);
+    (done.terms.success, env.metrics().ars)
+}
+
+#[test]
+fn the_ars_scaled_success_pays_what_the_metric_scores() {
+    let useful = "ask(What color is the cup?)";
+    let useless = "ask(Is target object the small one?)";
+    // Exactly K = 1 useful question: the full 10, as without the option.
+    assert_eq!(success_term_after(&[useful], true), (10.0, 1.0));
+    // One irrelevant question besides: ARS 1/2, and so is the success term.
+    let (term, ars) = success_term_after(&[useless, useful], true);
+    assert!(
+        (term - 5.0).abs() < 1e-6 && (ars - 0.5).abs() < 1e-6,
+        "{term} {ars}"
+    );
+    // None asked (one short of K): 1/2 too. Off, the term ignores the questions.
+    let (term, _) = success_term_after(&[], true);
+    assert!((term - 5.0).abs() < 1e-6, "{term}");
+    assert_eq!(success_term_after(&[useless, useful], false).0, 10.0);
+    assert!(!serde_json::to_string(&SimConfig::default())
+        .unwrap()
+        .contains("success_scaled_by_ars"));
+}
+
 #[test]
 fn step_limit_truncates() {
     let cfg = SimConfig {

@@ -224,7 +224,7 @@ impl Env {
                 if self.goal_satisfied() {
                     self.success = true;
                     self.done = true;
-                    terms.success = self.cfg.reward.success;
+                    terms.success = self.success_reward();
                 }
             }
             Action::Open(name) | Action::Close(name) => {
@@ -255,7 +255,7 @@ impl Env {
                 self.done = true;
                 self.success = self.goal_satisfied();
                 if self.success {
-                    terms.success = self.cfg.reward.success;
+                    terms.success = self.success_reward();
                 }
                 message = "stopped".to_string();
             }
@@ -342,6 +342,17 @@ impl Env {
             question: question.to_string(),
             oracle: self.oracle.clone(),
         }
+    }
+
+    /// The success term: r1, or r1 times the ARS factor when `success_scaled_by_ars` is on.
+    fn success_reward(&self) -> f32 {
+        let r = &self.cfg.reward;
+        if !r.success_scaled_by_ars {
+            return r.success;
+        }
+        let useful = self.judged_useful;
+        let factor = crate::score::ars(true, self.k, useful, self.questions.saturating_sub(useful));
+        r.success * factor as f32
     }
 
     /// Completes a pending `ask(...)` with the judge's verdict.
