@@ -190,13 +190,16 @@ pub(crate) fn pack_prefixes(rows: &[Vec<Segment>]) -> (Vec<usize>, Vec<usize>) {
     (fed, host)
 }
 
+/// The bucket fill [`evaluate`] uses (`ppo.bucket_min_fill`'s default).
+pub const DEFAULT_BUCKET_MIN_FILL: f64 = 0.75;
+
 /// Re-evaluates stored actions with gradients: `(logprob [N], entropy [N], value [N])`,
 /// length-normalised exactly as at rollout time.
 pub fn evaluate(
     policy: &Policy,
     records: &[&ActionRecord],
 ) -> Result<(Tensor, Tensor, Tensor), EmbedError> {
-    evaluate_with(policy, records, false)
+    evaluate_with(policy, records, false, DEFAULT_BUCKET_MIN_FILL)
 }
 
 /// [`evaluate`]; with `detach_trunk` the value's gradient stops at the value
@@ -205,21 +208,40 @@ pub fn evaluate_with(
     policy: &Policy,
     records: &[&ActionRecord],
     detach_trunk: bool,
+    bucket_min_fill: f64,
 ) -> Result<(Tensor, Tensor, Tensor), EmbedError> {
-    evaluate_scored(policy, records, detach_trunk, None).map(|(l, e, v, _)| (l, e, v))
+    evaluate_scored(policy, records, detach_trunk, None, bucket_min_fill)
+        .map(|s| (s.logprob, s.entropy, s.value))
+}
+
+/// What [`evaluate_scored`] returns.
+pub struct Scored {
+    /// `[N]` each: length-normalised log-prob and entropy, and the value.
+    pub logprob: Tensor,
+    pub entropy: Tensor,
+    pub value: Tensor,
+    /// The context LM loss, when asked for and some token has a predecessor.
+    pub context_lm: Option<Tensor>,
+    /// Decoder rows fed after prefix packing, their real tokens, and the positions
+    /// decoded with padding.
+    pub rows: usize,
+    pub tokens: i64,
+    pub padded_tokens: i64,
 }
 
 /// [`evaluate_with`], plus, with `context_lm`, the mean next-token NLL of every
 /// text token of the (packed) contexts: the instruction, the text lines, the
 /// answers, and the actions that `context_lm` names. The softmax runs over the
 /// distinct tokens of those contexts, gathered from the LM head like the trie's,
-/// not the whole vocabulary.
+/// not the whole vocabulary. Rows are decoded in length buckets
+/// ([`Policy::forward_rows_bucketed`] with `bucket_min_fill`).
 pub fn evaluate_scored(
     policy: &Policy,
     records: &[&ActionRecord],
     detach_trunk: bool,
     context_lm: Option<ContextLmActions>,
-) -> Result<(Tensor, Tensor, Tensor, Option<Tensor>), EmbedError> {
+    bucket_min_fill: f64,
+) -> Result<Scored, EmbedError> {
     let device = policy.device;
     let k = policy.cfg.visual_tokens_per_frame();
     let mut rows: Vec<Vec<Segment>> = records.iter().map(|r| decision_row(r)).collect();
@@ -229,17 +251,15 @@ pub fn evaluate_scored(
         .iter()
         .map(|&i| std::mem::take(&mut rows[i]))
         .collect();
-    let (hidden, _lens) = policy.forward_rows(&packed_rows)?;
-    let size = hidden.size();
-    let (n_rows, t, d) = (size[0], size[1], size[2]);
+    let fed = policy.forward_rows_bucketed(&packed_rows, bucket_min_fill)?;
+    let flat = &fed.flat;
     let n = records.len() as i64;
-    let flat = hidden.reshape([n_rows * t, d]);
     let ctx_lens: Vec<i64> = records
         .iter()
         .map(|r| segments_len(&r.context, k) as i64)
         .collect();
     // Record i's positions lie in its host row, which starts with record i's own row.
-    let row_start: Vec<i64> = host.iter().map(|&h| h as i64 * t).collect();
+    let row_start: Vec<i64> = host.iter().map(|&h| fed.row_start[h]).collect();
     let value_idx: Vec<i64> = ctx_lens
         .iter()
         .enumerate()
@@ -311,27 +331,42 @@ pub fn evaluate_scored(
         .collect();
     let m = Tensor::from_slice(&m).to_device(device);
     let lm = context_lm.and_then(|actions| {
-        context_nll(&flat, &policy.language_model, &packed_rows, t, k, actions)
+        context_nll(
+            flat,
+            &policy.language_model,
+            &packed_rows,
+            &fed.row_start,
+            k,
+            actions,
+        )
     });
-    Ok((logp_sum / &m, ent_sum / &m, value, lm))
+    Ok(Scored {
+        logprob: logp_sum / &m,
+        entropy: ent_sum / &m,
+        value,
+        context_lm: lm,
+        rows: packed_rows.len(),
+        tokens: fed.tokens,
+        padded_tokens: fed.padded_tokens,
+    })
 }
 
-/// Next-token NLL over the text tokens of right-padded rows (`flat` is their
-/// hidden states, `[rows * t, D]`), and over the action tokens `actions` names,
+/// Next-token NLL over the text tokens of rows whose hidden states start at
+/// `row_start` in `flat`, and over the action tokens `actions` names,
 /// with the softmax over the rows' distinct tokens. None when no such token
 /// follows another position.
 fn context_nll(
     flat: &Tensor,
     lm: &Qwen2ForCausalLM,
     rows: &[Vec<Segment>],
-    t: i64,
+    row_start: &[i64],
     k: usize,
     actions: ContextLmActions,
 ) -> Option<Tensor> {
     let mut from = Vec::new();
     let mut target = Vec::new();
     for (r, row) in rows.iter().enumerate() {
-        let mut p = r as i64 * t;
+        let mut p = row_start[r];
         for seg in row {
             let (ids, predicted) = match seg {
                 Segment::Text(ids) => (ids, true),
@@ -349,7 +384,7 @@ fn context_nll(
                 }
             };
             for &id in ids {
-                if predicted && p > r as i64 * t {
+                if predicted && p > row_start[r] {
                     from.push(p - 1);
                     target.push(id);
                 }
@@ -414,8 +449,8 @@ mod tests {
     /// The context LM loss of `r` under `expert`, `all` and `none`, in that order.
     fn lm_losses(policy: &Policy, r: &ActionRecord) -> (f64, f64, f64) {
         let loss = |actions| {
-            let (_, _, _, lm) = evaluate_scored(policy, &[r], false, Some(actions)).unwrap();
-            lm.unwrap().double_value(&[])
+            let s = evaluate_scored(policy, &[r], false, Some(actions), 0.0).unwrap();
+            s.context_lm.unwrap().double_value(&[])
         };
         (
             loss(ContextLmActions::Expert),

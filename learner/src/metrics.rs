@@ -49,6 +49,10 @@ pub fn scalars(s: &IterationStats) -> Vec<(&'static str, f32)> {
         ("perf/update_backward_s", u.perf.backward_s as f32),
         ("perf/update_optimizer_s", u.perf.optimizer_s as f32),
     ];
+    if u.perf.padded_tokens > 0 {
+        let real = u.perf.tokens as f32 / u.perf.padded_tokens as f32;
+        v.push(("perf/update_padding", 1.0 - real));
+    }
     if r.episodes > 0 {
         v.push(("charts/episodic_return", r.mean_return as f32));
         v.push(("charts/episodic_length", r.mean_length as f32));

@@ -93,6 +93,12 @@ pub struct PpoConfig {
     /// the taken actions (the k3 estimator, Schulman 2020), as RLHF fine-tuning keeps
     /// a policy near its reference. Not in the paper; 0 = off.
     pub ref_kl_coef: f64,
+    /// The update decodes its rows in buckets of similar length: a row joins a bucket
+    /// while it is at least this fraction of the bucket's longest, so short episodes are
+    /// not padded to the longest one (`Policy::forward_rows_bucketed`). Not a
+    /// hyper-parameter: the same loss up to float rounding. 0 = one padded batch, the
+    /// path before this option, kept to measure against.
+    pub bucket_min_fill: f64,
 }
 
 /// Which log-probability of an action PPO's ratio and clip act on.
@@ -138,6 +144,7 @@ impl Default for PpoConfig {
             target_kl: None,
             lr_warmup_updates: 0,
             value_grad_to_trunk: true,
+            bucket_min_fill: crate::evaluate::DEFAULT_BUCKET_MIN_FILL,
             ref_kl_coef: 0.0,
         }
     }
@@ -227,6 +234,12 @@ pub struct UpdatePerf {
     pub backward_s: f64,
     /// Gradient norm, clipping, Adam and zeroing the gradients.
     pub optimizer_s: f64,
+    /// Decoder rows fed (after prefix packing), their real tokens, and the positions
+    /// decoded with padding, summed over minibatches and epochs (reference and label
+    /// passes not counted).
+    pub rows: usize,
+    pub tokens: i64,
+    pub padded_tokens: i64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -360,12 +373,22 @@ pub fn update(
                 let adv = pick(&|i| (advantages[i] - adv_mean) * adv_scale);
                 let ret = pick(&|i| returns[i]);
                 let value_only = objective == Objective::Value;
-                let (new_logp, entropy, new_value, context_lm) = evaluate_scored(
+                let scored = evaluate_scored(
                     policy,
                     &records,
                     value_only || !cfg.value_grad_to_trunk,
                     (cfg.context_lm_coef > 0.0 && !value_only).then_some(cfg.context_lm_actions),
+                    cfg.bucket_min_fill,
                 )?;
+                acc.perf.rows += scored.rows;
+                acc.perf.tokens += scored.tokens;
+                acc.perf.padded_tokens += scored.padded_tokens;
+                let (new_logp, entropy, new_value, context_lm) = (
+                    scored.logprob,
+                    scored.entropy,
+                    scored.value,
+                    scored.context_lm,
+                );
                 let token_scale = |logp: Tensor| match cfg.action_logprob {
                     ActionLogprob::TokenMean => logp,
                     ActionLogprob::ActionSum => {
@@ -375,8 +398,9 @@ pub fn update(
                 let ref_kl = match reference {
                     Some(reference) => {
                         if chunk.iter().any(|&i| ref_logp[i].is_nan()) {
-                            let (lp, _, _) =
-                                tch::no_grad(|| evaluate_with(reference, &records, true))?;
+                            let (lp, _, _) = tch::no_grad(|| {
+                                evaluate_with(reference, &records, true, cfg.bucket_min_fill)
+                            })?;
                             // A float [N] tensor converts; were it not, the NaNs left in
                             // place would stop the update as a non-finite loss.
                             let lp = Vec::<f32>::try_from(&lp.to_device(tch::Device::Cpu))
@@ -402,8 +426,10 @@ pub fn update(
                         -(&new_logp * tokens).mean(Kind::Float)
                     }
                     Objective::Clone => -new_logp.mean(Kind::Float),
-                    Objective::Ppo if cfg.bc_coef > 0.0 => label_nll(policy, &records, &new_logp)?
-                        .unwrap_or_else(|| new_logp.zeros_like().mean(Kind::Float)),
+                    Objective::Ppo if cfg.bc_coef > 0.0 => {
+                        label_nll(policy, &records, &new_logp, cfg.bucket_min_fill)?
+                            .unwrap_or_else(|| new_logp.zeros_like().mean(Kind::Float))
+                    }
                     _ => new_logp.zeros_like().mean(Kind::Float),
                 };
                 // ActionSum undoes the mean over tokens on both sides.
@@ -548,6 +574,7 @@ fn label_nll(
     policy: &Policy,
     records: &[&ActionRecord],
     taken_logp: &Tensor,
+    min_fill: f64,
 ) -> Result<Option<Tensor>, EmbedError> {
     let device = policy.device;
     let same: Vec<i64> = (0..records.len())
@@ -568,7 +595,7 @@ fn label_nll(
     }
     if !other.is_empty() {
         let refs: Vec<&ActionRecord> = other.iter().collect();
-        parts.push(evaluate_with(policy, &refs, true)?.0);
+        parts.push(evaluate_with(policy, &refs, true, min_fill)?.0);
     }
     Ok(Some(-Tensor::cat(&parts, 0).mean(Kind::Float)))
 }

@@ -190,6 +190,7 @@ impl TrainerConfig {
         cfg.ppo.sparse_embedding_grad = false;
         cfg.ppo.lazy_embedding = false;
         cfg.ppo.minibatch_by_env = false;
+        cfg.ppo.bucket_min_fill = 0.0;
         cfg
     }
 

@@ -260,7 +260,7 @@ fn the_irrelevant_penalty_costs_only_questions_judged_not_useful() {
 fn success_term_after(questions: &[&str], scaled: bool) -> (f32, f32) {
     let mut cfg = SimConfig::default();
     cfg.reward.success_scaled_by_ars = scaled;
-    let mut env = Env::new(&small_episode(), &cfg).unwrap();
+    let mut env = Env::new(&small_episode(), &cfg).expect("the small episode builds");
     for a in ["nav(left counter drawer)", "open(left counter drawer)"] {
         assert!(env.step_with_oracle(a).valid, "{a}");
     }

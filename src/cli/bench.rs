@@ -663,7 +663,8 @@ fn e2e_phases(name: &str, stage: &bench_e2e::StageResult) -> String {
         Some(p) => format!(
             "{name}: wall {:.2} (iteration {:.2}: act {:.2}, env wait {:.2}, bootstrap {:.2}, \
              update {:.2}: forward {:.2}, backward {:.2}, optimizer {:.3}), episodes of {:.1} \
-             steps, {:.0} tokens per decision",
+             steps, {:.0} tokens per decision; the update fed {:.0} rows of {:.0} tokens, \
+             {:.0}% of its positions padding",
             p.wall_s,
             p.iteration_s,
             p.act_s,
@@ -674,7 +675,10 @@ fn e2e_phases(name: &str, stage: &bench_e2e::StageResult) -> String {
             p.backward_s,
             p.optimizer_s,
             p.mean_episode_len,
-            p.mean_context_tokens
+            p.mean_context_tokens,
+            p.update_rows,
+            p.update_tokens,
+            100.0 * p.update_padding
         ),
         None => format!("{name}: no iteration records"),
     }

@@ -80,6 +80,12 @@ pub struct PhaseMeans {
     pub mean_episode_len: f64,
     /// Tokens per decision (context and action): the two stages' workloads compared.
     pub mean_context_tokens: f64,
+    /// Share of the positions the update decoded that were padding (rows of unlike
+    /// lengths in one batch).
+    pub update_padding: f64,
+    /// Decoder rows the update fed (after prefix packing) and their real tokens.
+    pub update_rows: f64,
+    pub update_tokens: f64,
 }
 
 impl PhaseMeans {
@@ -110,6 +116,17 @@ impl PhaseMeans {
             backward_s: mean(&["update", "perf", "backward_s"]),
             optimizer_s: mean(&["update", "perf", "optimizer_s"]),
             mean_context_tokens: mean(&["rollout", "mean_context_tokens"]),
+            update_rows: mean(&["update", "perf", "rows"]),
+            update_tokens: mean(&["update", "perf", "tokens"]),
+            update_padding: {
+                let padded = mean(&["update", "perf", "padded_tokens"]);
+                let real = mean(&["update", "perf", "tokens"]);
+                if padded > 0.0 {
+                    1.0 - real / padded
+                } else {
+                    0.0
+                }
+            },
             mean_episode_len: if episodes > 0.0 {
                 steps / episodes
             } else {
@@ -602,7 +619,8 @@ mod tests {
                 "iteration_s": 2.0,
                 "rollout": {"episodes": episodes, "mean_length": len,
                             "perf": {"act_s": act, "env_s": 0.5, "bootstrap_s": 0.1}},
-                "update": {"perf": {"forward_s": 0.4, "backward_s": 0.5, "optimizer_s": 0.1}},
+                "update": {"perf": {"forward_s": 0.4, "backward_s": 0.5, "optimizer_s": 0.1,
+                    "tokens": 300, "padded_tokens": 400}},
                 "counters": {"global_step": 64},
             })
         };
@@ -611,6 +629,11 @@ mod tests {
         assert!((p.mean_episode_len - 9.0).abs() < 1e-9, "{p:?}");
         assert!((p.act_s - 1.5).abs() < 1e-9 && (p.update_s - 1.0).abs() < 1e-9);
         assert!((p.optimizer_s - 0.1).abs() < 1e-9);
+        assert!(
+            (p.update_padding - 0.25).abs() < 1e-9,
+            "{}",
+            p.update_padding
+        );
         assert!((p.wall_s - 2.5).abs() < 1e-9 && (p.env_s - 0.5).abs() < 1e-9);
         // No finished episode: length 0, not NaN.
         let p = super::PhaseMeans::from_records(&[rec(0, 0.0, 1.0)], 1.0);

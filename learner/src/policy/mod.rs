@@ -227,6 +227,25 @@ pub enum EmbedError {
     TokenOutOfVocab { id: u32, vocab: i64 },
 }
 
+/// The visual tokens of a set of rows' distinct frames.
+struct VisualTokens {
+    tokens: Option<Tensor>,
+    slot: HashMap<u64, i64>,
+}
+
+/// Hidden states of rows decoded in length buckets ([`Policy::forward_rows_bucketed`]).
+#[derive(Debug)]
+pub struct BucketedHidden {
+    /// `[P, D]`: each bucket's `[B_b * T_b, D]`, one after another.
+    pub flat: Tensor,
+    /// Where each row's position 0 lies in `flat`.
+    pub row_start: Vec<i64>,
+    pub lens: Vec<i64>,
+    /// Real tokens over all rows, and positions decoded (real plus padding).
+    pub tokens: i64,
+    pub padded_tokens: i64,
+}
+
 /// Embedded, right-padded rows.
 #[derive(Debug)]
 pub struct EmbeddedRows {
@@ -336,19 +355,50 @@ impl Policy {
     /// Embeds each row of segments and right-pads to the longest row. Each distinct
     /// frame (by id) goes through the vision stack once.
     pub fn embed_rows(&self, rows: &[Vec<Segment>]) -> Result<EmbeddedRows, EmbedError> {
+        let visual = self.encode_distinct_frames(rows)?;
+        let refs: Vec<&Vec<Segment>> = rows.iter().collect();
+        self.embed_with(&refs, &visual)
+    }
+
+    /// Every distinct frame of `rows` through the vision stack once: the visual tokens
+    /// `[F * k, D]` (None without frames) and each frame id's slot in them.
+    fn encode_distinct_frames(&self, rows: &[Vec<Segment>]) -> Result<VisualTokens, EmbedError> {
+        let mut slot: HashMap<u64, i64> = HashMap::new();
+        let mut frames: Vec<Tensor> = Vec::new();
+        for seg in rows.iter().flatten() {
+            if let Segment::Frame(frame) = seg {
+                if let std::collections::hash_map::Entry::Vacant(e) = slot.entry(frame.id) {
+                    self.check_frame(frame)?;
+                    e.insert(frames.len() as i64);
+                    frames.push(frame.pixels.shallow_clone());
+                }
+            }
+        }
+        let tokens = (!frames.is_empty()).then(|| {
+            self.encode_frames(&Tensor::stack(&frames, 0))
+                .reshape([-1, self.hidden_size()])
+        });
+        Ok(VisualTokens { tokens, slot })
+    }
+
+    /// `rows` embedded and right-padded to the longest of them, with their frames'
+    /// tokens taken from `visual`.
+    fn embed_with(
+        &self,
+        rows: &[&Vec<Segment>],
+        visual: &VisualTokens,
+    ) -> Result<EmbeddedRows, EmbedError> {
         let k = self.cfg.visual_tokens_per_frame();
         let vocab = self.cfg.decoder.vocab_size;
         let lens: Vec<i64> = rows.iter().map(|r| segments_len(r, k) as i64).collect();
         let t_max = lens.iter().copied().max().unwrap_or(0).max(1);
         let b = rows.len() as i64;
         let mut ids = vec![0i64; (b * t_max) as usize];
-        let mut frame_slot: HashMap<u64, i64> = HashMap::new();
-        let mut frames: Vec<Tensor> = Vec::new();
         let mut visual_positions: Vec<i64> = Vec::new();
         let mut visual_rows: Vec<i64> = Vec::new();
         for (row_idx, row) in rows.iter().enumerate() {
             let mut t = row_idx as i64 * t_max;
-            for seg in row {
+            for seg in row.iter() {
                 match seg {
                     Segment::Text(tokens) | Segment::Action { tokens, .. } => {
                         for &id in tokens {
@@ -360,16 +410,8 @@ impl Policy {
                         }
                     }
                     Segment::Frame(frame) => {
-                        let slot = match frame_slot.get(&frame.id) {
-                            Some(&slot) => slot,
-                            None => {
-                                self.check_frame(frame)?;
-                                let slot = frames.len() as i64;
-                                frames.push(frame.pixels.shallow_clone());
-                                frame_slot.insert(frame.id, slot);
-                                slot
-                            }
-                        };
+                        // Every frame of these rows was encoded into `visual`.
+                        let slot = visual.slot.get(&frame.id).copied().unwrap_or(0);
                         for j in 0..k as i64 {
                             visual_positions.push(t);
                             visual_rows.push(slot * k as i64 + j);
@@ -382,13 +424,10 @@ impl Policy {
         let d = self.hidden_size();
         let ids = Tensor::from_slice(&ids).to_device(self.device);
         let mut embeds = self.language_model.model.embed_tokens.forward(&ids);
-        if !frames.is_empty() {
-            let visual = self
-                .encode_frames(&Tensor::stack(&frames, 0))
-                .reshape([-1, d]);
+        if let (Some(tokens), false) = (&visual.tokens, visual_rows.is_empty()) {
             let rows_idx = Tensor::from_slice(&visual_rows).to_device(self.device);
             let pos_idx = Tensor::from_slice(&visual_positions).to_device(self.device);
-            embeds = embeds.index_copy(0, &pos_idx, &visual.index_select(0, &rows_idx));
+            embeds = embeds.index_copy(0, &pos_idx, &tokens.index_select(0, &rows_idx));
         }
         Ok(EmbeddedRows {
             embeds: embeds.view([b, t_max, d]),
@@ -396,9 +435,14 @@ impl Policy {
         })
     }
 
-    /// Full (non-cached) forward of right-padded rows: final hidden states `[B, T, D]`.
+    /// Full-sequence decoder over right-padded rows: hidden states `[B, T, D]` and the
+    /// real length of each row.
     pub fn forward_rows(&self, rows: &[Vec<Segment>]) -> Result<(Tensor, Vec<i64>), EmbedError> {
         let emb = self.embed_rows(rows)?;
+        Ok((self.decode(&emb), emb.lens))
+    }
+
+    fn decode(&self, emb: &EmbeddedRows) -> Tensor {
         let size = emb.embeds.size();
         let (b, t) = (size[0], size[1]);
         let positions = Tensor::arange(t, (Kind::Int64, self.device))
@@ -415,11 +459,61 @@ impl Policy {
             .logical_and(&key_valid.unsqueeze(1))
             .logical_or(&eye)
             .unsqueeze(1);
-        let hidden = self
-            .language_model
+        self.language_model
             .model
-            .forward_embeds(&emb.embeds, &positions, &mask, None);
-        Ok((hidden, emb.lens))
+            .forward_embeds(&emb.embeds, &positions, &mask, None)
+    }
+
+    /// [`Policy::forward_rows`] over buckets of rows of similar length, so short rows
+    /// are not padded to the longest: longest first, a row joins the current bucket
+    /// while its length is at least `min_fill` of the bucket's first (0 = one bucket).
+    /// Frames still go through the vision stack once. A row's hidden state at position
+    /// p is `flat[row_start[row] + p]`; the values are the unbucketed ones (the decoder
+    /// is causal and masks padding), up to float rounding.
+    pub fn forward_rows_bucketed(
+        &self,
+        rows: &[Vec<Segment>],
+        min_fill: f64,
+    ) -> Result<BucketedHidden, EmbedError> {
+        let k = self.cfg.visual_tokens_per_frame();
+        let lens: Vec<i64> = rows.iter().map(|r| segments_len(r, k) as i64).collect();
+        let visual = self.encode_distinct_frames(rows)?;
+        let mut order: Vec<usize> = (0..rows.len()).collect();
+        order.sort_by_key(|&i| std::cmp::Reverse(lens[i]));
+        let mut row_start = vec![0i64; rows.len()];
+        let (mut flats, mut offset, mut padded) = (Vec::new(), 0i64, 0i64);
+        let mut rest = &order[..];
+        while let Some(&first) = rest.first() {
+            let floor = min_fill * lens[first] as f64;
+            let n = rest
+                .iter()
+                .take_while(|&&i| lens[i] as f64 >= floor)
+                .count();
+            let (bucket, tail) = rest.split_at(n.max(1));
+            rest = tail;
+            let refs: Vec<&Vec<Segment>> = bucket.iter().map(|&i| &rows[i]).collect();
+            let emb = self.embed_with(&refs, &visual)?;
+            let t = emb.embeds.size()[1];
+            for (j, &i) in bucket.iter().enumerate() {
+                row_start[i] = offset + j as i64 * t;
+            }
+            let hidden = self.decode(&emb);
+            let rows_t = bucket.len() as i64 * t;
+            flats.push(hidden.reshape([rows_t, self.hidden_size()]));
+            offset += rows_t;
+            padded += rows_t;
+        }
+        let flat = match flats.len() {
+            1 => flats.remove(0),
+            _ => Tensor::cat(&flats, 0),
+        };
+        Ok(BucketedHidden {
+            flat,
+            row_start,
+            tokens: lens.iter().sum(),
+            padded_tokens: padded,
+            lens,
+        })
     }
 
     /// Parameter count of every variable under the store.
@@ -444,6 +538,48 @@ mod tests {
         let params = Policy::parameter_count(&vs);
         eprintln!("tiny: {params} parameters");
         assert!(params > cfg.decoder.vocab_size * cfg.decoder.hidden_size);
+    }
+
+    #[test]
+    fn length_buckets_give_each_row_the_unbucketed_hidden_states() {
+        tch::set_num_threads(1);
+        tch::manual_seed(7);
+        let vs = tch::nn::VarStore::new(Device::Cpu);
+        let policy = Policy::build(&vs.root(), &PolicyConfig::tiny()).unwrap();
+        let frame = |id: u64| {
+            Segment::Frame(Frame {
+                id,
+                pixels: Tensor::randint(255, [64, 64, 3], (Kind::Uint8, Device::Cpu)),
+            })
+        };
+        // One long row and three short ones; frame 1 is shared across lengths.
+        let shared = frame(1);
+        let text = |n: u32| Segment::Text((10..10 + n).collect());
+        let rows = vec![
+            vec![text(40), shared.clone(), text(30)],
+            vec![text(3), shared.clone()],
+            vec![text(5), frame(2), text(2)],
+            vec![text(60), frame(3), text(20)],
+        ];
+        let (padded, lens) = tch::no_grad(|| policy.forward_rows(&rows)).unwrap();
+        let t = padded.size()[1];
+        let d = policy.hidden_size();
+        let flat_padded = padded.reshape([-1, d]);
+        let one = tch::no_grad(|| policy.forward_rows_bucketed(&rows, 0.0)).unwrap();
+        let buckets = tch::no_grad(|| policy.forward_rows_bucketed(&rows, 0.75)).unwrap();
+        assert_eq!(one.padded_tokens, 4 * t);
+        assert_eq!(buckets.tokens, lens.iter().sum::<i64>());
+        // Lengths 84, 74, 11, 7: padding 10 positions in buckets, 160 in one batch.
+        let pad = |h: &BucketedHidden| h.padded_tokens - h.tokens;
+        assert_eq!((pad(&buckets), pad(&one)), (10, 160));
+        for (r, &len) in lens.iter().enumerate() {
+            let want = flat_padded.narrow(0, r as i64 * t, len);
+            for got in [&one, &buckets] {
+                let have = got.flat.narrow(0, got.row_start[r], len);
+                let diff = (&have - &want).abs().max().double_value(&[]);
+                assert!(diff < 1e-5, "row {r}: {diff}");
+            }
+        }
     }
 
     #[test]
