@@ -17,7 +17,9 @@ use crate::policy::cache::BatchCache;
 use crate::policy::{segments_len, EmbedError, Frame, Policy, Segment};
 use crate::tokenizer::{EncodeError, Tokenizer, IM_END_ID, IM_START_ID};
 pub use crate::trie::Label;
-use crate::trie::{ActionText, ActionTrie, Allowed, Cursor, TrieBuildError, TrieCache};
+use crate::trie::{
+    ActionText, ActionTrie, Allowed, Cursor, SurfaceTokens, TrieBuildError, TrieCache,
+};
 
 /// What one env shows the policy at a step.
 #[derive(Debug)]
@@ -143,15 +145,21 @@ fn build_trie(
     cfg: &AgentConfig,
     policy: &Policy,
     valid_actions: &[String],
+    surfaces: Option<&mut SurfaceTokens>,
 ) -> Result<ActionTrie, TrieBuildError> {
-    ActionTrie::build(
-        tokenizer,
-        valid_actions,
-        cfg.action_text,
-        IM_END_ID,
-        cfg.free_question_prefix.as_deref(),
-        policy.cfg.max_free_tokens,
-    )
+    let (form, free) = (cfg.action_text, cfg.free_question_prefix.as_deref());
+    let max_free = policy.cfg.max_free_tokens;
+    match surfaces {
+        Some(memo) => ActionTrie::build_with(
+            &mut |text: &str| memo.encode(tokenizer, text),
+            valid_actions,
+            form,
+            IM_END_ID,
+            free,
+            max_free,
+        ),
+        None => ActionTrie::build(tokenizer, valid_actions, form, IM_END_ID, free, max_free),
+    }
 }
 
 /// Env `env`'s cursor after emitting `token`.
@@ -245,7 +253,7 @@ impl Agent {
         policy: &Policy,
         valid_actions: &[String],
     ) -> Result<ActionTrie, TrieBuildError> {
-        build_trie(&self.tokenizer, &self.cfg, policy, valid_actions)
+        build_trie(&self.tokenizer, &self.cfg, policy, valid_actions, None)
     }
 
     /// Chooses one action per env (one batched forward per decoded token).
@@ -287,11 +295,12 @@ impl Agent {
         let mut contexts: Vec<Vec<Segment>> = Vec::with_capacity(obs.len());
         for (b, o) in obs.iter().enumerate() {
             let (tokenizer, cfg) = (&self.tokenizer, &self.cfg);
-            let build = || build_trie(tokenizer, cfg, policy, &o.valid_actions);
             let trie = if cfg.cache_tries {
-                self.tries.get_or_build(&o.valid_actions, build)
+                self.tries.get_or_build(&o.valid_actions, |memo| {
+                    build_trie(tokenizer, cfg, policy, &o.valid_actions, Some(memo))
+                })
             } else {
-                build().map(Arc::new)
+                build_trie(tokenizer, cfg, policy, &o.valid_actions, None).map(Arc::new)
             }
             .map_err(|source| ActError::Trie { env: b, source })?;
             let encode = |text: &str| {

@@ -164,6 +164,27 @@ impl ActionTrie {
         free_prefix: Option<&str>,
         max_free_tokens: usize,
     ) -> Result<Self, TrieBuildError> {
+        let mut encode = |text: &str| tokenizer.encode(text);
+        Self::build_with(
+            &mut encode,
+            actions,
+            form,
+            terminator,
+            free_prefix,
+            max_free_tokens,
+        )
+    }
+
+    /// [`ActionTrie::build`] with the tokenizer behind `encode` (e.g. a cache of the
+    /// surfaces already seen: each new episode brings a new list of the same actions).
+    pub fn build_with(
+        encode: &mut dyn FnMut(&str) -> Result<Vec<u32>, EncodeError>,
+        actions: &[String],
+        form: ActionText,
+        terminator: u32,
+        free_prefix: Option<&str>,
+        max_free_tokens: usize,
+    ) -> Result<Self, TrieBuildError> {
         let mut seen = std::collections::HashSet::new();
         let mut surfaces: std::collections::HashMap<String, &str> =
             std::collections::HashMap::new();
@@ -181,7 +202,7 @@ impl ActionTrie {
                     surface,
                 });
             }
-            let ids = tokenizer.encode(&surface)?;
+            let ids = encode(&surface)?;
             if ids.is_empty() {
                 return Err(TrieBuildError::EmptyAction {
                     action: action.clone(),
@@ -197,7 +218,7 @@ impl ActionTrie {
             seqs.push(ids);
         }
         let free = match free_prefix {
-            Some(p) => Some((p.to_owned(), tokenizer.encode(&form.prefix_surface(p))?)),
+            Some(p) => Some((p.to_owned(), encode(&form.prefix_surface(p))?)),
             None => None,
         };
         Self::from_sequences(kept, seqs, terminator, free, max_free_tokens)
@@ -417,6 +438,34 @@ impl ActionTrie {
 pub(crate) struct TrieCache {
     entries: std::collections::HashMap<Vec<String>, (std::sync::Arc<ActionTrie>, u64)>,
     clock: u64,
+    /// Token ids of every surface tokenized so far: a new episode's list is mostly
+    /// actions seen before, and tokenizing was most of building its trie.
+    surfaces: SurfaceTokens,
+}
+
+/// A bounded memo of `Tokenizer::encode` (the world's action space is finite; a
+/// caller's own lists might not be, so it is emptied when full).
+#[derive(Default)]
+pub(crate) struct SurfaceTokens(std::collections::HashMap<String, Vec<u32>>);
+
+impl SurfaceTokens {
+    const CAPACITY: usize = 1 << 16;
+
+    pub(crate) fn encode(
+        &mut self,
+        tokenizer: &Tokenizer,
+        text: &str,
+    ) -> Result<Vec<u32>, EncodeError> {
+        if let Some(ids) = self.0.get(text) {
+            return Ok(ids.clone());
+        }
+        let ids = tokenizer.encode(text)?;
+        if self.0.len() >= Self::CAPACITY {
+            self.0.clear();
+        }
+        self.0.insert(text.to_owned(), ids.clone());
+        Ok(ids)
+    }
 }
 
 impl TrieCache {
@@ -426,14 +475,14 @@ impl TrieCache {
     pub(crate) fn get_or_build(
         &mut self,
         actions: &[String],
-        build: impl FnOnce() -> Result<ActionTrie, TrieBuildError>,
+        build: impl FnOnce(&mut SurfaceTokens) -> Result<ActionTrie, TrieBuildError>,
     ) -> Result<std::sync::Arc<ActionTrie>, TrieBuildError> {
         self.clock += 1;
         if let Some((trie, used)) = self.entries.get_mut(actions) {
             *used = self.clock;
             return Ok(std::sync::Arc::clone(trie));
         }
-        let trie = std::sync::Arc::new(build()?);
+        let trie = std::sync::Arc::new(build(&mut self.surfaces)?);
         if self.entries.len() >= Self::CAPACITY {
             // Evict the least recently used list.
             if let Some(oldest) = self
@@ -585,6 +634,31 @@ mod tests {
             assert_eq!(ActionText::Call.surface(a), a);
         }
         assert_eq!(w.prefix_surface("ask("), "ask");
+    }
+
+    #[test]
+    fn the_surface_memo_builds_the_same_trie_and_tokenizes_each_surface_once() {
+        let tok = Tokenizer::load_default(None).expect("run `make setup`");
+        let list = |xs: &[&str]| xs.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+        let first = list(&["nav(sofa)", "pick(red cup)", "ask(What color is the cup?)"]);
+        let second = list(&["nav(sofa)", "nav(desk)", "pick(red cup)"]);
+        let mut memo = SurfaceTokens::default();
+        for actions in [&first, &second] {
+            let direct =
+                ActionTrie::build(&tok, actions, ActionText::Words, 7, Some("ask("), 4).unwrap();
+            let mut calls = 0;
+            let mut encode = |t: &str| {
+                calls += 1;
+                memo.encode(&tok, t)
+            };
+            let memoised =
+                ActionTrie::build_with(&mut encode, actions, ActionText::Words, 7, Some("ask("), 4)
+                    .unwrap();
+            assert_eq!(format!("{direct:?}"), format!("{memoised:?}"));
+            assert_eq!(calls, actions.len() + 1);
+        }
+        // Five distinct surfaces (four actions and the free prefix), each tokenized once.
+        assert_eq!(memo.0.len(), 5);
     }
 
     #[test]
