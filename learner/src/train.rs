@@ -176,6 +176,11 @@ pub struct TrainerConfig {
     /// before that update (a policy exactly one update stale; see `train::overlap`).
     /// Off: collect, then update (the paper's synchronous DD-PPO).
     pub overlap_collection: bool,
+    /// Keep subnormal floats. Off (the default), the learner's threads flush them to zero
+    /// (`denormal::flush_denormals`): x86 computes on them in a slow path, and values
+    /// below 1.2e-38 make no difference to training.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub keep_denormals: bool,
 }
 
 impl TrainerConfig {
@@ -191,6 +196,7 @@ impl TrainerConfig {
         cfg.ppo.lazy_embedding = false;
         cfg.ppo.minibatch_by_env = false;
         cfg.ppo.bucket_min_fill = 0.0;
+        cfg.keep_denormals = true;
         cfg
     }
 
@@ -476,6 +482,8 @@ impl Trainer {
 
     /// Collects one rollout and runs the PPO update on it.
     pub fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<IterationStats, TrainError> {
+        // Per iteration, not once: two trainers may take turns on one thread (the bench).
+        crate::denormal::flush_denormals(!self.cfg.keep_denormals);
         if self.cfg.overlap_collection {
             return self.iterate_overlapped(env);
         }

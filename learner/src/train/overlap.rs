@@ -100,6 +100,7 @@ impl Trainer {
         let (update, update_s, collected, collect_s) = std::thread::scope(|scope| {
             let cfg: &super::TrainerConfig = cfg;
             let update = scope.spawn(move || {
+                crate::denormal::flush_denormals(!cfg.keep_denormals);
                 let t = std::time::Instant::now();
                 let out = ppo::update(
                     &*policy,
