@@ -265,3 +265,39 @@ fn a_killed_broker_stops_the_run_with_a_checkpoint_and_its_logs_read_back() {
     let logs_after = episode_logs(&run_dir);
     assert_logs_kept(&logs_before, &logs_after);
 }
+
+/// Sends `signal` to every process of the run (the launcher and its roles).
+fn signal_run(run_dir: &Path, signal: &str) {
+    let sent = Command::new("pkill")
+        .args([signal, "-f", &run_dir.display().to_string()])
+        .status()
+        .expect("pkill runs");
+    assert!(
+        sent.success(),
+        "no process of {} matched",
+        run_dir.display()
+    );
+}
+
+#[test]
+fn a_run_paused_and_resumed_finishes_every_update() {
+    // SIGSTOP then SIGCONT (a Ctrl-Z and `fg`, a debugger, a suspended container)
+    // interrupts every role's wait; before the fix the broker and actors took that for a
+    // termination request and the run ended early.
+    let tmp = tempfile::tempdir().unwrap();
+    let run_dir = tmp.path().join("run");
+    let mut child = start(&run_dir, 100);
+    wait_for_updates(&mut child, &run_dir, 3);
+    signal_run(&run_dir, "-STOP");
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    signal_run(&run_dir, "-CONT");
+    let out = child.wait_with_output().expect("train's output");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert_eq!(
+        updates(&run_dir),
+        (1..=12).collect::<Vec<u64>>(),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("stopped ("), "{stderr}");
+}

@@ -26,6 +26,7 @@ use iceoryx2::service::builder::request_response::{
     RequestResponseOpenError, RequestResponseOpenOrCreateError,
 };
 use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
+use iceoryx2::waitset::WaitSetRunResult;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{iceoryx_config, ConfigError};
@@ -270,6 +271,18 @@ impl Transport {
 
     pub fn node(&self) -> &Node<Ipc> {
         &self.node
+    }
+
+    /// Whether a WaitSet wait that returned `result` means this process should stop:
+    /// SIGINT or SIGTERM. iceoryx2 reports any signal that interrupts the wait (EINTR) as
+    /// `Interrupt`, the SIGCONT that resumes a paused process too, so `Interrupt` alone
+    /// is no reason to stop; the node's own termination check decides.
+    pub fn stop_requested(&self, result: WaitSetRunResult) -> bool {
+        match result {
+            WaitSetRunResult::TerminationRequest => true,
+            WaitSetRunResult::Interrupt => self.node.wait(Duration::ZERO).is_err(),
+            _ => false,
+        }
     }
     pub fn node_id(&self) -> u128 {
         self.node.id().value()
@@ -703,6 +716,15 @@ mod tests {
             max_envs_per_actor: 2,
             max_subscribers: 2,
         }
+    }
+
+    #[test]
+    fn only_a_termination_signal_stops_a_wait_loop() {
+        let t = Transport::new(&settings("stop"), "stop").unwrap();
+        // An interrupted wait with no SIGINT or SIGTERM behind it (a SIGCONT): go on.
+        assert!(!t.stop_requested(WaitSetRunResult::Interrupt));
+        assert!(!t.stop_requested(WaitSetRunResult::AllEventsHandled));
+        assert!(t.stop_requested(WaitSetRunResult::TerminationRequest));
     }
 
     #[test]

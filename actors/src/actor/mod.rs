@@ -8,7 +8,6 @@ use std::time::{Duration, Instant};
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::LoanError;
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use serde::{Deserialize, Serialize};
 use shm_schema::judge::JudgePending;
 use shm_schema::{
@@ -484,10 +483,7 @@ fn run_with(
             .map_err(|e| actor.io("waiting", e))?;
         // Drain the inbox; what happened is read from the ports themselves.
         let _ = listener.try_wait(|_| {});
-        if matches!(
-            result,
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-        ) {
+        if actor.transport.stop_requested(result) {
             tracing::info!(actor = cfg.actor_id, "termination requested");
             break;
         }

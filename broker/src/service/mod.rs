@@ -13,7 +13,6 @@ use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use serde::{Deserialize, Serialize};
 use shm_schema::judge::{judge_flags, JudgeActiveRequest};
 use shm_schema::services::{inbox_event, InboxNotifier, InboxService};
@@ -434,10 +433,7 @@ fn serve(
             .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, tick)
             .map_err(|e| io("waiting", e))?;
         let _ = listener.try_wait(|_| {});
-        if matches!(
-            result,
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-        ) {
+        if transport.stop_requested(result) {
             // One more pass: requests and frames that arrived before the signal are served.
             tracing::info!(in_flight = state.pending.len(), "broker stopping");
             stopping = true;
