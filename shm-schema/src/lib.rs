@@ -14,8 +14,8 @@ pub mod services;
 pub mod vocab;
 
 pub use config::{
-    iceoryx_config, list_run_files, list_run_resources, sweep_dead_nodes, sweep_run_resources,
-    ConfigError, SweepReport,
+    iceoryx_config, list_run_files, list_run_resources, sweep_abandoned_runs, sweep_dead_nodes,
+    sweep_run_resources, AbandonedReport, ConfigError, SweepReport, ABANDONED_AFTER,
 };
 pub use judge::{
     decode_judge_request, decode_judge_response, encode_judge_request, encode_judge_response,

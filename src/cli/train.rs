@@ -37,6 +37,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let prefix = run_id.to_lowercase();
     let swept = shm_schema::sweep_run_resources(&prefix).context("cleaning stale shared memory")?;
     tracing::info!(run = %run_id, dir = %run_dir.display(), "starting ({swept:?})");
+    let abandoned = shm_schema::sweep_abandoned_runs(shm_schema::ABANDONED_AFTER);
+    if abandoned.runs_removed > 0 {
+        tracing::info!(
+            "removed {} shared-memory files of {} runs killed earlier ({} other runs kept)",
+            abandoned.files_removed,
+            abandoned.runs_removed,
+            abandoned.runs_kept
+        );
+    }
 
     let _ = std::fs::remove_file(layout.root.join(learner::run::READY_FILE));
     let exe = std::env::current_exe().context("locating the askact binary")?;

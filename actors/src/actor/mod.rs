@@ -484,7 +484,7 @@ fn run_with(
         // Drain the inbox; what happened is read from the ports themselves.
         let _ = listener.try_wait(|_| {});
         if actor.transport.stop_requested(result) {
-            tracing::info!(actor = cfg.actor_id, "termination requested");
+            tracing::info!(actor = cfg.actor_id, wait = ?result, "stopping: SIGINT or SIGTERM");
             break;
         }
         if last_progress.elapsed() > Duration::from_secs(10) {

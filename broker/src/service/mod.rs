@@ -435,7 +435,11 @@ fn serve(
         let _ = listener.try_wait(|_| {});
         if transport.stop_requested(result) {
             // One more pass: requests and frames that arrived before the signal are served.
-            tracing::info!(in_flight = state.pending.len(), "broker stopping");
+            tracing::info!(
+                in_flight = state.pending.len(),
+                wait = ?result,
+                "broker stopping: SIGINT or SIGTERM"
+            );
             stopping = true;
         }
     }
