@@ -4,6 +4,7 @@
 pub mod agent;
 pub mod bench;
 pub mod checkpoint;
+pub mod cputime;
 pub mod denormal;
 pub mod evaluate;
 pub mod gather_env;

@@ -234,6 +234,9 @@ pub struct UpdatePerf {
     pub backward_s: f64,
     /// Gradient norm, clipping, Adam and zeroing the gradients.
     pub optimizer_s: f64,
+    /// CPU seconds of the updating thread over the whole update (below the wall time of
+    /// forward, backward and optimizer: waiting for a core).
+    pub cpu_s: f64,
     /// Decoder rows fed (after prefix packing), their real tokens, and the positions
     /// decoded with padding, summed over minibatches and epochs (reference and label
     /// passes not counted).
@@ -294,6 +297,7 @@ pub fn update(
     if n == 0 {
         return Err(UpdateError::Empty);
     }
+    let cpu_begun = crate::cputime::thread_cpu_s();
     let device = policy.device;
     let mb_size = n.div_ceil(cfg.num_minibatches.max(1));
     let micro = if cfg.micro_batch == 0 {
@@ -563,6 +567,7 @@ pub fn update(
         &steps.iter().map(|s| s.record.value).collect::<Vec<_>>(),
         returns,
     );
+    acc.perf.cpu_s = crate::cputime::thread_cpu_s() - cpu_begun;
     Ok(acc)
 }
 

@@ -316,6 +316,8 @@ pub struct RolloutStats {
 pub struct RolloutPerf {
     /// The policy choosing actions (tries, batched decoder steps, sampling).
     pub act_s: f64,
+    /// CPU seconds of the learner's thread in `act_s` (below it: waiting for a core).
+    pub act_cpu_s: f64,
     /// `observe` and `step` of the env source (sim, actors behind the gather).
     pub env_s: f64,
     /// Values of final and next observations (bootstrapping).
@@ -332,6 +334,9 @@ pub struct IterationStats {
     pub sps: f64,
     /// Seconds of the whole iteration (rollout and update).
     pub iteration_s: f64,
+    /// CPU seconds of the calling thread in the iteration (with `overlap_collection`, the
+    /// collecting thread's; the update's own is `update.perf.cpu_s`).
+    pub iteration_cpu_s: f64,
     /// The update's phase: "clone" (the expert acts and is cloned), "critic" (the
     /// value head alone) or "ppo". While cloning, the rollout's success is the expert's.
     pub phase: &'static str,
@@ -488,6 +493,7 @@ impl Trainer {
             return self.iterate_overlapped(env);
         }
         let begun = std::time::Instant::now();
+        let cpu_begun = crate::cputime::thread_cpu_s();
         let (started, steps_then) = *self.clock.get_or_insert((begun, self.counters.global_step));
         let u = self.counters.update;
         let (steps, next_values, rollout) = self.collect_as(env, self.steer_at(u))?;
@@ -509,6 +515,7 @@ impl Trainer {
             sps: self.counters.global_step.saturating_sub(steps_then) as f64
                 / started.elapsed().as_secs_f64().max(1e-9),
             iteration_s: begun.elapsed().as_secs_f64(),
+            iteration_cpu_s: crate::cputime::thread_cpu_s() - cpu_begun,
             phase: phase_name(objective),
             overlap: None,
             env: BTreeMap::new(),

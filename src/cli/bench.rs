@@ -661,16 +661,19 @@ fn e2e(args: &Args) -> anyhow::Result<Section> {
 fn e2e_phases(name: &str, stage: &bench_e2e::StageResult) -> String {
     match &stage.phases {
         Some(p) => format!(
-            "{name}: wall {:.2} (iteration {:.2}: act {:.2}, env wait {:.2}, bootstrap {:.2}, \
-             update {:.2}: forward {:.2}, backward {:.2}, optimizer {:.3}), episodes of {:.1} \
-             steps, {:.0} tokens per decision; the update fed {:.0} rows of {:.0} tokens, \
-             {:.0}% of its positions padding",
+            "{name}: wall {:.2} (iteration {:.2}, CPU {:.2}: act {:.2}, CPU {:.2}; env wait {:.2}, \
+             bootstrap {:.2}, update {:.2}, CPU {:.2}: forward {:.2}, backward {:.2}, optimizer \
+             {:.3}), episodes of {:.1} steps, {:.0} tokens per decision; the update fed {:.0} \
+             rows of {:.0} tokens, {:.0}% of its positions padding",
             p.wall_s,
             p.iteration_s,
+            p.iteration_cpu_s,
             p.act_s,
+            p.act_cpu_s,
             p.env_s,
             p.bootstrap_s,
             p.update_s,
+            p.update_cpu_s,
             p.forward_s,
             p.backward_s,
             p.optimizer_s,

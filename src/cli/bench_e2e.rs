@@ -65,6 +65,11 @@ pub struct PhaseMeans {
     pub iteration_s: f64,
     /// Policy inference in the rollout.
     pub act_s: f64,
+    /// CPU seconds of the learner's thread in the iteration, in inference and in the
+    /// update: below the wall figure, the thread waited for a core.
+    pub iteration_cpu_s: f64,
+    pub act_cpu_s: f64,
+    pub update_cpu_s: f64,
     /// The env source's `observe` and `step`: for the pipeline, waiting on the actors.
     pub env_s: f64,
     pub bootstrap_s: f64,
@@ -107,6 +112,9 @@ impl PhaseMeans {
             wall_s: wall_s / n,
             iteration_s: mean(&["iteration_s"]),
             act_s: mean(&["rollout", "perf", "act_s"]),
+            iteration_cpu_s: mean(&["iteration_cpu_s"]),
+            act_cpu_s: mean(&["rollout", "perf", "act_cpu_s"]),
+            update_cpu_s: mean(&["update", "perf", "cpu_s"]),
             env_s: mean(&["rollout", "perf", "env_s"]),
             bootstrap_s: mean(&["rollout", "perf", "bootstrap_s"]),
             update_s: mean(&["update", "perf", "forward_s"])

@@ -62,10 +62,12 @@ impl Collector<'_> {
             perf.env_s += t.elapsed().as_secs_f64();
             let (forced, labels) = self.steer(&*env, steer)?;
             let t = timed();
+            let cpu = crate::cputime::thread_cpu_s();
             let records = self
                 .agent
                 .act_as(policy, &obs, self.sample_rng, &forced, &labels)?;
             perf.act_s += t.elapsed().as_secs_f64();
+            perf.act_cpu_s += crate::cputime::thread_cpu_s() - cpu;
             for (b, r) in records.iter().enumerate() {
                 let own = forced.get(b).is_none_or(Option::is_none);
                 if let (true, Some(taken)) = (own, r.label_taken()) {

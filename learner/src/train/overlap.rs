@@ -47,6 +47,7 @@ impl Trainer {
         env: &mut dyn VecEnv,
     ) -> Result<IterationStats, TrainError> {
         let begun = std::time::Instant::now();
+        let cpu_begun = crate::cputime::thread_cpu_s();
         let (started, steps_then) = *self.clock.get_or_insert((begun, self.counters.global_step));
         let u = self.counters.update;
         let n = self.agent.n_envs();
@@ -163,6 +164,7 @@ impl Trainer {
             sps: self.counters.global_step.saturating_sub(steps_then) as f64
                 / started.elapsed().as_secs_f64().max(1e-9),
             iteration_s: begun.elapsed().as_secs_f64(),
+            iteration_cpu_s: crate::cputime::thread_cpu_s() - cpu_begun,
             phase: super::phase_name(objective),
             overlap: Some(overlap),
             env: BTreeMap::new(),
