@@ -187,6 +187,12 @@ pub struct ViewConfig {
     /// The task room's receptacles not visited yet, in the explorer's order. Not in
     /// the paper.
     pub search_text: bool,
+    /// After a step that changed nothing, why ("That did nothing: not at the sofa."): an
+    /// action whose preconditions failed, or a `nav` to where the robot already stood.
+    /// The paper's env says nothing, and a policy that sees only its own repeated action
+    /// tends to repeat it. Not in the paper.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub outcome_text: bool,
     /// Whose action labels each step for a cloning warm start.
     pub expert: Expert,
 }

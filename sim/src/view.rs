@@ -9,10 +9,13 @@ pub use crate::config::{Expert, ViewConfig};
 use crate::env::Env;
 use crate::generate::task_receptacle;
 
-/// One episode's view state: the receptacles the robot has been at.
+/// One episode's view state: the receptacles the robot has been at, and what the last
+/// step failed to do.
 #[derive(Debug, Clone, Default)]
 pub struct EpisodeView {
     visited: Vec<bool>,
+    at: Option<usize>,
+    did_nothing: Option<String>,
 }
 
 impl EpisodeView {
@@ -20,11 +23,23 @@ impl EpisodeView {
     pub fn new(env: &Env) -> Self {
         Self {
             visited: vec![false; env.world().receptacles.len()],
+            at: env.at(),
+            did_nothing: None,
         }
     }
 
-    /// Records where the robot stands after a step.
+    /// Records where the robot stands after a step, and why the step did nothing if it
+    /// did nothing.
     pub fn after_step(&mut self, env: &Env) {
+        let message = env.last_message();
+        self.did_nothing = if let Some(why) = message.strip_prefix("invalid: ") {
+            Some(why.to_owned())
+        } else if message.starts_with("navigated to") && env.at().is_some() && env.at() == self.at {
+            Some("already there".to_owned())
+        } else {
+            None
+        };
+        self.at = env.at();
         if let Some(ri) = env.at() {
             if let Some(v) = self.visited.get_mut(ri) {
                 *v = true;
@@ -74,6 +89,10 @@ impl EpisodeView {
             v.perception_text.then(|| perception(env)),
             v.state_text.then(|| robot_state(env)),
             v.search_text.then(|| self.not_searched(env, cfg)),
+            self.did_nothing
+                .as_ref()
+                .filter(|_| v.outcome_text)
+                .map(|why| format!("That did nothing: {}.", why.replace('"', ""))),
         ]
         .into_iter()
         .flatten()
@@ -267,5 +286,34 @@ mod tests {
         let text = view.text(&env, &cfg).unwrap();
         assert!(text.starts_with("Seen: "), "{text}");
         assert!(text.contains("holding nothing"), "{text}");
+    }
+
+    #[test]
+    fn the_outcome_line_says_why_a_step_did_nothing_and_only_then() {
+        let mut cfg = small_world();
+        cfg.view.outcome_text = true;
+        let spec = &crate::generate_episodes(crate::Split::Train, 1, 0, &cfg).unwrap()[0];
+        let mut env = Env::new(spec, &cfg).unwrap();
+        let mut view = EpisodeView::new(&env);
+        assert_eq!(view.text(&env, &cfg), None);
+        env.step_with_oracle("place(nowhere)");
+        view.after_step(&env);
+        let text = view.text(&env, &cfg).unwrap();
+        assert_eq!(text, "That did nothing: not holding anything.");
+        let nav = EpisodeView::actions(&env, &cfg)
+            .into_iter()
+            .find(|a| a.starts_with("nav("))
+            .unwrap();
+        env.step_with_oracle(&nav);
+        view.after_step(&env);
+        assert_eq!(view.text(&env, &cfg), None, "a nav that moved");
+        env.step_with_oracle(&nav);
+        view.after_step(&env);
+        assert_eq!(
+            view.text(&env, &cfg).as_deref(),
+            Some("That did nothing: already there.")
+        );
+        cfg.view.outcome_text = false;
+        assert_eq!(view.text(&env, &cfg), None);
     }
 }
