@@ -45,7 +45,11 @@ pub fn iox_prefix(prefix: &str) -> String {
 
 /// The directory holding the run's iceoryx2 service and node files.
 pub fn root_dir(prefix: &str) -> PathBuf {
-    Path::new(ROOT_PARENT).join(fs_tag(prefix))
+    tag_root(&fs_tag(prefix))
+}
+
+fn tag_root(tag: &str) -> PathBuf {
+    Path::new(ROOT_PARENT).join(tag)
 }
 
 /// An iceoryx2 config isolated to `prefix`: its own file prefix in `/dev/shm` and its own
@@ -73,7 +77,7 @@ fn tag_config(tag: &str) -> Result<Config, String> {
     let iox = format!("{tag}_");
     config.global.prefix = FileName::new(iox.as_bytes()).map_err(|_| iox.clone())?;
     // iceoryx2 wants the root path with a trailing separator.
-    let root = format!("{}/", Path::new(ROOT_PARENT).join(tag).display());
+    let root = format!("{}/", tag_root(tag).display());
     let root_path = iceoryx2::prelude::Path::new(root.as_bytes()).map_err(|_| root.clone())?;
     config.global.set_root_path(&root_path);
     Ok(config)
@@ -148,7 +152,7 @@ fn list_tag_resources(tag: &str) -> Vec<PathBuf> {
             }
         }
     }
-    let root = Path::new(ROOT_PARENT).join(tag);
+    let root = tag_root(tag);
     if root.exists() {
         found.push(root);
     }
