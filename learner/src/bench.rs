@@ -301,6 +301,15 @@ pub fn run(
     tokenizer: Arc<Tokenizer>,
     device: Device,
 ) -> Result<BenchReport, TrainError> {
+    if let Some(b) = &spec.baseline {
+        let (candidate, baseline) = (spec.candidate.rollout_len_at(0), b.rollout_len_at(0));
+        if candidate != baseline {
+            return Err(TrainError::BenchShape {
+                candidate,
+                baseline,
+            });
+        }
+    }
     let matmul = matmul_gflops(device);
     let mut results = Vec::new();
     let mut logits = Vec::new();

@@ -287,6 +287,11 @@ pub enum TrainError {
          warm_start_rollout_len {warm} would differ"
     )]
     OverlapRolloutLen { warm: usize, ppo: usize },
+    #[error(
+        "the bench's paths would time rollouts of {candidate} and {baseline} steps per env; \
+         a ratio needs the same work"
+    )]
+    BenchShape { candidate: usize, baseline: usize },
 }
 
 /// Episode outcomes seen during one rollout.

@@ -336,12 +336,7 @@ fn learner(args: &Args) -> anyhow::Result<Section> {
         }
         _ => sim::action_space::global_actions(&cfg.sim).context("the world's action list")?,
     };
-    let mut candidate = cfg.learner.trainer.clone();
-    // Every timed iteration runs at ppo.rollout_len, the length the report names.
-    candidate.warm_start_rollout_len = 0;
-    if args.quick {
-        candidate.ppo.rollout_len = 4;
-    }
+    let candidate = timed_shape(cfg.learner.trainer.clone(), args.quick);
     let (baseline, baseline_name) = learner_baseline(args, &candidate)?;
     let spec = learner::bench::BenchSpec {
         candidate,
@@ -471,7 +466,7 @@ fn learner_batch_notes(
 ) {
     let c = &b.candidate;
     for (label, p) in
-        std::iter::once(("this path", c)).chain(b.baseline.iter().map(|p| ("earlier path", p)))
+        std::iter::once(("this path", c)).chain(b.baseline.iter().map(|p| ("baseline", p)))
     {
         notes.push(format!(
             "{label}: iteration {:.3} s = rollout {:.3} s (policy acting {:.3}, bootstrap values {:.3}) + update {:.3} s (forward {:.3}, backward {:.3}, optimizer {:.3}); {:.2} decoded tokens per step",
@@ -484,6 +479,20 @@ fn learner_batch_notes(
             "median over rounds of (baseline ÷ this) iteration time: {x:.2}×; baseline: {baseline_name}"
         ));
     }
+}
+
+/// A trainer config as the learner bench times it, candidate and baseline alike: every
+/// timed iteration runs at `ppo.rollout_len`, the length the report names (a config's
+/// shorter cloning rollouts would otherwise time one path on fewer, shorter-context steps).
+fn timed_shape(
+    mut cfg: learner::train::TrainerConfig,
+    quick: bool,
+) -> learner::train::TrainerConfig {
+    cfg.warm_start_rollout_len = 0;
+    if quick {
+        cfg.ppo.rollout_len = 4;
+    }
+    cfg
 }
 
 /// The learner bench's baseline: the earlier learner path, or with `--baseline-set` the
@@ -501,12 +510,8 @@ fn learner_baseline(
     }
     let sets = [args.sets.as_slice(), args.baseline_sets.as_slice()].concat();
     let base: crate::run_config::RunConfig = crate::config::load(args.config.as_deref(), &sets)?;
-    let mut base = base.learner.trainer;
-    if args.quick {
-        base.ppo.rollout_len = candidate.ppo.rollout_len;
-    }
     Ok((
-        base,
+        timed_shape(base.learner.trainer, args.quick),
         format!("this path with {}", args.baseline_sets.join(", ")),
     ))
 }

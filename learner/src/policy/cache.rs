@@ -84,7 +84,8 @@ impl BatchCache {
         let eye = Tensor::eye(t_new, (Kind::Bool, device)).unsqueeze(0);
         let new_part = causal.logical_and(&new_valid.unsqueeze(1)).logical_or(&eye); // [B, Tn, Tn]
         let past_part = self.valid.unsqueeze(1).expand([b, t_new, t_past], false);
-        let mask = Tensor::cat(&[&past_part, &new_part], 2).unsqueeze(1);
+        let mask =
+            super::qwen2::AttnMask::Explicit(Tensor::cat(&[&past_part, &new_part], 2).unsqueeze(1));
         let hidden = policy.language_model.model.forward_embeds(
             &emb.embeds,
             &positions,

@@ -54,12 +54,23 @@ pub struct PolicyConfig {
     pub truncate_keep: f64,
     /// Longest free-form question, in tokens, in free-decoding mode.
     pub max_free_tokens: usize,
+    /// Decode the update's rows with the causal attention kernel (no mask tensor;
+    /// rows are right-padded, so a real position never sees padding) instead of an
+    /// explicit `[B, 1, T, T]` mask, which forces the kernel that materialises every
+    /// score. The same values up to float rounding; false is the earlier path, kept
+    /// for the bench's baseline.
+    #[serde(skip_serializing_if = "is_true")]
+    pub causal_kernel: bool,
 }
 
 // Off-by-default settings stay out of the serialized config, so config hashes of runs
 // that do not use them do not change.
 fn is_one(x: &f64) -> bool {
     *x == 1.0
+}
+
+fn is_true(x: &bool) -> bool {
+    *x
 }
 
 impl Default for PolicyConfig {
@@ -88,6 +99,7 @@ impl PolicyConfig {
             max_context_tokens: 512,
             truncate_keep: 1.0,
             max_free_tokens: 24,
+            causal_kernel: true,
         }
     }
 
@@ -109,6 +121,7 @@ impl PolicyConfig {
             max_context_tokens: 4096,
             truncate_keep: 1.0,
             max_free_tokens: 48,
+            causal_kernel: true,
         }
     }
 
@@ -156,11 +169,12 @@ impl PolicyConfig {
         Ok(())
     }
 
-    /// The same weights and inputs: equal but for how contexts are truncated, which a
-    /// run may change on resume.
+    /// The same weights and inputs: equal but for how contexts are truncated and
+    /// which attention kernel runs, which a run may change on resume.
     pub fn same_model(&self, other: &Self) -> bool {
         let mut other = other.clone();
         other.truncate_keep = self.truncate_keep;
+        other.causal_kernel = self.causal_kernel;
         *self == other
     }
 
@@ -448,17 +462,23 @@ impl Policy {
         let positions = Tensor::arange(t, (Kind::Int64, self.device))
             .unsqueeze(0)
             .expand([b, t], false);
-        let lens = Tensor::from_slice(&emb.lens).to_device(self.device);
-        let key_valid = Tensor::arange(t, (Kind::Int64, self.device))
-            .unsqueeze(0)
-            .lt_tensor(&lens.unsqueeze(1)); // [B, T]
-        let causal = qwen2::causal_mask(t, self.device).unsqueeze(0); // [1, T, T]
-        let eye = Tensor::eye(t, (Kind::Bool, self.device)).unsqueeze(0);
-        // Padded queries attend to themselves only, so no row of the mask is empty.
-        let mask = causal
-            .logical_and(&key_valid.unsqueeze(1))
-            .logical_or(&eye)
-            .unsqueeze(1);
+        let mask = if self.cfg.causal_kernel {
+            qwen2::AttnMask::Causal
+        } else {
+            let lens = Tensor::from_slice(&emb.lens).to_device(self.device);
+            let key_valid = Tensor::arange(t, (Kind::Int64, self.device))
+                .unsqueeze(0)
+                .lt_tensor(&lens.unsqueeze(1)); // [B, T]
+            let causal = qwen2::causal_mask(t, self.device).unsqueeze(0); // [1, T, T]
+            let eye = Tensor::eye(t, (Kind::Bool, self.device)).unsqueeze(0);
+            // Padded queries attend to themselves only, so no row of the mask is empty.
+            qwen2::AttnMask::Explicit(
+                causal
+                    .logical_and(&key_valid.unsqueeze(1))
+                    .logical_or(&eye)
+                    .unsqueeze(1),
+            )
+        };
         self.language_model
             .model
             .forward_embeds(&emb.embeds, &positions, &mask, None)
@@ -580,6 +600,51 @@ mod tests {
                 assert!(diff < 1e-5, "row {r}: {diff}");
             }
         }
+    }
+
+    #[test]
+    fn the_causal_kernel_gives_the_masked_values_and_gradients() {
+        tch::set_num_threads(1);
+        let rows = vec![
+            vec![Segment::Text((10..70).collect())],
+            vec![Segment::Text((20..33).collect())],
+        ];
+        // The same weights under both kernels: hidden states of the real positions,
+        // and the gradient of a loss on them.
+        let run = |causal_kernel: bool| {
+            let vs = tch::nn::VarStore::new(Device::Cpu);
+            let cfg = PolicyConfig {
+                causal_kernel,
+                ..PolicyConfig::tiny()
+            };
+            // Seeded on its own: tests beside this one draw from the global generator.
+            let policy = Policy::build_seeded(&vs.root(), &cfg, 11).unwrap();
+            let (hidden, lens) = policy.forward_rows(&rows).unwrap();
+            let real: Vec<Tensor> = lens
+                .iter()
+                .enumerate()
+                .map(|(r, &len)| hidden.get(r as i64).narrow(0, 0, len))
+                .collect();
+            let real = Tensor::cat(&real, 0);
+            real.square().sum(Kind::Float).backward();
+            let grads: Vec<Tensor> = vs
+                .trainable_variables()
+                .iter()
+                .filter(|v| v.grad().defined())
+                .map(|v| v.grad().flatten(0, -1))
+                .collect();
+            (real.detach(), Tensor::cat(&grads, 0))
+        };
+        let (h_fast, g_fast) = run(true);
+        let (h_mask, g_mask) = run(false);
+        let dh = (&h_fast - &h_mask).abs().max().double_value(&[]);
+        let dg = (&g_fast - &g_mask).abs().max().double_value(&[]);
+        let g_scale = g_mask.abs().max().double_value(&[]);
+        assert!(dh < 1e-5, "hidden states differ by {dh}");
+        assert!(
+            dg < 1e-4 * g_scale.max(1.0),
+            "gradients differ by {dg} (scale {g_scale})"
+        );
     }
 
     #[test]

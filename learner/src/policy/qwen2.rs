@@ -103,6 +103,15 @@ impl Qwen2Config {
     }
 }
 
+/// Which keys each query attends to.
+#[derive(Debug)]
+pub enum AttnMask {
+    /// Position p sees positions 0..=p of its own row (no cache).
+    Causal,
+    /// Bool `[B, 1, T, T_cache + T]`, true = attend.
+    Explicit(Tensor),
+}
+
 /// Keys and values of one layer for every cached slot, `[B, n_kv, T, head_dim]`.
 #[derive(Debug)]
 pub struct LayerKv {
@@ -217,7 +226,7 @@ impl Attention {
         xs: &Tensor,
         cos: &Tensor,
         sin: &Tensor,
-        mask: &Tensor,
+        mask: &AttnMask,
         cache: Option<&mut Option<LayerKv>>,
     ) -> Tensor {
         let size = xs.size();
@@ -265,13 +274,17 @@ impl Attention {
         } else {
             (k, v)
         };
+        let (mask, is_causal) = match mask {
+            AttnMask::Causal => (None, true),
+            AttnMask::Explicit(m) => (Some(m), false),
+        };
         let y = Tensor::scaled_dot_product_attention(
             &q,
             &k,
             &v,
-            Some(mask),
+            mask,
             0.0,
-            false,
+            is_causal,
             None::<f64>,
             false,
         );
@@ -359,12 +372,12 @@ impl Qwen2Model {
     }
 
     /// Final-normed hidden states `[B, T, D]` for input embeddings `[B, T, D]` at
-    /// `positions` `[B, T]`. `mask` is bool `[B, 1, T, T_cache + T]` (true = attend).
+    /// `positions` `[B, T]`. A causal `mask` needs no cache.
     pub fn forward_embeds(
         &self,
         embeds: &Tensor,
         positions: &Tensor,
-        mask: &Tensor,
+        mask: &AttnMask,
         mut cache: Option<&mut KvCache>,
     ) -> Tensor {
         let size = embeds.size();
@@ -458,11 +471,12 @@ impl Qwen2ForCausalLM {
         let positions = Tensor::arange(t, (Kind::Int64, device))
             .unsqueeze(0)
             .expand([b, t], false);
-        let mask = causal_mask(t, device)
-            .view([1, 1, t, t])
-            .expand([b, 1, t, t], false);
         let embeds = self.model.embed_tokens.forward(ids);
-        self.logits(&self.model.forward_embeds(&embeds, &positions, &mask, None))
+        self.logits(
+            &self
+                .model
+                .forward_embeds(&embeds, &positions, &AttnMask::Causal, None),
+        )
     }
 }
 
@@ -503,10 +517,12 @@ mod tests {
         let emb = model.model.embed_tokens.forward(&ids.unsqueeze(0));
         let (a, b) = (emb.narrow(1, 0, 7), emb.narrow(1, 7, 5));
         let pos = Tensor::arange(12, (Kind::Int64, Device::Cpu)).unsqueeze(0);
-        let m1 = causal_mask(7, Device::Cpu).view([1, 1, 7, 7]);
-        let m2 = causal_mask(12, Device::Cpu)
-            .narrow(0, 7, 5)
-            .view([1, 1, 5, 12]);
+        let m1 = AttnMask::Explicit(causal_mask(7, Device::Cpu).view([1, 1, 7, 7]));
+        let m2 = AttnMask::Explicit(
+            causal_mask(12, Device::Cpu)
+                .narrow(0, 7, 5)
+                .view([1, 1, 5, 12]),
+        );
         tch::no_grad(|| {
             let _ = model
                 .model
