@@ -59,6 +59,10 @@ pub struct TrainSection {
     pub restart_backoff_ms: u64,
     /// Episodes per split in the final evaluation table.
     pub eval_episodes: usize,
+    /// Which CPUs each role may run on. Off by default, and left out of the saved
+    /// config when off, so earlier runs keep their config hashes.
+    #[serde(skip_serializing_if = "CpuAffinity::is_off")]
+    pub cpu_affinity: CpuAffinity,
 }
 
 impl Default for TrainSection {
@@ -69,7 +73,29 @@ impl Default for TrainSection {
             max_actor_restarts: 5,
             restart_backoff_ms: 200,
             eval_episodes: 50,
+            cpu_affinity: CpuAffinity::Off,
         }
+    }
+}
+
+/// `train.cpu_affinity`: where the launcher lets its children run.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum CpuAffinity {
+    /// Every role on every CPU the launcher may use (the scheduler decides).
+    #[default]
+    Off,
+    /// The learner on CPUs of its own (as many as its torch threads, at least one),
+    /// the broker and the actors on the rest, as Sample Factory pins its workers: on a
+    /// small machine an actor otherwise preempts the learner in the middle of its
+    /// update. Needs at least two CPUs (else it is off, with a warning). Meant for a
+    /// machine that runs one training job: two such runs would share the learner CPUs.
+    Split,
+}
+
+impl CpuAffinity {
+    fn is_off(&self) -> bool {
+        *self == CpuAffinity::Off
     }
 }
 
@@ -78,6 +104,7 @@ impl Default for TrainSection {
 const RESUMABLE_KEYS: &[&str] = &[
     "train.total_steps",
     "train.eval_episodes",
+    "train.cpu_affinity",
     "run.dir",
     "learner.checkpoint_every",
     "learner.keep_checkpoints",

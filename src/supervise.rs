@@ -27,6 +27,9 @@ pub struct ChildSpec {
     pub policy: RestartPolicy,
     /// stdout and stderr are appended here, so a restarted child keeps its history.
     pub log_path: PathBuf,
+    /// The CPUs the child (and every thread it starts) may run on; None: the
+    /// launcher's own set.
+    pub cpus: Option<Vec<usize>>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -269,10 +272,62 @@ fn start(exe: &PathBuf, spec: &ChildSpec, restarts: u32) -> Result<Child, SpawnE
         cmd.env(k, v);
     }
     cmd.env(RESTARTS_ENV, restarts.to_string());
+    if let Some(cpus) = &spec.cpus {
+        let set = cpu_set(cpus);
+        use std::os::unix::process::CommandExt;
+        // SAFETY: the closure runs in the forked child before exec and only makes
+        // sched_setaffinity(2), a plain syscall (async-signal-safe), on a set built
+        // before the fork. Set there, it binds every thread the child starts.
+        unsafe {
+            cmd.pre_exec(move || {
+                if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+    }
     cmd.spawn().map_err(|source| SpawnError::Spawn {
         name: spec.name.clone(),
         source,
     })
+}
+
+fn cpu_set(cpus: &[usize]) -> libc::cpu_set_t {
+    // SAFETY: cpu_set_t is a plain bit array; all zeros is the empty set.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    for &c in cpus {
+        // SAFETY: CPU_SET only writes the bit for `c`, which the bound keeps inside the set.
+        if c < libc::CPU_SETSIZE as usize {
+            unsafe { libc::CPU_SET(c, &mut set) };
+        }
+    }
+    set
+}
+
+/// The CPUs this process may run on, in ascending order (empty if unknown).
+pub fn allowed_cpus() -> Vec<usize> {
+    // SAFETY: as in `cpu_set`; sched_getaffinity writes at most size_of::<cpu_set_t>().
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    if unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) } != 0
+    {
+        return Vec::new();
+    }
+    (0..libc::CPU_SETSIZE as usize)
+        // SAFETY: CPU_ISSET reads one bit of an initialised set, `c` within its size.
+        .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
+        .collect()
+}
+
+/// `train.cpu_affinity = "split"`: the learner's CPUs (`learner_threads` of them, at
+/// least one, at most all but one) and the CPUs of every other child. None when
+/// fewer than two CPUs are allowed.
+pub fn split_cpus(allowed: &[usize], learner_threads: usize) -> Option<(Vec<usize>, Vec<usize>)> {
+    if allowed.len() < 2 {
+        return None;
+    }
+    let n = learner_threads.clamp(1, allowed.len() - 1);
+    Some((allowed[..n].to_vec(), allowed[n..].to_vec()))
 }
 
 fn send_signal(pid: u32, signal: i32) {
@@ -291,5 +346,47 @@ fn describe(status: ExitStatus) -> String {
         (Some(code), _) => format!("exit code {code}"),
         (None, Some(sig)) => format!("killed by signal {sig}"),
         _ => status.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_learner_gets_its_threads_and_the_rest_go_to_the_others() {
+        assert_eq!(split_cpus(&[0], 1), None);
+        assert_eq!(split_cpus(&[0, 1], 1), Some((vec![0], vec![1])));
+        // Never every CPU to the learner, never none.
+        assert_eq!(split_cpus(&[2, 3], 8), Some((vec![2], vec![3])));
+        assert_eq!(split_cpus(&[0, 1, 2, 3], 0), Some((vec![0], vec![1, 2, 3])));
+        assert_eq!(split_cpus(&[0, 1, 2, 3], 2), Some((vec![0, 1], vec![2, 3])));
+    }
+
+    #[test]
+    fn a_child_runs_on_the_cpus_it_is_given() {
+        let allowed = allowed_cpus();
+        assert!(!allowed.is_empty());
+        let dir = tempfile::tempdir().unwrap();
+        let last = *allowed.last().unwrap();
+        let spec = ChildSpec {
+            name: "probe".into(),
+            args: vec![
+                "-c".into(),
+                "grep Cpus_allowed_list /proc/self/status".into(),
+            ],
+            env: vec![],
+            policy: RestartPolicy::Essential,
+            log_path: dir.path().join("probe.log"),
+            cpus: Some(vec![last]),
+        };
+        let status = start(&PathBuf::from("/bin/sh"), &spec, 0)
+            .unwrap()
+            .wait()
+            .unwrap();
+        assert!(status.success());
+        let log = std::fs::read_to_string(&spec.log_path).unwrap();
+        let list = log.split(':').nth(1).unwrap().trim();
+        assert_eq!(list, last.to_string(), "{log}");
     }
 }

@@ -406,6 +406,7 @@ fn spawn_role(
         env: vec![],
         policy: RestartPolicy::Essential,
         log_path: logs.join(format!("{name}.log")),
+        cpus: None,
     })
     .with_context(|| format!("starting the {name}"))
 }

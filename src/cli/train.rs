@@ -103,6 +103,39 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
 }
 
+/// `train.cpu_affinity`'s CPU sets: the learner's, and the broker's and actors'.
+fn role_cpus(cfg: &RunConfig) -> (Option<Vec<usize>>, Option<Vec<usize>>) {
+    if cfg.train.cpu_affinity == run_config::CpuAffinity::Off {
+        return (None, None);
+    }
+    let allowed = crate::supervise::allowed_cpus();
+    // The learner's torch threads: its setting, else libtorch's default.
+    let threads = match cfg.learner.threads {
+        0 => std::env::var("OMP_NUM_THREADS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(allowed.len()),
+        n => n,
+    };
+    match crate::supervise::split_cpus(&allowed, threads) {
+        Some((learner, others)) => {
+            tracing::info!(
+                ?learner,
+                ?others,
+                "train.cpu_affinity = \"split\": CPUs per role"
+            );
+            (Some(learner), Some(others))
+        }
+        None => {
+            tracing::warn!(
+                cpus = allowed.len(),
+                "train.cpu_affinity = \"split\" needs two CPUs; every role runs on every CPU"
+            );
+            (None, None)
+        }
+    }
+}
+
 /// The broker, then the learner (waiting until it is ready), then the actors.
 fn spawn_roles(
     sup: &mut Supervisor,
@@ -110,6 +143,7 @@ fn spawn_roles(
     roles: &run_config::RoleConfigs,
     layout: &run_config::RunLayout,
 ) -> anyhow::Result<()> {
+    let (learner_cpus, others) = role_cpus(cfg);
     let role_args = |role: &str, file: &Path| -> Vec<std::ffi::OsString> {
         vec![role.into(), "--config".into(), file.as_os_str().to_owned()]
     };
@@ -119,6 +153,7 @@ fn spawn_roles(
         env: vec![],
         policy: RestartPolicy::Essential,
         log_path: layout.logs.join("broker.log"),
+        cpus: others.clone(),
     })?;
     sup.spawn(ChildSpec {
         name: "learner".into(),
@@ -126,6 +161,7 @@ fn spawn_roles(
         env: vec![],
         policy: RestartPolicy::Essential,
         log_path: layout.logs.join("learner.log"),
+        cpus: learner_cpus,
     })?;
     wait_for_learner(sup, layout)?;
     for actor_id in 0..cfg.train.actors {
@@ -142,6 +178,7 @@ fn spawn_roles(
                 max_backoff: Duration::from_secs(10),
             },
             log_path: layout.logs.join(format!("actor-{actor_id}.log")),
+            cpus: others.clone(),
         })?;
     }
     Ok(())
