@@ -622,9 +622,15 @@ fn e2e(args: &Args) -> anyhow::Result<Section> {
     Ok(Section {
         target: "e2e".into(),
         method: format!(
-            "{} actor(s) × {} envs at {}x{}, policy `{}`, rollout {}, judge {}, {}, collection {}. {}.",
+            "{} actor(s) × {} envs at {}x{}, policy `{}`, rollout {}, judge {}, {}, collection {}, {}. {}.",
             r.actors, r.envs_per_actor, r.height, r.width, r.policy, r.rollout_len, r.judge, r.device,
             if r.overlap { "beside the update (overlap)" } else { "then update (synchronous)" },
+            match r.cpu_affinity {
+                crate::run_config::CpuAffinity::Off => "every role on every CPU",
+                crate::run_config::CpuAffinity::Split => {
+                    "the pipeline's learner on CPUs of its own (train.cpu_affinity = split)"
+                }
+            },
             r.method
         ),
         rows: vec![

@@ -156,6 +156,8 @@ pub struct E2eReport {
     pub rollout_len: usize,
     /// The pipeline collected beside the update (`learner.trainer.overlap_collection`).
     pub overlap: bool,
+    /// `train.cpu_affinity` of the pipeline's roles.
+    pub cpu_affinity: run_config::CpuAffinity,
     pub judge: String,
     pub device: String,
     pub learner_alone: StageResult,
@@ -242,6 +244,7 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
         policy: cfg.learner.trainer.policy.name.clone(),
         rollout_len,
         overlap: cfg.learner.trainer.overlap_collection,
+        cpu_affinity: cfg.train.cpu_affinity,
         judge: format!("{:?}", cfg.broker.judge.mode).to_lowercase(),
         device: format!("{device:?}"),
         bound_by: bound_by.into(),
