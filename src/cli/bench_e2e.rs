@@ -260,16 +260,21 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
 }
 
 /// A stand-in for the gathered batch: frames already at the policy's input size,
-/// the world's action vocabulary, fixed-length episodes, an answer every third step,
-/// a text view where the run's `[sim.view]` has one, and expert labels (a cloning
-/// phase does the same work as on real frames).
+/// the world's action vocabulary, fixed-length episodes that start at different steps
+/// in different envs (as real episodes end when their task does), an answer every third
+/// step, a text view where the run's `[sim.view]` has one, and expert labels (a cloning
+/// phase does the same work as on real frames). Instructions, views and answers name the
+/// action list's objects and receptacles, different ones per episode and step, so the
+/// update's gathered logits span about as many distinct tokens as real episodes do.
 struct SyntheticBatch {
     n: usize,
     step: usize,
     episode_steps: usize,
     actions: Vec<String>,
     frames: Vec<Tensor>,
-    view: Option<String>,
+    view: bool,
+    objects: Vec<String>,
+    places: Vec<String>,
 }
 
 impl SyntheticBatch {
@@ -291,13 +296,49 @@ impl SyntheticBatch {
             n,
             step: 0,
             episode_steps: episode_steps.max(1),
-            actions,
             frames,
-            view: (view.perception_text || view.state_text).then(|| {
-                "Seen: red cup on the sofa, blue cup on the sofa\nYou are at the sofa, holding nothing."
-                    .to_owned()
-            }),
+            view: view.perception_text || view.state_text,
+            objects: names_in(&actions, "pick(", "cup"),
+            places: names_in(&actions, "nav(", "table"),
+            actions,
         }
+    }
+}
+
+/// The arguments of `actions` that start with `skill` (e.g. every `pick(...)`'s
+/// object), or `fallback` when there are none.
+fn names_in(actions: &[String], skill: &str, fallback: &str) -> Vec<String> {
+    let names: Vec<String> = actions
+        .iter()
+        .filter_map(|a| a.strip_prefix(skill)?.strip_suffix(')'))
+        .map(str::to_owned)
+        .collect();
+    if names.is_empty() {
+        vec![fallback.to_owned()]
+    } else {
+        names
+    }
+}
+
+impl SyntheticBatch {
+    /// Env `b`'s episodes begin at `step`: each env's boundaries are offset by its share
+    /// of an episode, so resets spread over the steps as in the gathered batch.
+    fn at_boundary(&self, b: usize, step: usize) -> bool {
+        let offset = b * self.episode_steps / self.n.max(1);
+        (step + offset).is_multiple_of(self.episode_steps)
+    }
+
+    /// Env `b`'s episode count at `step`.
+    fn episode(&self, b: usize, step: usize) -> usize {
+        (step + b * self.episode_steps / self.n.max(1)) / self.episode_steps
+    }
+
+    fn object(&self, i: usize) -> &str {
+        &self.objects[i % self.objects.len()]
+    }
+
+    fn place(&self, i: usize) -> &str {
+        &self.places[i % self.places.len()]
     }
 }
 
@@ -309,12 +350,30 @@ impl learner::train::VecEnv for SyntheticBatch {
     fn observe(&mut self) -> Result<Vec<learner::agent::Observation>, learner::train::EnvError> {
         Ok((0..self.n)
             .map(|b| learner::agent::Observation {
-                reset: self.step.is_multiple_of(self.episode_steps),
-                instruction: "Bring the cup to the coffee table.".into(),
+                reset: self.step == 0 || self.at_boundary(b, self.step),
+                instruction: {
+                    let e = self.episode(b, self.step) * 31 + b * 7;
+                    format!("Bring the {} to the {}.", self.object(e), self.place(e / 3))
+                },
                 frame: Some(self.frames[(self.step + b) % self.frames.len()].shallow_clone()),
-                feedback: (self.step % 3 == 2).then(|| "yes".to_string()),
+                feedback: (self.step % 3 == 2).then(|| {
+                    if (self.step + b).is_multiple_of(2) {
+                        "Yes."
+                    } else {
+                        "No."
+                    }
+                    .to_string()
+                }),
                 valid_actions: self.actions.clone(),
-                perception: self.view.clone(),
+                perception: self.view.then(|| {
+                    let i = self.step * 13 + b * 5;
+                    format!(
+                        "Seen: {} on the {}\nYou are at the {}, holding nothing.",
+                        self.object(i),
+                        self.place(i + 1),
+                        self.place(i + 1)
+                    )
+                }),
             })
             .collect())
     }
@@ -333,11 +392,10 @@ impl learner::train::VecEnv for SyntheticBatch {
         _actions: &[String],
     ) -> Result<Vec<learner::train::StepFeedback>, learner::train::EnvError> {
         self.step += 1;
-        let done = self.step.is_multiple_of(self.episode_steps);
         Ok((0..self.n)
             .map(|b| learner::train::StepFeedback {
                 reward: ((self.step + b) % 5) as f32 * 0.1,
-                done,
+                done: self.at_boundary(b, self.step),
                 truncated: false,
                 success: false,
             })
@@ -623,6 +681,32 @@ fn pipeline(
 #[cfg(test)]
 mod tests {
     use std::path::Path;
+
+    use learner::train::VecEnv;
+
+    #[test]
+    fn the_synthetic_batch_resets_each_env_once_an_episode_at_its_own_steps() {
+        let view = sim::view::ViewConfig::default();
+        let mut env = super::SyntheticBatch::new(4, 8, 5, vec!["stop()".into()], &view);
+        let mut resets = vec![Vec::new(); 4];
+        for step in 0..20 {
+            for (b, o) in env.observe().unwrap().iter().enumerate() {
+                if o.reset && step > 0 {
+                    resets[b].push(step);
+                }
+            }
+            let fb = env.step(&vec!["stop()".to_string(); 4]).unwrap();
+            // An episode ends at the step before the frame that starts the next one.
+            for (b, f) in fb.iter().enumerate() {
+                assert_eq!(f.done, env.at_boundary(b, step + 1), "env {b} step {step}");
+            }
+        }
+        for r in &resets {
+            assert!(r.windows(2).all(|w| w[1] - w[0] == 5), "{resets:?}");
+        }
+        let firsts: Vec<usize> = resets.iter().map(|r| r[0]).collect();
+        assert_eq!(firsts, vec![5, 4, 3, 2], "{resets:?}");
+    }
 
     #[test]
     fn phase_means_weigh_episode_length_by_episodes() {
