@@ -90,15 +90,48 @@ pub struct PpoConfig {
     /// poor critic cannot move the features the policy acts on. Not in the paper.
     pub value_grad_to_trunk: bool,
     /// Weight of a KL penalty toward the policy PPO started from (the SFT policy), on
-    /// the taken actions (the k3 estimator, Schulman 2020), as RLHF fine-tuning keeps
-    /// a policy near its reference. Not in the paper; 0 = off.
+    /// the taken actions, as RLHF fine-tuning keeps a policy near its reference. Not in
+    /// the paper; 0 = off.
     pub ref_kl_coef: f64,
+    /// Which per-sample estimate of that KL the loss takes (see [`RefKlEstimator`]).
+    #[serde(skip_serializing_if = "RefKlEstimator::is_k3")]
+    pub ref_kl_estimator: RefKlEstimator,
     /// The update decodes its rows in buckets of similar length: a row joins a bucket
     /// while it is at least this fraction of the bucket's longest, so short episodes are
     /// not padded to the longest one (`Policy::forward_rows_bucketed`). Not a
     /// hyper-parameter: the same loss up to float rounding. 0 = one padded batch, the
     /// path before this option, kept to measure against.
     pub bucket_min_fill: f64,
+}
+
+/// The per-sample KL term toward the reference, with r = π_ref(a) / π(a) on a taken
+/// action a. Both estimate KL(π ‖ π_ref) (Schulman 2020); as losses their gradients
+/// differ.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RefKlEstimator {
+    /// r − 1 − log r. Its gradient, (1 − r)·∇log π, is that of the reverse KL(π_ref ‖ π)
+    /// and grows with r: an action the policy has made 50× less likely than the
+    /// reference did pulls back with weight 49.
+    #[default]
+    K3,
+    /// ½ (log r)². Its gradient, −log r·∇log π, is the score-function estimate of
+    /// ∇KL(π ‖ π_ref), and grows only with log r.
+    K2,
+}
+
+impl RefKlEstimator {
+    fn is_k3(&self) -> bool {
+        *self == Self::K3
+    }
+
+    /// The mean term over samples, from log r `[N]` (r = π_ref / π); >= 0 per sample.
+    pub fn term(self, logr: &Tensor) -> Tensor {
+        match self {
+            Self::K3 => (logr.exp() - 1.0 - logr).mean(Kind::Float),
+            Self::K2 => (logr.square() * 0.5).mean(Kind::Float),
+        }
+    }
 }
 
 /// Which log-probability of an action PPO's ratio and clip act on.
@@ -146,6 +179,7 @@ impl Default for PpoConfig {
             value_grad_to_trunk: true,
             bucket_min_fill: crate::evaluate::DEFAULT_BUCKET_MIN_FILL,
             ref_kl_coef: 0.0,
+            ref_kl_estimator: RefKlEstimator::K3,
         }
     }
 }
@@ -216,7 +250,8 @@ pub struct UpdateStats {
     pub bc_loss: f64,
     /// The auxiliary next-token NLL of the contexts' text (`context_lm_coef`); 0 when off.
     pub context_lm_loss: f64,
-    /// The KL estimate to the reference policy (`ref_kl_coef`); 0 when off.
+    /// The KL estimate to the reference policy (`ref_kl_coef`), k3 whatever
+    /// `ref_kl_estimator` the loss uses; 0 when off.
     pub ref_kl: f64,
     pub learning_rate: f64,
     pub minibatch_steps: usize,
@@ -413,9 +448,8 @@ pub fn update(
                                 ref_logp[i] = v;
                             }
                         }
-                        // k3: E_pi[r - 1 - log r] with r = pi_ref / pi, >= 0 per sample.
                         let logr = token_scale(pick(&|i| ref_logp[i]) - &new_logp);
-                        (logr.exp() - 1.0 - &logr).mean(Kind::Float)
+                        cfg.ref_kl_estimator.term(&logr)
                     }
                     None => new_logp.zeros_like().mean(Kind::Float),
                 };
@@ -508,7 +542,14 @@ pub fn update(
                     clipfrac,
                     scalar(&bc_loss),
                     context_lm,
-                    scalar(&ref_kl),
+                    // The k3 value whatever the loss uses, so arms compare.
+                    match reference {
+                        Some(_) if cfg.ref_kl_estimator != RefKlEstimator::K3 => {
+                            let logr = token_scale(pick(&|i| ref_logp[i]) - &new_logp);
+                            scalar(&tch::no_grad(|| RefKlEstimator::K3.term(&logr)))
+                        }
+                        _ => scalar(&ref_kl),
+                    },
                 ]) {
                     *slot += v * weight;
                 }
@@ -625,6 +666,25 @@ pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
 mod tests {
     use super::*;
     use crate::trie::Allowed;
+
+    #[test]
+    fn the_k3_term_pulls_back_a_suppressed_action_with_weight_r_and_k2_with_log_r() {
+        // The policy made one taken action 50x less likely than the reference did.
+        let grad = |est: RefKlEstimator| {
+            let logp = Tensor::from_slice(&[-(50f32.ln())]).set_requires_grad(true);
+            let logr = -&logp; // log pi_ref = 0
+            est.term(&logr).backward();
+            logp.grad().double_value(&[0])
+        };
+        let (k3, k2) = (grad(RefKlEstimator::K3), grad(RefKlEstimator::K2));
+        assert!((k3 + 49.0).abs() < 1e-3, "k3 gradient {k3}");
+        assert!((k2 + 50f64.ln()).abs() < 1e-4, "k2 gradient {k2}");
+        // Both vanish where the policy is the reference.
+        let zero = Tensor::zeros([3], (Kind::Float, tch::Device::Cpu));
+        for est in [RefKlEstimator::K3, RefKlEstimator::K2] {
+            assert!(est.term(&zero).double_value(&[]).abs() < 1e-9);
+        }
+    }
 
     fn step(value: f32, reward: f32, done: bool, truncated: bool, bootstrap: f32) -> Transition {
         Transition {
