@@ -434,7 +434,8 @@ pub fn update(
                         logp * pick(&|i| steps[i].record.tokens.len().max(1) as f32)
                     }
                 };
-                let ref_kl = match reference {
+                // The loss term, and its k3 value for the log whatever the loss uses.
+                let (ref_kl, ref_kl_logged) = match reference {
                     Some(reference) => {
                         if chunk.iter().any(|&i| ref_logp[i].is_nan()) {
                             let (lp, _, _) = tch::no_grad(|| {
@@ -449,9 +450,16 @@ pub fn update(
                             }
                         }
                         let logr = token_scale(pick(&|i| ref_logp[i]) - &new_logp);
-                        cfg.ref_kl_estimator.term(&logr)
+                        let term = cfg.ref_kl_estimator.term(&logr);
+                        let logged = match cfg.ref_kl_estimator {
+                            RefKlEstimator::K3 => scalar(&term),
+                            RefKlEstimator::K2 => {
+                                scalar(&tch::no_grad(|| RefKlEstimator::K3.term(&logr)))
+                            }
+                        };
+                        (term, logged)
                     }
-                    None => new_logp.zeros_like().mean(Kind::Float),
+                    None => (new_logp.zeros_like().mean(Kind::Float), 0.0),
                 };
                 let bc_loss = match objective {
                     Objective::Clone if cfg.clone_sum_tokens => {
@@ -542,14 +550,7 @@ pub fn update(
                     clipfrac,
                     scalar(&bc_loss),
                     context_lm,
-                    // The k3 value whatever the loss uses, so arms compare.
-                    match reference {
-                        Some(_) if cfg.ref_kl_estimator != RefKlEstimator::K3 => {
-                            let logr = token_scale(pick(&|i| ref_logp[i]) - &new_logp);
-                            scalar(&tch::no_grad(|| RefKlEstimator::K3.term(&logr)))
-                        }
-                        _ => scalar(&ref_kl),
-                    },
+                    ref_kl_logged,
                 ]) {
                     *slot += v * weight;
                 }

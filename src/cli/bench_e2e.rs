@@ -303,6 +303,30 @@ impl SyntheticBatch {
             actions,
         }
     }
+
+    /// Env `b`'s steps shifted by its share of an episode, so resets spread over the
+    /// steps as in the gathered batch.
+    fn shifted(&self, b: usize, step: usize) -> usize {
+        step + b * self.episode_steps / self.n.max(1)
+    }
+
+    /// Env `b`'s episodes begin at `step`.
+    fn at_boundary(&self, b: usize, step: usize) -> bool {
+        self.shifted(b, step).is_multiple_of(self.episode_steps)
+    }
+
+    /// Env `b`'s episode count at `step`.
+    fn episode(&self, b: usize, step: usize) -> usize {
+        self.shifted(b, step) / self.episode_steps
+    }
+
+    fn object(&self, i: usize) -> &str {
+        &self.objects[i % self.objects.len()]
+    }
+
+    fn place(&self, i: usize) -> &str {
+        &self.places[i % self.places.len()]
+    }
 }
 
 /// The arguments of `actions` that start with `skill` (e.g. every `pick(...)`'s
@@ -317,28 +341,6 @@ fn names_in(actions: &[String], skill: &str, fallback: &str) -> Vec<String> {
         vec![fallback.to_owned()]
     } else {
         names
-    }
-}
-
-impl SyntheticBatch {
-    /// Env `b`'s episodes begin at `step`: each env's boundaries are offset by its share
-    /// of an episode, so resets spread over the steps as in the gathered batch.
-    fn at_boundary(&self, b: usize, step: usize) -> bool {
-        let offset = b * self.episode_steps / self.n.max(1);
-        (step + offset).is_multiple_of(self.episode_steps)
-    }
-
-    /// Env `b`'s episode count at `step`.
-    fn episode(&self, b: usize, step: usize) -> usize {
-        (step + b * self.episode_steps / self.n.max(1)) / self.episode_steps
-    }
-
-    fn object(&self, i: usize) -> &str {
-        &self.objects[i % self.objects.len()]
-    }
-
-    fn place(&self, i: usize) -> &str {
-        &self.places[i % self.places.len()]
     }
 }
 
