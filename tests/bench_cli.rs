@@ -163,7 +163,9 @@ fn transport_bench_plots_throughput_against_actors() {
 #[test]
 fn e2e_bench_names_the_bounding_stage() {
     let dir = tempfile::tempdir().unwrap();
-    let out = bench(&["e2e", "--quick", "--e2e-updates", "2"], dir.path());
+    // Three iterations of 4 steps: the default world's 12-step limit ends every episode
+    // by the last, so the timed ones hold finished episodes.
+    let out = bench(&["e2e", "--quick", "--e2e-updates", "3"], dir.path());
     ok(&out);
     let report = read_json(&dir.path().join("bench-e2e.json"));
     assert!(check_rows(&report) >= 3);
@@ -176,25 +178,49 @@ fn e2e_bench_names_the_bounding_stage() {
     }
     let ratio = raw["ratio_vs_bound"].as_f64().unwrap();
     assert!(ratio.is_finite() && ratio > 0.0, "{raw}");
-    // Both learner stages say where their time went; the learner alone ran episodes of
-    // the pipeline's length (rounded), or of the step limit when none finished.
-    for stage in ["pipeline", "learner_alone"] {
+    // Every learner stage says where its time went.
+    for stage in [
+        "pipeline",
+        "learner_alone",
+        "learner_on_envs",
+        "learner_alone_actors_up",
+    ] {
         let p = &raw[stage]["phases"];
         assert!(p["iteration_s"].as_f64().unwrap() > 0.0, "{raw}");
         assert!(p["update_s"].as_f64().unwrap() > 0.0, "{raw}");
         assert!(p["mean_context_tokens"].as_f64().unwrap() > 0.0, "{raw}");
     }
-    let piped = raw["pipeline"]["phases"]["mean_episode_len"]
-        .as_f64()
-        .unwrap();
-    let alone = raw["learner_episode_steps"].as_u64().unwrap();
-    // 12: the default world's step limit.
-    let expected = if piped >= 0.5 {
-        piped.round() as u64
-    } else {
-        12
-    };
-    assert_eq!(alone, expected, "{raw}");
+    // The learner alone replayed what the learner on the envs saw: the same steps, and
+    // the same episode boundaries in the same iterations.
+    let updates = 3;
+    let envs = raw["total_envs"].as_u64().unwrap();
+    let rollout = raw["rollout_len"].as_u64().unwrap();
+    assert_eq!(
+        raw["recorded_steps"].as_u64().unwrap(),
+        updates * rollout,
+        "{raw}"
+    );
+    assert_eq!(
+        raw["learner_alone"]["env_steps"].as_u64().unwrap(),
+        (updates - 1) * rollout * envs,
+        "{raw}"
+    );
+    let episodes = |stage: &str| raw[stage]["phases"]["mean_episode_len"].as_f64().unwrap();
+    assert!(episodes("learner_on_envs") > 0.0, "{raw}");
+    assert_eq!(
+        episodes("learner_alone"),
+        episodes("learner_on_envs"),
+        "{raw}"
+    );
+    // And that was the pipeline's own work: the same seeds give the same episodes and
+    // actions, so the updates fed the same tokens.
+    let tokens = |stage: &str| raw[stage]["phases"]["update_tokens"].as_f64().unwrap();
+    assert_eq!(tokens("learner_alone"), tokens("pipeline"), "{raw}");
+    assert_eq!(
+        tokens("learner_alone_actors_up"),
+        tokens("pipeline"),
+        "{raw}"
+    );
     assert!(raw["env_alone"]["phases"].is_null(), "{raw}");
     let row = &report["sections"][0]["rows"][0];
     assert_eq!(row["ratio"].as_f64().unwrap(), ratio);

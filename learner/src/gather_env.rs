@@ -111,6 +111,11 @@ impl GatherEnv {
         Ok(env)
     }
 
+    /// The gather back, to close it (its stats say whether an actor died).
+    pub fn into_gather(self) -> gather::Gather {
+        self.gather
+    }
+
     /// Turns the gathered batch into observations and the feedback of the last action.
     fn read_batch(&mut self) -> Result<(), EnvError> {
         let batch = self.gather.batch();

@@ -12,6 +12,7 @@ pub mod metrics;
 pub mod optim;
 pub mod policy;
 pub mod ppo;
+pub mod replay_env;
 pub mod retention;
 pub mod run;
 pub mod sim_source;

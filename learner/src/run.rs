@@ -50,6 +50,20 @@ fn is_default_sim(cfg: &sim::SimConfig) -> bool {
 }
 
 impl GatherSourceConfig {
+    /// The table the wire's action indices point into (the actors list the same space
+    /// from the same `[sim]`), and the valid actions of a frame that lists none.
+    pub fn action_tables(
+        &self,
+    ) -> Result<(Vec<String>, Vec<String>), sim::action_space::ActionSpaceError> {
+        let space = sim::action_space::global_actions(&self.sim)?;
+        let fallback = if self.valid_actions.is_empty() {
+            space.clone()
+        } else {
+            self.valid_actions.clone()
+        };
+        Ok((space, fallback))
+    }
+
     /// The in-process source that evaluates on this world.
     fn eval_source(&self) -> SimSourceConfig {
         SimSourceConfig {
@@ -223,22 +237,10 @@ pub fn run(cfg: LearnerConfig) -> Result<RunSummary, RunError> {
             train(&cfg, tokenizer, device, &mut env, eval)
         }
         EnvSource::Gather(g) => {
-            // The table the wire's action indices point into: the actors list the
-            // same space from the same `[sim]`.
-            let space = sim::action_space::global_actions(&g.sim)?;
-            let fallback = if g.valid_actions.is_empty() {
-                space.clone()
-            } else {
-                g.valid_actions.clone()
-            };
+            let (space, fallback) = g.action_tables()?;
             tracing::info!(actions = space.len(), "action space");
             let mut gather = gather::Gather::new(g.gather.clone())?;
-            gather.set_frame_checks(gather::FrameChecks {
-                action_space: u32::try_from(space.len()).unwrap_or(u32::MAX),
-                action_space_hash: shm_schema::action_space_hash(&space),
-                require_expert: cfg.trainer.warm_start_updates > 0,
-                max_refused_in_a_row: 16,
-            });
+            gather.set_frame_checks(frame_checks(&space, cfg.trainer.warm_start_updates > 0));
             // Subscribed now: tell the launcher it may start the actors (frames sent
             // before a subscriber exists are not replayed to it).
             let ready = cfg.run_dir.join(READY_FILE);
@@ -552,6 +554,17 @@ fn remember_if_best(dir: &std::path::Path, update: u64, summary: &crate::sim_sou
 
 /// Steps the gather until `expect` actors are in its batch, or `within_s` passed (then
 /// goes on with those there, and says so).
+/// What the learner's gather refuses: frames from another action space, indices outside
+/// it, and (while cloning) frames without an expert label.
+pub fn frame_checks(space: &[String], require_expert: bool) -> gather::FrameChecks {
+    gather::FrameChecks {
+        action_space: u32::try_from(space.len()).unwrap_or(u32::MAX),
+        action_space_hash: shm_schema::action_space_hash(space),
+        require_expert,
+        max_refused_in_a_row: 16,
+    }
+}
+
 fn wait_for_actors(
     gather: &mut gather::Gather,
     expect: u32,

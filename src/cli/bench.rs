@@ -614,7 +614,6 @@ fn e2e(args: &Args) -> anyhow::Result<Section> {
         config: args.config.clone(),
         sets,
         updates: args.e2e_updates.unwrap_or(if args.quick { 3 } else { 6 }),
-        episode_steps: None,
         env_min_seconds: if args.quick { 0.5 } else { 3.0 },
         work_dir: args.out.join("e2e-work"),
     };
@@ -663,6 +662,15 @@ fn e2e(args: &Args) -> anyhow::Result<Section> {
             ),
             format!("seconds per iteration, {}", e2e_phases("pipeline", &r.pipeline)),
             format!("seconds per iteration, {}", e2e_phases("learner alone", &r.learner_alone)),
+            format!(
+                "seconds per iteration, {} (recorded for the learner alone: {} steps)",
+                e2e_phases("learner in this process on the actors", &r.learner_on_envs),
+                r.recorded_steps
+            ),
+            format!(
+                "seconds per iteration, {}",
+                e2e_phases("learner alone with the actors up and idle", &r.learner_alone_actors_up)
+            ),
         ],
         raw: raw(&r),
     })

@@ -3,11 +3,15 @@
 //! bounds it and how close the pipeline gets to that bound.
 //!
 //! - **learner-bound**: this process runs the learner's own `Trainer::iterate` (policy
-//!   inference for every env, then the PPO update) on a synthetic batch of the run's
-//!   shape (envs, rollout length, policy input size, the world's action vocabulary,
-//!   episodes as long as the pipeline's on average); no IPC, no frame resize.
+//!   inference for every env, then the PPO update) on observations recorded from a
+//!   fresh learner on the real envs (below): the same texts, frames, valid-action sets,
+//!   labels and episode boundaries, replayed; no envs, no IPC. The same replay also runs
+//!   once while the actors are still up and idle (what their presence costs).
 //! - **env-bound**: the broker and the actors as `askact train` starts them, into a
 //!   gather in this process that answers with a model-free random policy; no learner.
+//!   Before that, untimed against the others, a fresh learner built as the pipeline's
+//!   runs on those envs from their first episodes (the pipeline's own) for as many
+//!   iterations as the pipeline, recorded for the learner alone.
 //! - **pipeline**: `askact train` itself (broker + learner + actors, checkpoint only at
 //!   the end, no final eval); SPS is taken between the learner's first and last
 //!   iteration records, timed by polling its metrics file, so start-up is excluded.
@@ -22,8 +26,9 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
+use learner::train::VecEnv;
 use serde::Serialize;
-use tch::{Device, Kind, Tensor};
+use tch::Device;
 
 use crate::run_config::{self, RunConfig};
 use crate::supervise::{ChildSpec, RestartPolicy, Supervisor};
@@ -36,9 +41,6 @@ pub struct E2eSettings {
     pub sets: Vec<String>,
     /// PPO iterations the pipeline and the learner-alone stage run (the first is warm-up).
     pub updates: u64,
-    /// Steps per synthetic episode in the learner-alone stage; None: the pipeline's mean
-    /// episode length (rounded), so both stages run contexts of the same length.
-    pub episode_steps: Option<usize>,
     /// The env-alone stage runs at least this long (it is fast; short runs are noisy).
     pub env_min_seconds: f64,
     /// Run directories and logs of the env-alone and pipeline stages (emptied first).
@@ -161,8 +163,14 @@ pub struct E2eReport {
     pub judge: String,
     pub device: String,
     pub learner_alone: StageResult,
-    /// Steps per synthetic episode the learner alone ran.
-    pub learner_episode_steps: usize,
+    /// The learner in this process on the env-alone stage's envs: the run the learner
+    /// alone replays (the pipeline without its process boundary; not a baseline).
+    pub learner_on_envs: StageResult,
+    /// The learner alone's replay run while the env-alone stage's actors and broker were
+    /// up and idle, waiting for actions (not a baseline: what their presence costs).
+    pub learner_alone_actors_up: StageResult,
+    /// Decisions (each of every env) the learner alone replayed.
+    pub recorded_steps: usize,
     pub env_alone: StageResult,
     pub pipeline: StageResult,
     /// "learner" or "env": the slower stage alone.
@@ -195,34 +203,37 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
         std::fs::remove_dir_all(work).with_context(|| format!("emptying {}", work.display()))?;
     }
 
-    // The pipeline first: the learner alone then runs episodes of the pipeline's length,
-    // since a decision's cost grows with its episode's context.
     eprintln!("e2e: pipeline (askact train, {} iterations)", s.updates);
     let pipeline = pipeline(s, &work.join("pipeline"), total_envs, rollout_len)?;
     eprintln!("e2e: pipeline {:.1} SPS", pipeline.sps);
 
-    // No finished episode in the timed rollouts: they last longer than a rollout, so
-    // the step limit is the better guess.
-    let episode_steps = s.episode_steps.unwrap_or_else(|| {
-        match pipeline.phases.as_ref().map_or(0.0, |p| p.mean_episode_len) {
-            len if len >= 0.5 => len.round() as usize,
-            _ => cfg.sim.max_steps.max(1) as usize,
-        }
-    });
+    let tokenizer = Arc::new(learner::tokenizer::Tokenizer::load_default(
+        cfg.learner.tokenizer.as_deref(),
+    )?);
     eprintln!(
-        "e2e: learner alone ({total_envs} envs, rollout {rollout_len}, episodes of \
-         {episode_steps} steps, {device:?})"
-    );
-    let learner_alone = learner_alone(&cfg, total_envs as usize, s.updates, episode_steps, device)?;
-    eprintln!("e2e: learner alone {:.1} SPS", learner_alone.sps);
-
-    eprintln!(
-        "e2e: env alone (broker + {} actors + gather, random policy)",
+        "e2e: env alone (broker + {} actors + gather, random policy), then the learner on \
+         them (recorded)",
         cfg.train.actors
     );
     let env_steps = rollout_len as u64 * (s.updates - 1);
-    let env_alone = env_alone(&cfg, &work.join("env"), env_steps, s.env_min_seconds)?;
+    let stages = env_alone(
+        &cfg,
+        &work.join("env"),
+        env_steps,
+        s.env_min_seconds,
+        &tokenizer,
+        s.updates,
+        device,
+    )?;
+    let env_alone = stages.env_alone;
     eprintln!("e2e: env alone {:.1} SPS", env_alone.sps);
+    let recorded_steps = stages.recording.steps();
+    eprintln!(
+        "e2e: learner alone ({total_envs} envs, rollout {rollout_len}, replaying \
+         {recorded_steps} recorded steps, {device:?})"
+    );
+    let (learner_alone, _) = learner_alone(&cfg, &tokenizer, stages.recording, s.updates, device)?;
+    eprintln!("e2e: learner alone {:.1} SPS", learner_alone.sps);
 
     let (bound_by, bound_sps) = if learner_alone.sps <= env_alone.sps {
         ("learner", learner_alone.sps)
@@ -231,9 +242,10 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
     };
     let serial_sps = 1.0 / (1.0 / learner_alone.sps.max(1e-9) + 1.0 / env_alone.sps.max(1e-9));
     Ok(E2eReport {
-        method: "learner alone = Trainer::iterate in this process on a synthetic batch of the run's \
-                 shape (no IPC, no frame resize); env alone = broker + actors as `askact train` starts \
-                 them, into an in-process gather with a random policy (no learner); pipeline = \
+        method: "learner alone = Trainer::iterate in this process replaying the observations \
+                 a learner built as the pipeline's saw on the real envs (no envs, no IPC); env \
+                 alone = broker + actors as `askact train` starts them, into an in-process \
+                 gather with a random policy (no learner); pipeline = \
                  `askact train` itself (checkpoint only at the end, no eval), SPS between the first \
                  and last learner iteration records (metrics file polled every 10 ms)",
         actors: cfg.train.actors,
@@ -253,190 +265,42 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
         serial_sps,
         ratio_vs_serial: pipeline.sps / serial_sps.max(1e-9),
         learner_alone,
-        learner_episode_steps: episode_steps,
+        learner_on_envs: stages.recorded,
+        learner_alone_actors_up: stages.alone_actors_up,
+        recorded_steps,
         env_alone,
         pipeline,
     })
 }
 
-/// A stand-in for the gathered batch: frames already at the policy's input size,
-/// the world's action vocabulary, fixed-length episodes that start at different steps
-/// in different envs (as real episodes end when their task does), an answer every third
-/// step, a text view where the run's `[sim.view]` has one, and expert labels (a cloning
-/// phase does the same work as on real frames). Instructions, views and answers name the
-/// action list's objects and receptacles, different ones per episode and step, so the
-/// update's gathered logits span about as many distinct tokens as real episodes do.
-struct SyntheticBatch {
-    n: usize,
-    step: usize,
-    episode_steps: usize,
-    actions: Vec<String>,
-    frames: Vec<Tensor>,
-    view: bool,
-    objects: Vec<String>,
-    places: Vec<String>,
-}
-
-impl SyntheticBatch {
-    fn new(
-        n: usize,
-        image_size: i64,
-        episode_steps: usize,
-        actions: Vec<String>,
-        view: &sim::view::ViewConfig,
-    ) -> Self {
-        let frames = learner::policy::with_torch_rng(0, || {
-            (0..8)
-                .map(|_| {
-                    Tensor::randint(256, [image_size, image_size, 3], (Kind::Uint8, Device::Cpu))
-                })
-                .collect()
-        });
-        Self {
-            n,
-            step: 0,
-            episode_steps: episode_steps.max(1),
-            frames,
-            view: view.perception_text || view.state_text,
-            objects: names_in(&actions, "pick(", "cup"),
-            places: names_in(&actions, "nav(", "table"),
-            actions,
-        }
-    }
-
-    /// Env `b`'s steps shifted by its share of an episode, so resets spread over the
-    /// steps as in the gathered batch.
-    fn shifted(&self, b: usize, step: usize) -> usize {
-        step + b * self.episode_steps / self.n.max(1)
-    }
-
-    /// Env `b`'s episodes begin at `step`.
-    fn at_boundary(&self, b: usize, step: usize) -> bool {
-        self.shifted(b, step).is_multiple_of(self.episode_steps)
-    }
-
-    /// Env `b`'s episode count at `step`.
-    fn episode(&self, b: usize, step: usize) -> usize {
-        self.shifted(b, step) / self.episode_steps
-    }
-
-    fn object(&self, i: usize) -> &str {
-        &self.objects[i % self.objects.len()]
-    }
-
-    fn place(&self, i: usize) -> &str {
-        &self.places[i % self.places.len()]
-    }
-}
-
-/// The arguments of `actions` that start with `skill` (e.g. every `pick(...)`'s
-/// object), or `fallback` when there are none.
-fn names_in(actions: &[String], skill: &str, fallback: &str) -> Vec<String> {
-    let names: Vec<String> = actions
-        .iter()
-        .filter_map(|a| a.strip_prefix(skill)?.strip_suffix(')'))
-        .map(str::to_owned)
-        .collect();
-    if names.is_empty() {
-        vec![fallback.to_owned()]
-    } else {
-        names
-    }
-}
-
-impl learner::train::VecEnv for SyntheticBatch {
-    fn n_envs(&self) -> usize {
-        self.n
-    }
-
-    fn observe(&mut self) -> Result<Vec<learner::agent::Observation>, learner::train::EnvError> {
-        Ok((0..self.n)
-            .map(|b| learner::agent::Observation {
-                reset: self.step == 0 || self.at_boundary(b, self.step),
-                instruction: {
-                    let e = self.episode(b, self.step) * 31 + b * 7;
-                    format!("Bring the {} to the {}.", self.object(e), self.place(e / 3))
-                },
-                frame: Some(self.frames[(self.step + b) % self.frames.len()].shallow_clone()),
-                feedback: (self.step % 3 == 2).then(|| {
-                    if (self.step + b).is_multiple_of(2) {
-                        "Yes."
-                    } else {
-                        "No."
-                    }
-                    .to_string()
-                }),
-                valid_actions: self.actions.clone(),
-                perception: self.view.then(|| {
-                    let i = self.step * 13 + b * 5;
-                    format!(
-                        "Seen: {} on the {}\nYou are at the {}, holding nothing.",
-                        self.object(i),
-                        self.place(i + 1),
-                        self.place(i + 1)
-                    )
-                }),
-            })
-            .collect())
-    }
-
-    fn expert_actions(&self) -> Option<Vec<String>> {
-        let n = self.actions.len().max(1);
-        Some(
-            (0..self.n)
-                .map(|b| self.actions[(self.step * 7 + b) % n].clone())
-                .collect(),
-        )
-    }
-
-    fn step(
-        &mut self,
-        _actions: &[String],
-    ) -> Result<Vec<learner::train::StepFeedback>, learner::train::EnvError> {
-        self.step += 1;
-        Ok((0..self.n)
-            .map(|b| learner::train::StepFeedback {
-                reward: ((self.step + b) % 5) as f32 * 0.1,
-                done: self.at_boundary(b, self.step),
-                truncated: false,
-                success: false,
-            })
-            .collect())
-    }
-}
-
-fn learner_alone(
+/// The learner as both learner stages run it: synchronous (rollout inference, then the
+/// update; the bound the pipeline is measured against, overlapped or not), every
+/// iteration at `ppo.rollout_len`, as the pipeline and the report.
+fn alone_trainer(
     cfg: &RunConfig,
+    tokenizer: &Arc<learner::tokenizer::Tokenizer>,
     n_envs: usize,
-    updates: u64,
-    episode_steps: usize,
     device: Device,
-) -> anyhow::Result<StageResult> {
-    let tokenizer = Arc::new(learner::tokenizer::Tokenizer::load_default(
-        cfg.learner.tokenizer.as_deref(),
-    )?);
-    let actions = match &cfg.learner.source {
-        learner::run::EnvSource::Gather(g) if !g.valid_actions.is_empty() => {
-            g.valid_actions.clone()
-        }
-        _ => sim::action_space::global_actions(&cfg.sim).context("the world's action list")?,
-    };
+) -> anyhow::Result<learner::train::Trainer> {
     let mut trainer_cfg = cfg.learner.trainer.clone();
-    // The synchronous learner (rollout inference, then the update) is the bound the
-    // pipeline is measured against, overlapped or not.
     trainer_cfg.overlap_collection = false;
-    // Every iteration at ppo.rollout_len, as the pipeline below and the report.
     trainer_cfg.warm_start_rollout_len = 0;
-    let image_size = trainer_cfg.policy.image_size;
-    let mut trainer = learner::train::Trainer::new(trainer_cfg, tokenizer, n_envs, device)
-        .context("building the learner")?;
-    let mut env = SyntheticBatch::new(n_envs, image_size, episode_steps, actions, &cfg.sim.view);
-    trainer.iterate(&mut env).context("warm-up iteration")?;
+    learner::train::Trainer::new(trainer_cfg, tokenizer.clone(), n_envs, device)
+        .context("building the learner")
+}
+
+/// `updates` iterations of a fresh learner on `env`: the first untimed (warm-up).
+fn iterate_timed(
+    trainer: &mut learner::train::Trainer,
+    env: &mut dyn learner::train::VecEnv,
+    updates: u64,
+) -> anyhow::Result<StageResult> {
+    trainer.iterate(env).context("warm-up iteration")?;
     let start = Instant::now();
     let mut steps = 0u64;
     let mut records = Vec::new();
     for _ in 1..updates {
-        let it = trainer.iterate(&mut env).context("learner iteration")?;
+        let it = trainer.iterate(env).context("learner iteration")?;
         steps += it.rollout.steps as u64;
         records.push(serde_json::to_value(&it).context("an iteration record")?);
     }
@@ -447,6 +311,21 @@ fn learner_alone(
         sps: steps as f64 / seconds.max(1e-9),
         phases: Some(PhaseMeans::from_records(&records, seconds)),
     })
+}
+
+/// The learner alone: a fresh learner, built as the recording one was, iterating on the
+/// replayed observations (no envs, no IPC); the recording comes back for another replay.
+fn learner_alone(
+    cfg: &RunConfig,
+    tokenizer: &Arc<learner::tokenizer::Tokenizer>,
+    recording: learner::replay_env::Recording,
+    updates: u64,
+    device: Device,
+) -> anyhow::Result<(StageResult, learner::replay_env::Recording)> {
+    let mut env = learner::replay_env::ReplayEnv::new(recording)?;
+    let mut trainer = alone_trainer(cfg, tokenizer, env.n_envs(), device)?;
+    let stage = iterate_timed(&mut trainer, &mut env, updates)?;
+    Ok((stage, env.into_recording()))
 }
 
 fn spawn_role(
@@ -474,12 +353,27 @@ fn spawn_role(
     .with_context(|| format!("starting the {name}"))
 }
 
+/// The env-alone stage, then what the learner alone replays.
+struct EnvStages {
+    env_alone: StageResult,
+    /// The learner in this process on the same envs (not timed against the others).
+    recorded: StageResult,
+    /// The learner alone's replay while the actors were still up.
+    alone_actors_up: StageResult,
+    recording: learner::replay_env::Recording,
+}
+
+/// A fresh learner on the actors for `updates` iterations, recorded; the recording
+/// replayed by another while the actors wait; then the envs into a random policy (timed).
 fn env_alone(
     cfg: &RunConfig,
     dir: &Path,
     min_steps: u64,
     min_seconds: f64,
-) -> anyhow::Result<StageResult> {
+    tokenizer: &Arc<learner::tokenizer::Tokenizer>,
+    updates: u64,
+    device: Device,
+) -> anyhow::Result<EnvStages> {
     let layout = run_config::RunLayout::create(dir)?;
     let run_id = run_config::fresh_run_id();
     let prefix = run_id.to_lowercase();
@@ -498,7 +392,8 @@ fn env_alone(
 
     let exe = std::env::current_exe().context("locating the askact binary")?;
     let mut sup = Supervisor::new(exe);
-    let result = (|| -> anyhow::Result<StageResult> {
+    let (space, fallback) = source.action_tables()?;
+    let result = (|| -> anyhow::Result<EnvStages> {
         spawn_role(
             &mut sup,
             "broker",
@@ -509,6 +404,11 @@ fn env_alone(
         )?;
         // Subscribe before the actors start: frames sent earlier are not replayed.
         let mut gather = ::gather::Gather::new(gather_cfg).context("starting the gather")?;
+        // The pipeline's learner refuses the same frames.
+        gather.set_frame_checks(learner::run::frame_checks(
+            &space,
+            cfg.learner.trainer.warm_start_updates > 0,
+        ));
         for id in 0..cfg.train.actors {
             let extra = ["--actor-id".to_string(), id.to_string()];
             spawn_role(
@@ -520,12 +420,14 @@ fn env_alone(
                 &layout.logs,
             )?;
         }
-        let mut policy = ::gather::policy::VocabularyPolicy::new(cfg.run.seed);
+        // Joined without stepping, as the pipeline's learner waits: the recording then
+        // starts from the actors' first episodes, the pipeline's own.
         let joined_by = Instant::now() + Duration::from_secs(120);
-        while gather.layout().len() < cfg.train.actors as usize {
-            gather
-                .step_with(&mut policy)
-                .context("gather step (actors joining)")?;
+        loop {
+            gather.wait_step().context("gather (actors joining)")?;
+            if gather.layout().len() >= cfg.train.actors as usize {
+                break;
+            }
             if Instant::now() > joined_by {
                 bail!(
                     "only {} of {} actors joined within 120 s; see {}",
@@ -534,13 +436,21 @@ fn env_alone(
                     layout.logs.display()
                 );
             }
+            std::thread::sleep(Duration::from_millis(50));
         }
-        // A few steps so every env is past its first reset.
-        for _ in 0..5 {
-            gather
-                .step_with(&mut policy)
-                .context("gather warm-up step")?;
-        }
+        let image_size = cfg.learner.trainer.policy.image_size;
+        let mut envs = learner::gather_env::GatherEnv::new(gather, space, fallback, image_size)
+            .context("the learner on the actors")?;
+        let mut trainer = alone_trainer(cfg, tokenizer, envs.n_envs(), device)?;
+        let mut recorder = learner::replay_env::RecordingEnv::new(&mut envs);
+        let recorded = iterate_timed(&mut trainer, &mut recorder, updates)?;
+        drop(trainer);
+        // The same replay as the learner alone's, while the actors are up and idle (they
+        // wait for actions): what their presence alone costs the learner.
+        let (alone_actors_up, recording) =
+            learner_alone(cfg, tokenizer, recorder.finish(), updates, device)?;
+        let mut gather = envs.into_gather();
+        let mut policy = ::gather::policy::VocabularyPolicy::new(cfg.run.seed);
         let start = Instant::now();
         let (mut env_steps, mut batches) = (0u64, 0u64);
         while batches < min_steps || start.elapsed().as_secs_f64() < min_seconds {
@@ -548,6 +458,12 @@ fn env_alone(
             batches += 1;
         }
         let seconds = start.elapsed().as_secs_f64();
+        let env_alone = StageResult {
+            env_steps,
+            seconds,
+            sps: env_steps as f64 / seconds.max(1e-9),
+            phases: None,
+        };
         let stats = gather.close();
         if stats.actors_died > 0 {
             bail!(
@@ -556,11 +472,11 @@ fn env_alone(
                 layout.logs.display()
             );
         }
-        Ok(StageResult {
-            env_steps,
-            seconds,
-            sps: env_steps as f64 / seconds.max(1e-9),
-            phases: None,
+        Ok(EnvStages {
+            env_alone,
+            recorded,
+            alone_actors_up,
+            recording,
         })
     })();
     sup.stop(&["actor", "broker"], libc::SIGINT, Duration::from_secs(10));
@@ -683,32 +599,6 @@ fn pipeline(
 #[cfg(test)]
 mod tests {
     use std::path::Path;
-
-    use learner::train::VecEnv;
-
-    #[test]
-    fn the_synthetic_batch_resets_each_env_once_an_episode_at_its_own_steps() {
-        let view = sim::view::ViewConfig::default();
-        let mut env = super::SyntheticBatch::new(4, 8, 5, vec!["stop()".into()], &view);
-        let mut resets = vec![Vec::new(); 4];
-        for step in 0..20 {
-            for (b, o) in env.observe().unwrap().iter().enumerate() {
-                if o.reset && step > 0 {
-                    resets[b].push(step);
-                }
-            }
-            let fb = env.step(&vec!["stop()".to_string(); 4]).unwrap();
-            // An episode ends at the step before the frame that starts the next one.
-            for (b, f) in fb.iter().enumerate() {
-                assert_eq!(f.done, env.at_boundary(b, step + 1), "env {b} step {step}");
-            }
-        }
-        for r in &resets {
-            assert!(r.windows(2).all(|w| w[1] - w[0] == 5), "{resets:?}");
-        }
-        let firsts: Vec<usize> = resets.iter().map(|r| r[0]).collect();
-        assert_eq!(firsts, vec![5, 4, 3, 2], "{resets:?}");
-    }
 
     #[test]
     fn phase_means_weigh_episode_length_by_episodes() {
