@@ -253,7 +253,15 @@ pub fn run(cfg: LearnerConfig) -> Result<RunSummary, RunError> {
             } else {
                 None
             };
-            wait_for_actors(&mut gather, g.expect_actors, g.expect_actors_s)?;
+            let here = wait_for_actors(&mut gather, g.expect_actors, g.expect_actors_s)?;
+            if here < g.expect_actors {
+                tracing::warn!(
+                    here,
+                    expect = g.expect_actors,
+                    within_s = g.expect_actors_s,
+                    "not every actor joined; training starts with those here"
+                );
+            }
             let mut env = GatherEnv::new(gather, space, fallback, cfg.trainer.policy.image_size)?;
             train(&cfg, tokenizer, device, &mut env, eval)
         }
@@ -565,11 +573,13 @@ pub fn frame_checks(space: &[String], require_expert: bool) -> gather::FrameChec
     }
 }
 
-fn wait_for_actors(
+/// Waits, without stepping, until `expect` actors are in the batch or `within_s` has
+/// passed; the actors present.
+pub fn wait_for_actors(
     gather: &mut gather::Gather,
     expect: u32,
     within_s: u64,
-) -> Result<(), RunError> {
+) -> Result<u32, RunError> {
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(within_s);
     loop {
         gather.wait_step()?;
@@ -577,17 +587,8 @@ fn wait_for_actors(
         ids.sort_unstable();
         ids.dedup();
         let here = ids.len() as u32;
-        if here >= expect {
-            return Ok(());
-        }
-        if std::time::Instant::now() > deadline {
-            tracing::warn!(
-                here,
-                expect,
-                within_s,
-                "not every actor joined; training starts with those here"
-            );
-            return Ok(());
+        if here >= expect || std::time::Instant::now() > deadline {
+            return Ok(here);
         }
         std::thread::sleep(std::time::Duration::from_millis(50));
     }

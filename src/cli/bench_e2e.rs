@@ -422,21 +422,13 @@ fn env_alone(
         }
         // Joined without stepping, as the pipeline's learner waits: the recording then
         // starts from the actors' first episodes, the pipeline's own.
-        let joined_by = Instant::now() + Duration::from_secs(120);
-        loop {
-            gather.wait_step().context("gather (actors joining)")?;
-            if gather.layout().len() >= cfg.train.actors as usize {
-                break;
-            }
-            if Instant::now() > joined_by {
-                bail!(
-                    "only {} of {} actors joined within 120 s; see {}",
-                    gather.layout().len(),
-                    cfg.train.actors,
-                    layout.logs.display()
-                );
-            }
-            std::thread::sleep(Duration::from_millis(50));
+        let here = learner::run::wait_for_actors(&mut gather, cfg.train.actors, 120)?;
+        if here < cfg.train.actors {
+            bail!(
+                "only {here} of {} actors joined within 120 s; see {}",
+                cfg.train.actors,
+                layout.logs.display()
+            );
         }
         let image_size = cfg.learner.trainer.policy.image_size;
         let mut envs = learner::gather_env::GatherEnv::new(gather, space, fallback, image_size)
