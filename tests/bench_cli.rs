@@ -190,6 +190,7 @@ fn e2e_bench_names_the_bounding_stage() {
         assert!(p["update_s"].as_f64().unwrap() > 0.0, "{raw}");
         assert!(p["mean_context_tokens"].as_f64().unwrap() > 0.0, "{raw}");
     }
+    let tokens = |stage: &str| raw[stage]["phases"]["update_tokens"].as_f64().unwrap();
     // The learner alone replayed what the learner on the envs saw: the same steps, and
     // the same episode boundaries in the same iterations.
     let updates = 3;
@@ -200,9 +201,18 @@ fn e2e_bench_names_the_bounding_stage() {
         updates * rollout,
         "{raw}"
     );
+    // Two replays bracket the pipeline; the learner alone pools them.
+    for stage in ["learner_alone_before", "learner_alone_after"] {
+        assert_eq!(
+            raw[stage]["env_steps"].as_u64().unwrap(),
+            (updates - 1) * rollout * envs,
+            "{raw}"
+        );
+        assert_eq!(tokens(stage), tokens("pipeline"), "{raw}");
+    }
     assert_eq!(
         raw["learner_alone"]["env_steps"].as_u64().unwrap(),
-        (updates - 1) * rollout * envs,
+        2 * (updates - 1) * rollout * envs,
         "{raw}"
     );
     let episodes = |stage: &str| raw[stage]["phases"]["mean_episode_len"].as_f64().unwrap();
@@ -214,7 +224,6 @@ fn e2e_bench_names_the_bounding_stage() {
     );
     // And that was the pipeline's own work: the same seeds give the same episodes and
     // actions, so the updates fed the same tokens.
-    let tokens = |stage: &str| raw[stage]["phases"]["update_tokens"].as_f64().unwrap();
     assert_eq!(tokens("learner_alone"), tokens("pipeline"), "{raw}");
     assert_eq!(
         tokens("learner_alone_actors_up"),

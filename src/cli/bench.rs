@@ -661,7 +661,15 @@ fn e2e(args: &Args) -> anyhow::Result<Section> {
                 r.pipeline.env_steps, r.pipeline.seconds, r.learner_alone.env_steps, r.learner_alone.seconds, r.env_alone.env_steps, r.env_alone.seconds
             ),
             format!("seconds per iteration, {}", e2e_phases("pipeline", &r.pipeline)),
-            format!("seconds per iteration, {}", e2e_phases("learner alone", &r.learner_alone)),
+            format!(
+                "seconds per iteration, {}",
+                e2e_phases("learner alone (both replays)", &r.learner_alone)
+            ),
+            format!(
+                "learner alone just before the pipeline {:.1} SPS, just after {:.1} SPS: the \
+                 machine's drift over the pipeline's run",
+                r.learner_alone_before.sps, r.learner_alone_after.sps
+            ),
             format!(
                 "seconds per iteration, {} (recorded for the learner alone: {} steps)",
                 e2e_phases("learner in this process on the actors", &r.learner_on_envs),

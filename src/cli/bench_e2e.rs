@@ -162,7 +162,12 @@ pub struct E2eReport {
     pub cpu_affinity: run_config::CpuAffinity,
     pub judge: String,
     pub device: String,
+    /// The two replays that bracket the pipeline, pooled: the machine's speed drifts by
+    /// 20-35% over minutes here, and the bracket cancels a steady drift.
     pub learner_alone: StageResult,
+    /// The replay just before the pipeline, and the one just after it.
+    pub learner_alone_before: StageResult,
+    pub learner_alone_after: StageResult,
     /// The learner in this process on the env-alone stage's envs: the run the learner
     /// alone replays (the pipeline without its process boundary; not a baseline).
     pub learner_on_envs: StageResult,
@@ -203,10 +208,6 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
         std::fs::remove_dir_all(work).with_context(|| format!("emptying {}", work.display()))?;
     }
 
-    eprintln!("e2e: pipeline (askact train, {} iterations)", s.updates);
-    let pipeline = pipeline(s, &work.join("pipeline"), total_envs, rollout_len)?;
-    eprintln!("e2e: pipeline {:.1} SPS", pipeline.sps);
-
     let tokenizer = Arc::new(learner::tokenizer::Tokenizer::load_default(
         cfg.learner.tokenizer.as_deref(),
     )?);
@@ -232,8 +233,14 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
         "e2e: learner alone ({total_envs} envs, rollout {rollout_len}, replaying \
          {recorded_steps} recorded steps, {device:?})"
     );
-    let (learner_alone, _) = learner_alone(&cfg, &tokenizer, stages.recording, s.updates, device)?;
-    eprintln!("e2e: learner alone {:.1} SPS", learner_alone.sps);
+    let (before, recording) = learner_alone(&cfg, &tokenizer, stages.recording, s.updates, device)?;
+    eprintln!("e2e: learner alone (before) {:.1} SPS", before.stage.sps);
+    eprintln!("e2e: pipeline (askact train, {} iterations)", s.updates);
+    let pipeline = pipeline(s, &work.join("pipeline"), total_envs, rollout_len)?;
+    eprintln!("e2e: pipeline {:.1} SPS", pipeline.sps);
+    let (after, _) = learner_alone(&cfg, &tokenizer, recording, s.updates, device)?;
+    eprintln!("e2e: learner alone (after) {:.1} SPS", after.stage.sps);
+    let learner_alone = before.pooled(&after);
 
     let (bound_by, bound_sps) = if learner_alone.sps <= env_alone.sps {
         ("learner", learner_alone.sps)
@@ -243,7 +250,8 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
     let serial_sps = 1.0 / (1.0 / learner_alone.sps.max(1e-9) + 1.0 / env_alone.sps.max(1e-9));
     Ok(E2eReport {
         method: "learner alone = Trainer::iterate in this process replaying the observations \
-                 a learner built as the pipeline's saw on the real envs (no envs, no IPC); env \
+                 a learner built as the pipeline's saw on the real envs (no envs, no IPC), once \
+                 just before the pipeline and once just after, pooled; env \
                  alone = broker + actors as `askact train` starts them, into an in-process \
                  gather with a random policy (no learner); pipeline = \
                  `askact train` itself (checkpoint only at the end, no eval), SPS between the first \
@@ -265,8 +273,10 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
         serial_sps,
         ratio_vs_serial: pipeline.sps / serial_sps.max(1e-9),
         learner_alone,
-        learner_on_envs: stages.recorded,
-        learner_alone_actors_up: stages.alone_actors_up,
+        learner_alone_before: before.stage,
+        learner_alone_after: after.stage,
+        learner_on_envs: stages.recorded.stage,
+        learner_alone_actors_up: stages.alone_actors_up.stage,
         recorded_steps,
         env_alone,
         pipeline,
@@ -289,12 +299,33 @@ fn alone_trainer(
         .context("building the learner")
 }
 
+/// A timed learner stage and the iteration records its phase means came from.
+struct Timed {
+    stage: StageResult,
+    records: Vec<serde_json::Value>,
+}
+
+impl Timed {
+    /// Both stages as one: their steps over their seconds, phase means over all records.
+    fn pooled(&self, other: &Timed) -> StageResult {
+        let env_steps = self.stage.env_steps + other.stage.env_steps;
+        let seconds = self.stage.seconds + other.stage.seconds;
+        let records = [self.records.as_slice(), other.records.as_slice()].concat();
+        StageResult {
+            env_steps,
+            seconds,
+            sps: env_steps as f64 / seconds.max(1e-9),
+            phases: Some(PhaseMeans::from_records(&records, seconds)),
+        }
+    }
+}
+
 /// `updates` iterations of a fresh learner on `env`: the first untimed (warm-up).
 fn iterate_timed(
     trainer: &mut learner::train::Trainer,
     env: &mut dyn learner::train::VecEnv,
     updates: u64,
-) -> anyhow::Result<StageResult> {
+) -> anyhow::Result<Timed> {
     trainer.iterate(env).context("warm-up iteration")?;
     let start = Instant::now();
     let mut steps = 0u64;
@@ -305,12 +336,13 @@ fn iterate_timed(
         records.push(serde_json::to_value(&it).context("an iteration record")?);
     }
     let seconds = start.elapsed().as_secs_f64();
-    Ok(StageResult {
+    let stage = StageResult {
         env_steps: steps,
         seconds,
         sps: steps as f64 / seconds.max(1e-9),
         phases: Some(PhaseMeans::from_records(&records, seconds)),
-    })
+    };
+    Ok(Timed { stage, records })
 }
 
 /// The learner alone: a fresh learner, built as the recording one was, iterating on the
@@ -321,7 +353,7 @@ fn learner_alone(
     recording: learner::replay_env::Recording,
     updates: u64,
     device: Device,
-) -> anyhow::Result<(StageResult, learner::replay_env::Recording)> {
+) -> anyhow::Result<(Timed, learner::replay_env::Recording)> {
     let mut env = learner::replay_env::ReplayEnv::new(recording)?;
     let mut trainer = alone_trainer(cfg, tokenizer, env.n_envs(), device)?;
     let stage = iterate_timed(&mut trainer, &mut env, updates)?;
@@ -357,9 +389,9 @@ fn spawn_role(
 struct EnvStages {
     env_alone: StageResult,
     /// The learner in this process on the same envs (not timed against the others).
-    recorded: StageResult,
+    recorded: Timed,
     /// The learner alone's replay while the actors were still up.
-    alone_actors_up: StageResult,
+    alone_actors_up: Timed,
     recording: learner::replay_env::Recording,
 }
 
