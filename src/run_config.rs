@@ -408,12 +408,12 @@ mod tests {
         assert_eq!(l2.learner.trainer.ppo.ref_kl_coef, 0.1);
         assert_eq!(l2.learner.trainer.ppo.rollout_len, 64);
         assert_eq!(l2.learner.trainer.warm_start_rollout_len, 8);
-        // 500 cloning updates of 128 steps, then 120 of 1,024 (2 critic, 118 PPO).
+        // 500 cloning updates of 128 steps, then 240 of 1,024 (2 critic, 238 PPO).
         assert_eq!(
             l2.learner
                 .trainer
                 .updates_for_steps(l2.train.total_steps, 0, 0, 16),
-            620
+            740
         );
         assert_eq!(l1.learner.trainer.ppo.ref_kl_coef, 0.0);
         assert_eq!(l1.learner.trainer.policy.truncate_keep, 1.0);
