@@ -181,7 +181,7 @@ pub struct E2eReport {
     /// "learner" or "env": the slower stage alone.
     pub bound_by: String,
     pub bound_sps: f64,
-    /// pipeline ÷ slower stage alone (goal ≥ 0.90).
+    /// pipeline ÷ slower stage alone (goal ≥ 0.95).
     pub ratio_vs_bound: f64,
     /// 1 / (1/env + 1/learner): what the pipeline would reach if the stages never overlapped.
     pub serial_sps: f64,
@@ -306,17 +306,21 @@ struct Timed {
 }
 
 impl Timed {
-    /// Both stages as one: their steps over their seconds, phase means over all records.
-    fn pooled(&self, other: &Timed) -> StageResult {
-        let env_steps = self.stage.env_steps + other.stage.env_steps;
-        let seconds = self.stage.seconds + other.stage.seconds;
-        let records = [self.records.as_slice(), other.records.as_slice()].concat();
-        StageResult {
+    fn new(env_steps: u64, seconds: f64, records: Vec<serde_json::Value>) -> Self {
+        let stage = StageResult {
             env_steps,
             seconds,
             sps: env_steps as f64 / seconds.max(1e-9),
             phases: Some(PhaseMeans::from_records(&records, seconds)),
-        }
+        };
+        Timed { stage, records }
+    }
+
+    /// Both stages as one: their steps over their seconds, phase means over all records.
+    fn pooled(&self, other: &Timed) -> StageResult {
+        let records = [self.records.as_slice(), other.records.as_slice()].concat();
+        let steps = self.stage.env_steps + other.stage.env_steps;
+        Timed::new(steps, self.stage.seconds + other.stage.seconds, records).stage
     }
 }
 
@@ -335,14 +339,7 @@ fn iterate_timed(
         steps += it.rollout.steps as u64;
         records.push(serde_json::to_value(&it).context("an iteration record")?);
     }
-    let seconds = start.elapsed().as_secs_f64();
-    let stage = StageResult {
-        env_steps: steps,
-        seconds,
-        sps: steps as f64 / seconds.max(1e-9),
-        phases: Some(PhaseMeans::from_records(&records, seconds)),
-    };
-    Ok(Timed { stage, records })
+    Ok(Timed::new(steps, start.elapsed().as_secs_f64(), records))
 }
 
 /// The learner alone: a fresh learner, built as the recording one was, iterating on the
