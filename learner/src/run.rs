@@ -560,8 +560,6 @@ fn remember_if_best(dir: &std::path::Path, update: u64, summary: &crate::sim_sou
     }
 }
 
-/// Steps the gather until `expect` actors are in its batch, or `within_s` passed (then
-/// goes on with those there, and says so).
 /// What the learner's gather refuses: frames from another action space, indices outside
 /// it, and (while cloning) frames without an expert label.
 pub fn frame_checks(space: &[String], require_expert: bool) -> gather::FrameChecks {
