@@ -239,8 +239,8 @@ fn a_killed_actor_is_restarted_and_the_run_completes() {
     assert_eq!(env(end, "frames_dropped_duplicate"), 0.0, "{end}");
 }
 
-/// Frames the learner cannot train on (no expert label while cloning, or an action index
-/// outside the action space) are refused and counted; an actor that sends nothing else
+/// Frames the learner cannot train on (no expert label while cloning, a label the frame's
+/// valid actions leave out, or an action index outside the action space) are refused and counted; an actor that sends nothing else
 /// stops the run with an error naming it, instead of stalling the lock-step batch.
 #[test]
 fn frames_without_labels_or_with_bad_action_indices_are_refused_by_name() {
@@ -249,6 +249,10 @@ fn frames_without_labels_or_with_bad_action_indices_are_refused_by_name() {
         (
             "action_index_out_of_range",
             "an action index outside the action space",
+        ),
+        (
+            "expert_not_valid",
+            "an expert label outside the frame's valid actions",
         ),
     ] {
         let tmp = tempfile::tempdir().unwrap();

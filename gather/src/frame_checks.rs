@@ -13,7 +13,8 @@ pub struct FrameChecks {
     /// `shm_schema::action_space_hash` of that space: indices made from another list
     /// (another `[sim]` or build) are refused (0 = unchecked).
     pub action_space_hash: u64,
-    /// Refuse frames without the expert's action (a cloning warm start needs it).
+    /// Refuse frames without the expert's action, or with one their valid actions leave
+    /// out (a cloning warm start forces it).
     pub require_expert: bool,
     /// This many refusals in a row from one env end the step with an error (an actor
     /// that never sends a usable frame would otherwise stall the lock-step batch);
@@ -42,6 +43,14 @@ impl FrameChecks {
         let valid = header.valid_actions().unwrap_or(&[]);
         if expert.is_some_and(out) || valid.iter().any(|&i| out(u32::from(i))) {
             return Some("an action index outside the action space");
+        }
+        // A warm start forces the label, and one the frame does not offer cannot be
+        // decoded (a truncated list may leave it out).
+        let listed = self.require_expert
+            && !valid.is_empty()
+            && !header.has(shm_schema::obs_flags::VALID_ACTIONS_TRUNCATED);
+        if listed && expert.is_some_and(|e| !valid.iter().any(|&i| u32::from(i) == e)) {
+            return Some("an expert label outside the frame's valid actions");
         }
         None
     }
@@ -102,7 +111,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn frame_checks_refuse_missing_labels_and_indices_outside_the_space() {
+    fn frame_checks_refuse_missing_labels_unoffered_labels_and_indices_outside_the_space() {
         let checks = FrameChecks {
             action_space: 10,
             action_space_hash: 0,
@@ -115,6 +124,14 @@ mod tests {
         h.expert_action = 3;
         h.set_valid_actions(&[0, 3, 9]);
         assert_eq!(checks.refuse(&h), None);
+        h.set_valid_actions(&[0, 9]);
+        assert_eq!(
+            checks.refuse(&h),
+            Some("an expert label outside the frame's valid actions")
+        );
+        h.flags |= shm_schema::obs_flags::VALID_ACTIONS_TRUNCATED;
+        assert_eq!(checks.refuse(&h), None);
+        h.flags = 0;
         h.set_valid_actions(&[0, 10]);
         assert!(checks.refuse(&h).is_some_and(|r| r.contains("outside")));
         h.set_valid_actions(&[1]);

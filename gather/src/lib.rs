@@ -155,7 +155,7 @@ pub struct GatherStats {
     pub episodes_done: u64,
     pub episodes_succeeded: u64,
     /// Frames refused by [`FrameChecks`]: no expert label; an action index outside the
-    /// action space or into another one.
+    /// action space or into another one, or an expert label the frame does not offer.
     pub dropped_no_expert: u64,
     pub dropped_bad_action_index: u64,
     pub seqs: Vec<SeqRecord>,

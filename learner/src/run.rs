@@ -561,7 +561,8 @@ fn remember_if_best(dir: &std::path::Path, update: u64, summary: &crate::sim_sou
 }
 
 /// What the learner's gather refuses: frames from another action space, indices outside
-/// it, and (while cloning) frames without an expert label.
+/// it, and (in a run that clones) frames without an expert label or with one they do not
+/// offer.
 pub fn frame_checks(space: &[String], require_expert: bool) -> gather::FrameChecks {
     gather::FrameChecks {
         action_space: u32::try_from(space.len()).unwrap_or(u32::MAX),

@@ -293,7 +293,8 @@ fn fetch_draft(
                 .collect();
             options.shuffle(rng);
             options.truncate(3);
-            let choice = options[0].clone();
+            // None: `names_task_receptacles` refuses the draft.
+            let choice = options.first().cloned().unwrap_or_default();
             preferences.push(PreferenceSpec {
                 category: cat.to_string(),
                 options,
@@ -389,7 +390,7 @@ fn clutter_draft(scene: &Scene, rng: &mut ChaCha8Rng, hard: bool, gen: &Generati
                 .collect();
             options.shuffle(rng);
             options.truncate(3);
-            let choice = options[0].clone();
+            let choice = options.first().cloned().unwrap_or_default();
             preferences.push(PreferenceSpec {
                 category: cat.to_string(),
                 options,
@@ -515,6 +516,28 @@ fn draft(
     }
 }
 
+/// Whether every receptacle `d` names is one of `scene`'s. The drafts fall back to a
+/// fixed name ("sofa", "kitchen counter") or an empty choice where a drafting scene limited
+/// by `max_rooms` lacks what they need; such a task would send the expert out of the task
+/// rooms, to actions the view never shows.
+fn names_task_receptacles(d: &Draft, scene: &Scene) -> bool {
+    let known = |name: &str| scene.receptacles.iter().any(|r| r.name == name);
+    let goal_names = d.goals.iter().flat_map(|g| match g {
+        Goal::Fetch { destination, .. } => vec![destination.as_deref()],
+        Goal::Clutter {
+            source,
+            destination,
+            ..
+        } => vec![Some(source.as_str()), destination.as_deref()],
+        Goal::MoveAll { .. } => Vec::new(),
+    });
+    d.objects.iter().all(|o| known(&o.receptacle))
+        && goal_names.flatten().all(known)
+        && d.preferences.iter().all(|p| {
+            !p.options.is_empty() && known(&p.choice) && p.options.iter().all(|o| known(o))
+        })
+}
+
 /// Checks an env: every relevant object can be seen from its receptacle (opened).
 fn relevant_visible(mut probe: Env) -> bool {
     for i in probe.relevant_objects() {
@@ -572,11 +595,12 @@ pub fn generate_episodes(
                 slot.insert((scene, occ));
             }
             let (scene, occ) = &scenes[&scene_seed];
-            let d = if gen.max_rooms == 0 {
-                draft(scene, &mut rng, task_type, hard, gen)
-            } else {
-                draft(&drafting_scene(scene, gen), &mut rng, task_type, hard, gen)
-            };
+            let limited = (gen.max_rooms != 0).then(|| drafting_scene(scene, gen));
+            let drafting = limited.as_ref().unwrap_or(scene);
+            let d = draft(drafting, &mut rng, task_type, hard, gen);
+            if !names_task_receptacles(&d, drafting) {
+                continue;
+            }
             // A fetch whose destination is a candidate's home is no task (only a
             // drafting scene limited by `max_rooms` can run out of other surfaces).
             let trivial = d.goals.iter().any(|g| match g {

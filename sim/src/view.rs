@@ -275,6 +275,34 @@ mod tests {
     }
 
     #[test]
+    fn with_every_task_type_in_two_rooms_the_expert_stays_in_the_shown_actions() {
+        // Clutter and preference drafts fell back to receptacles outside the task rooms
+        // ("kitchen counter"), and the learner stopped on the label.
+        let mut cfg = SimConfig::default();
+        cfg.generation.max_rooms = 2;
+        cfg.generation.max_k = 7;
+        cfg.generation.max_targets = 2;
+        for split in [crate::Split::Train, crate::Split::UnseenTasks] {
+            for spec in &crate::generate_episodes(split, 280, 7, &cfg).unwrap() {
+                let mut env = Env::new(spec, &cfg).unwrap();
+                let mut view = EpisodeView::new(&env);
+                while !env.is_done() {
+                    let expert = view.expert_action(&env, &cfg);
+                    let shown = EpisodeView::actions(&env, &cfg);
+                    assert!(
+                        shown.contains(&expert),
+                        "{} ({:?}): {expert} is not shown",
+                        spec.episode_id,
+                        spec.task_type
+                    );
+                    env.step_with_oracle(&expert);
+                    view.after_step(&env);
+                }
+            }
+        }
+    }
+
+    #[test]
     fn text_lines_follow_the_config() {
         let mut cfg = small_world();
         let spec = &crate::generate_episodes(crate::Split::Train, 1, 0, &cfg).unwrap()[0];

@@ -114,6 +114,8 @@ pub enum WireFault {
     NoExpertLabel,
     /// A valid-action index past any action space.
     ActionIndexOutOfRange,
+    /// An expert label the frame's valid actions leave out.
+    ExpertNotValid,
 }
 
 impl Default for ActorConfig {

@@ -207,6 +207,15 @@ impl Actor<'_> {
             Some(WireFault::ActionIndexOutOfRange) => {
                 header.set_valid_actions(&[u16::MAX]);
             }
+            Some(WireFault::ExpertNotValid) => {
+                let others: Vec<u16> = view
+                    .valid_actions
+                    .iter()
+                    .copied()
+                    .filter(|&i| u32::from(i) != header.expert_action)
+                    .collect();
+                header.set_valid_actions(&others);
+            }
             None => {}
         }
         header.n_proprio = slot.env.proprio(&mut header.proprio[..MAX_PROPRIO]) as u32;
