@@ -165,7 +165,10 @@ fn e2e_bench_names_the_bounding_stage() {
     let dir = tempfile::tempdir().unwrap();
     // Three iterations of 4 steps: the default world's 12-step limit ends every episode
     // by the last, so the timed ones hold finished episodes.
-    let out = bench(&["e2e", "--quick", "--e2e-updates", "3"], dir.path());
+    let out = bench(
+        &["e2e", "--quick", "--e2e-updates", "3", "--e2e-rounds", "2"],
+        dir.path(),
+    );
     ok(&out);
     let report = read_json(&dir.path().join("bench-e2e.json"));
     assert!(check_rows(&report) >= 3);
@@ -178,6 +181,22 @@ fn e2e_bench_names_the_bounding_stage() {
     }
     let ratio = raw["ratio_vs_bound"].as_f64().unwrap();
     assert!(ratio.is_finite() && ratio > 0.0, "{raw}");
+    // Two rounds, each pipeline between two replays; the headline is the lower middle.
+    let rounds = raw["rounds"].as_array().unwrap();
+    assert_eq!(rounds.len(), 2, "{raw}");
+    let round_ratio = |i: usize| rounds[i]["ratio_vs_bound"].as_f64().unwrap();
+    assert_eq!(ratio, round_ratio(0).min(round_ratio(1)), "{raw}");
+    let median = raw["median_round"].as_u64().unwrap() as usize;
+    assert_eq!(
+        rounds[median]["pipeline_sps"], raw["pipeline"]["sps"],
+        "{raw}"
+    );
+    assert_eq!(
+        rounds[1]["learner_before_sps"], rounds[0]["learner_after_sps"],
+        "{raw}"
+    );
+    assert!(raw["ratio_min"].as_f64().unwrap() <= ratio, "{raw}");
+    assert!(raw["ratio_max"].as_f64().unwrap() >= ratio, "{raw}");
     // Every learner stage says where its time went.
     for stage in [
         "pipeline",
@@ -246,6 +265,10 @@ fn bad_targets_and_settings_are_named() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("at least 2 PPO iterations"), "{err}");
+    let out = bench(&["e2e", "--e2e-rounds", "0"], dir.path());
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("at least 1 round"), "{err}");
     let out = bench(&["transport", "--actors", "0"], dir.path());
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);

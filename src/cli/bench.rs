@@ -85,6 +85,10 @@ pub struct Args {
     /// warm-up (default 6, 3 with --quick).
     #[arg(long)]
     pub e2e_updates: Option<u64>,
+    /// e2e: pipeline runs, each between two replays of the learner alone; the report's
+    /// ratio is the median round's (the machine's speed drifts over minutes).
+    #[arg(long, default_value_t = 1)]
+    pub e2e_rounds: u32,
     /// Learner: steps per synthetic episode (rung 1's are about 8, rung 2's about 22). When
     /// the config turns on the perception or state line, each step also gets a fixed
     /// rung-2-sized sample of that line.
@@ -614,6 +618,7 @@ fn e2e(args: &Args) -> anyhow::Result<Section> {
         config: args.config.clone(),
         sets,
         updates: args.e2e_updates.unwrap_or(if args.quick { 3 } else { 6 }),
+        rounds: args.e2e_rounds,
         env_min_seconds: if args.quick { 0.5 } else { 3.0 },
         work_dir: args.out.join("e2e-work"),
     };
@@ -669,6 +674,18 @@ fn e2e(args: &Args) -> anyhow::Result<Section> {
                 "learner alone just before the pipeline {:.1} SPS, just after {:.1} SPS: the \
                  machine's drift over the pipeline's run",
                 r.learner_alone_before.sps, r.learner_alone_after.sps
+            ),
+            format!(
+                "{} round(s), pipeline ÷ slower stage alone: {} (median round {}; range {:.2} to {:.2})",
+                r.rounds.len(),
+                r.rounds
+                    .iter()
+                    .map(|x| format!("{:.2}", x.ratio_vs_bound))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                r.median_round + 1,
+                r.ratio_min,
+                r.ratio_max
             ),
             format!(
                 "seconds per iteration, {} (recorded for the learner alone: {} steps)",

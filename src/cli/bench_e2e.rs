@@ -41,6 +41,8 @@ pub struct E2eSettings {
     pub sets: Vec<String>,
     /// PPO iterations the pipeline and the learner-alone stage run (the first is warm-up).
     pub updates: u64,
+    /// Pipeline runs, each followed by a replay: replay, pipeline, replay, pipeline, ...
+    pub rounds: u32,
     /// The env-alone stage runs at least this long (it is fast; short runs are noisy).
     pub env_min_seconds: f64,
     /// Run directories and logs of the env-alone and pipeline stages (emptied first).
@@ -146,6 +148,18 @@ impl PhaseMeans {
     }
 }
 
+/// One pipeline run and the replays just before and just after it.
+#[derive(Debug, Clone, Serialize)]
+pub struct E2eRound {
+    pub pipeline_sps: f64,
+    pub learner_before_sps: f64,
+    pub learner_after_sps: f64,
+    /// The two replays pooled.
+    pub learner_sps: f64,
+    /// pipeline ÷ the slower stage alone, the learner as this round's replays.
+    pub ratio_vs_bound: f64,
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct E2eReport {
     pub method: &'static str,
@@ -162,12 +176,17 @@ pub struct E2eReport {
     pub cpu_affinity: run_config::CpuAffinity,
     pub judge: String,
     pub device: String,
-    /// The two replays that bracket the pipeline, pooled: the machine's speed drifts by
-    /// 20-35% over minutes here, and the bracket cancels a steady drift.
+    /// The two replays that bracket the median round's pipeline, pooled: the machine's
+    /// speed drifts by 20-35% over minutes here, and the bracket cancels a steady drift.
     pub learner_alone: StageResult,
-    /// The replay just before the pipeline, and the one just after it.
+    /// The replay just before that pipeline, and the one just after it.
     pub learner_alone_before: StageResult,
     pub learner_alone_after: StageResult,
+    /// Every round in order; the stages above are the median round's (by its ratio; the
+    /// lower middle of an even count).
+    pub rounds: Vec<E2eRound>,
+    /// Index into `rounds` of the median round.
+    pub median_round: usize,
     /// The learner in this process on the env-alone stage's envs: the run the learner
     /// alone replays (the pipeline without its process boundary; not a baseline).
     pub learner_on_envs: StageResult,
@@ -178,11 +197,15 @@ pub struct E2eReport {
     pub recorded_steps: usize,
     pub env_alone: StageResult,
     pub pipeline: StageResult,
-    /// "learner" or "env": the slower stage alone.
+    /// "learner" or "env": the slower stage alone (every replay pooled against env alone).
     pub bound_by: String,
+    /// The median round's slower stage alone.
     pub bound_sps: f64,
-    /// pipeline ÷ slower stage alone (goal ≥ 0.95).
+    /// The median round's pipeline ÷ its slower stage alone (goal ≥ 0.95).
     pub ratio_vs_bound: f64,
+    /// The lowest and highest round's ratio.
+    pub ratio_min: f64,
+    pub ratio_max: f64,
     /// 1 / (1/env + 1/learner): what the pipeline would reach if the stages never overlapped.
     pub serial_sps: f64,
     pub ratio_vs_serial: f64,
@@ -191,6 +214,9 @@ pub struct E2eReport {
 pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
     if s.updates < 2 {
         bail!("e2e needs at least 2 PPO iterations (the first is warm-up)");
+    }
+    if s.rounds < 1 {
+        bail!("e2e needs at least 1 round");
     }
     let cfg: RunConfig = crate::config::load(s.config.as_deref(), &s.sets)?;
     if !matches!(cfg.learner.source, learner::run::EnvSource::Gather(_)) {
@@ -233,29 +259,82 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
         "e2e: learner alone ({total_envs} envs, rollout {rollout_len}, replaying \
          {recorded_steps} recorded steps, {device:?})"
     );
-    let (before, recording) = learner_alone(&cfg, &tokenizer, stages.recording, s.updates, device)?;
-    eprintln!("e2e: learner alone (before) {:.1} SPS", before.stage.sps);
-    eprintln!("e2e: pipeline (askact train, {} iterations)", s.updates);
-    let pipeline = pipeline(s, &work.join("pipeline"), total_envs, rollout_len)?;
-    eprintln!("e2e: pipeline {:.1} SPS", pipeline.sps);
-    let (after, _) = learner_alone(&cfg, &tokenizer, recording, s.updates, device)?;
-    eprintln!("e2e: learner alone (after) {:.1} SPS", after.stage.sps);
-    let learner_alone = before.pooled(&after);
-
-    let (bound_by, bound_sps) = if learner_alone.sps <= env_alone.sps {
-        ("learner", learner_alone.sps)
+    let (first, mut recording) =
+        learner_alone(&cfg, &tokenizer, stages.recording, s.updates, device)?;
+    eprintln!("e2e: learner alone {:.1} SPS", first.stage.sps);
+    // replay, pipeline, replay, pipeline, ...: each pipeline between two replays.
+    let mut replays = vec![first];
+    let mut pipelines = Vec::new();
+    for round in 1..=s.rounds {
+        eprintln!(
+            "e2e: round {round}/{}: pipeline (askact train, {} iterations)",
+            s.rounds, s.updates
+        );
+        let dir = work.join(format!("pipeline-{round}"));
+        let p = pipeline(s, &dir, total_envs, rollout_len)?;
+        eprintln!("e2e: pipeline {:.1} SPS", p.sps);
+        let (after, back) = learner_alone(&cfg, &tokenizer, recording, s.updates, device)?;
+        recording = back;
+        eprintln!("e2e: learner alone {:.1} SPS", after.stage.sps);
+        pipelines.push(p);
+        replays.push(after);
+    }
+    let all_replays: u64 = replays.iter().map(|r| r.stage.env_steps).sum();
+    let all_seconds: f64 = replays.iter().map(|r| r.stage.seconds).sum();
+    let bound_by = if all_replays as f64 / all_seconds.max(1e-9) <= env_alone.sps {
+        "learner"
     } else {
-        ("env", env_alone.sps)
+        "env"
+    };
+    let rounds: Vec<E2eRound> = pipelines
+        .iter()
+        .zip(replays.windows(2))
+        .map(|(p, pair)| {
+            let learner_sps = pair[0].pooled(&pair[1]).sps;
+            let bound = if bound_by == "learner" {
+                learner_sps
+            } else {
+                env_alone.sps
+            };
+            E2eRound {
+                pipeline_sps: p.sps,
+                learner_before_sps: pair[0].stage.sps,
+                learner_after_sps: pair[1].stage.sps,
+                learner_sps,
+                ratio_vs_bound: p.sps / bound.max(1e-9),
+            }
+        })
+        .collect();
+    let mut order: Vec<usize> = (0..rounds.len()).collect();
+    order.sort_by(|&a, &b| {
+        rounds[a]
+            .ratio_vs_bound
+            .total_cmp(&rounds[b].ratio_vs_bound)
+    });
+    let median_round = order[(order.len() - 1) / 2];
+    let ratios = || rounds.iter().map(|r| r.ratio_vs_bound);
+    let (ratio_min, ratio_max) = (
+        ratios().fold(f64::INFINITY, f64::min),
+        ratios().fold(f64::NEG_INFINITY, f64::max),
+    );
+    let (before, after) = (&replays[median_round], &replays[median_round + 1]);
+    let learner_alone = before.pooled(after);
+    let pipeline = pipelines.swap_remove(median_round);
+    let bound_sps = if bound_by == "learner" {
+        learner_alone.sps
+    } else {
+        env_alone.sps
     };
     let serial_sps = 1.0 / (1.0 / learner_alone.sps.max(1e-9) + 1.0 / env_alone.sps.max(1e-9));
     Ok(E2eReport {
         method: "learner alone = Trainer::iterate in this process replaying the observations \
-                 a learner built as the pipeline's saw on the real envs (no envs, no IPC), once \
-                 just before the pipeline and once just after, pooled; env \
+                 a learner built as the pipeline's saw on the real envs (no envs, no IPC), just \
+                 before and just after each pipeline run, the two pooled; env \
                  alone = broker + actors as `askact train` starts them, into an in-process \
                  gather with a random policy (no learner); pipeline = \
                  `askact train` itself (checkpoint only at the end, no eval), SPS between the first \
-                 and last learner iteration records (metrics file polled every 10 ms)",
+                 and last learner iteration records (metrics file polled every 10 ms); the ratio \
+                 is the median round's",
         actors: cfg.train.actors,
         envs_per_actor: cfg.actor.n_envs,
         total_envs,
@@ -270,11 +349,15 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
         bound_by: bound_by.into(),
         bound_sps,
         ratio_vs_bound: pipeline.sps / bound_sps.max(1e-9),
+        ratio_min,
+        ratio_max,
         serial_sps,
         ratio_vs_serial: pipeline.sps / serial_sps.max(1e-9),
         learner_alone,
-        learner_alone_before: before.stage,
-        learner_alone_after: after.stage,
+        learner_alone_before: before.stage.clone(),
+        learner_alone_after: after.stage.clone(),
+        rounds,
+        median_round,
         learner_on_envs: stages.recorded.stage,
         learner_alone_actors_up: stages.alone_actors_up.stage,
         recorded_steps,
