@@ -181,6 +181,8 @@ fn e2e_bench_names_the_bounding_stage() {
     }
     let ratio = raw["ratio_vs_bound"].as_f64().unwrap();
     assert!(ratio.is_finite() && ratio > 0.0, "{raw}");
+    // The learner stages run at the pipeline's threads (configs/default.toml: one).
+    assert_eq!(raw["learner_threads"].as_i64(), Some(1), "{raw}");
     // Two rounds, each pipeline between two replays; the headline is the lower middle.
     let rounds = raw["rounds"].as_array().unwrap();
     assert_eq!(rounds.len(), 2, "{raw}");

@@ -212,13 +212,11 @@ pub fn run(cfg: LearnerConfig) -> Result<RunSummary, RunError> {
         Device::Cpu
     };
     let tokenizer = Arc::new(Tokenizer::load_default(cfg.tokenizer.as_deref())?);
-    if cfg.threads > 0 {
-        tch::set_num_threads(i32::try_from(cfg.threads).unwrap_or(i32::MAX));
-    }
+    let threads = set_threads(cfg.threads);
     tracing::info!(
         ?device,
         policy = %cfg.trainer.policy.name,
-        threads = tch::get_num_threads(),
+        threads,
         "learner starting"
     );
     match &cfg.source {
@@ -558,6 +556,14 @@ fn remember_if_best(dir: &std::path::Path, update: u64, summary: &crate::sim_sou
             tracing::warn!(dir = %dir.display(), "cannot record the best checkpoint: {e}");
         }
     }
+}
+
+/// Sets libtorch's CPU threads to `threads` (0 = leave its default); the count in force.
+pub fn set_threads(threads: usize) -> i32 {
+    if threads > 0 {
+        tch::set_num_threads(i32::try_from(threads).unwrap_or(i32::MAX));
+    }
+    tch::get_num_threads()
 }
 
 /// What the learner's gather refuses: frames from another action space, indices outside

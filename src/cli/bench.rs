@@ -626,8 +626,8 @@ fn e2e(args: &Args) -> anyhow::Result<Section> {
     Ok(Section {
         target: "e2e".into(),
         method: format!(
-            "{} actor(s) × {} envs at {}x{}, policy `{}`, rollout {}, judge {}, {}, collection {}, {}. {}.",
-            r.actors, r.envs_per_actor, r.height, r.width, r.policy, r.rollout_len, r.judge, r.device,
+            "{} actor(s) × {} envs at {}x{}, policy `{}`, rollout {}, judge {}, {}, {} torch thread(s) in every learner stage, collection {}, {}. {}.",
+            r.actors, r.envs_per_actor, r.height, r.width, r.policy, r.rollout_len, r.judge, r.device, r.learner_threads,
             if r.overlap { "beside the update (overlap)" } else { "then update (synchronous)" },
             match r.cpu_affinity {
                 crate::run_config::CpuAffinity::Off => "every role on every CPU",

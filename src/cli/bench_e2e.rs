@@ -176,6 +176,8 @@ pub struct E2eReport {
     pub cpu_affinity: run_config::CpuAffinity,
     pub judge: String,
     pub device: String,
+    /// libtorch's CPU threads in every learner stage: the pipeline's `learner.threads`.
+    pub learner_threads: i32,
     /// The two replays that bracket the median round's pipeline, pooled: the machine's
     /// speed drifts by 20-35% over minutes here, and the bracket cancels a steady drift.
     pub learner_alone: StageResult,
@@ -229,6 +231,9 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
     } else {
         Device::Cpu
     };
+    // The learner stages run at the pipeline's learner's threads: until 2026-12-25 they
+    // ran at libtorch's default (two here) against the pipeline's one.
+    let learner_threads = learner::run::set_threads(cfg.learner.threads);
     let work = &s.work_dir;
     if work.exists() {
         std::fs::remove_dir_all(work).with_context(|| format!("emptying {}", work.display()))?;
@@ -346,6 +351,7 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
         cpu_affinity: cfg.train.cpu_affinity,
         judge: format!("{:?}", cfg.broker.judge.mode).to_lowercase(),
         device: format!("{device:?}"),
+        learner_threads,
         bound_by: bound_by.into(),
         bound_sps,
         ratio_vs_bound: pipeline.sps / bound_sps.max(1e-9),
