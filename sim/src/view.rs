@@ -145,8 +145,9 @@ impl EpisodeView {
     }
 }
 
-/// The task room's receptacles in the order the explorer searches them: open
-/// surfaces, then (where `open(` is allowed) containers.
+/// The task room's receptacles in the order the explorer searches them: the source a
+/// clutter instruction names, then open surfaces, then (where `open(` is allowed)
+/// containers.
 fn search_order(env: &Env, cfg: &SimConfig) -> Vec<usize> {
     let world = env.world();
     let prefixes = &cfg.view.action_prefixes;
@@ -160,7 +161,23 @@ fn search_order(env: &Env, cfg: &SimConfig) -> Vec<usize> {
     let containers = in_room
         .iter()
         .filter(|&&ri| may_open && world.receptacles[ri].articulated);
-    surfaces.chain(containers).copied().collect()
+    // Not privileged: the instruction says where the clutter is.
+    let source = env.spec().goals.iter().find_map(|g| match g {
+        crate::Goal::Clutter { source, .. } => in_room
+            .iter()
+            .copied()
+            .find(|&ri| world.receptacles[ri].name == *source),
+        _ => None,
+    });
+    source
+        .into_iter()
+        .chain(
+            surfaces
+                .chain(containers)
+                .copied()
+                .filter(|&ri| Some(ri) != source),
+        )
+        .collect()
 }
 
 /// "Seen: red cup on the sofa, blue cup on the sofa": the objects seen so far,
@@ -300,6 +317,29 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_explorer_searches_the_clutter_source_the_instruction_names_first() {
+        let mut cfg = SimConfig::default();
+        cfg.generation.task_types = vec![crate::TaskType::CleanClutter];
+        let mut searched = 0;
+        for spec in &crate::generate_episodes(crate::Split::Train, 16, 4, &cfg).unwrap() {
+            let Some(crate::Goal::Clutter { source, .. }) = spec.goals.first() else {
+                panic!("{spec:?}");
+            };
+            let env = Env::new(spec, &cfg).unwrap();
+            let at_source = env.at().map(|ri| &env.world().receptacles[ri].name) == Some(source);
+            // With clutter in view the explorer hands over to the expert.
+            let in_view = env.relevant_objects().into_iter().any(|i| env.seen(i));
+            if at_source || in_view {
+                continue;
+            }
+            let first = EpisodeView::new(&env).expert_action(&env, &cfg);
+            assert_eq!(first, format!("nav({source})"), "{}", spec.instruction);
+            searched += 1;
+        }
+        assert!(searched > 0);
     }
 
     #[test]
