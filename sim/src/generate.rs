@@ -293,7 +293,7 @@ fn fetch_draft(
                 .collect();
             options.shuffle(rng);
             options.truncate(3);
-            // None: `names_task_receptacles` refuses the draft.
+            // No option: `names_task_receptacles` refuses the draft.
             let choice = options.first().cloned().unwrap_or_default();
             preferences.push(PreferenceSpec {
                 category: cat.to_string(),
