@@ -291,22 +291,24 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
     } else {
         "env"
     };
+    let bound = |learner_sps: f64| {
+        if bound_by == "learner" {
+            learner_sps
+        } else {
+            env_alone.sps
+        }
+    };
     let rounds: Vec<E2eRound> = pipelines
         .iter()
         .zip(replays.windows(2))
         .map(|(p, pair)| {
             let learner_sps = pair[0].pooled(&pair[1]).sps;
-            let bound = if bound_by == "learner" {
-                learner_sps
-            } else {
-                env_alone.sps
-            };
             E2eRound {
                 pipeline_sps: p.sps,
                 learner_before_sps: pair[0].stage.sps,
                 learner_after_sps: pair[1].stage.sps,
                 learner_sps,
-                ratio_vs_bound: p.sps / bound.max(1e-9),
+                ratio_vs_bound: p.sps / bound(learner_sps).max(1e-9),
             }
         })
         .collect();
@@ -325,11 +327,8 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
     let (before, after) = (&replays[median_round], &replays[median_round + 1]);
     let learner_alone = before.pooled(after);
     let pipeline = pipelines.swap_remove(median_round);
-    let bound_sps = if bound_by == "learner" {
-        learner_alone.sps
-    } else {
-        env_alone.sps
-    };
+    let bound_sps = bound(learner_alone.sps);
+    let ratio_vs_bound = rounds[median_round].ratio_vs_bound;
     let serial_sps = 1.0 / (1.0 / learner_alone.sps.max(1e-9) + 1.0 / env_alone.sps.max(1e-9));
     Ok(E2eReport {
         method: "learner alone = Trainer::iterate in this process replaying the observations \
@@ -354,7 +353,7 @@ pub fn run(s: &E2eSettings) -> anyhow::Result<E2eReport> {
         learner_threads,
         bound_by: bound_by.into(),
         bound_sps,
-        ratio_vs_bound: pipeline.sps / bound_sps.max(1e-9),
+        ratio_vs_bound,
         ratio_min,
         ratio_max,
         serial_sps,
