@@ -4,6 +4,7 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
+use crate::ppo::SKILLS;
 use crate::tb::{EventWriter, TbError};
 use crate::train::IterationStats;
 
@@ -69,6 +70,30 @@ pub fn scalars(s: &IterationStats) -> Vec<(&'static str, f32)> {
     }
     if u.bc_loss != 0.0 {
         v.push(("losses/bc_loss", u.bc_loss as f32));
+    }
+    const NLL_TAGS: [&str; SKILLS.len()] = [
+        "bc_by_skill/nav",
+        "bc_by_skill/pick",
+        "bc_by_skill/place",
+        "bc_by_skill/open",
+        "bc_by_skill/close",
+        "bc_by_skill/ask",
+        "bc_by_skill/stop",
+    ];
+    const SHARE_TAGS: [&str; SKILLS.len()] = [
+        "bc_share/nav",
+        "bc_share/pick",
+        "bc_share/place",
+        "bc_share/open",
+        "bc_share/close",
+        "bc_share/ask",
+        "bc_share/stop",
+    ];
+    for k in 0..SKILLS.len() {
+        if let Some((nll, share)) = u.bc_by_skill.mean_and_share(k) {
+            v.push((NLL_TAGS[k], nll as f32));
+            v.push((SHARE_TAGS[k], share as f32));
+        }
     }
     if u.ref_kl != 0.0 {
         v.push(("losses/ref_kl", u.ref_kl as f32));

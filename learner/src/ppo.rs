@@ -248,6 +248,8 @@ pub struct UpdateStats {
     pub grad_norm: f64,
     /// The expert-label NLL (cloning, or PPO's `bc_coef` term); 0 without labels.
     pub bc_loss: f64,
+    /// Cloning's label NLL (per token) by the label's skill.
+    pub bc_by_skill: SkillNll,
     /// The auxiliary next-token NLL of the contexts' text (`context_lm_coef`); 0 when off.
     pub context_lm_loss: f64,
     /// The KL estimate to the reference policy (`ref_kl_coef`), k3 whatever
@@ -259,6 +261,37 @@ pub struct UpdateStats {
     pub epochs: usize,
     /// Where the update's wall time went, in seconds.
     pub perf: UpdatePerf,
+}
+
+/// The action grammar's skills, as the labels' text starts (`nav(`, …).
+pub const SKILLS: [&str; 7] = ["nav", "pick", "place", "open", "close", "ask", "stop"];
+
+/// A label NLL summed and counted by skill ([`SKILLS`]'s order), over an update's
+/// epochs and minibatches: which skill a cloning loss that does not fall comes from.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct SkillNll {
+    pub sum: [f64; SKILLS.len()],
+    pub count: [u64; SKILLS.len()],
+}
+
+impl SkillNll {
+    /// Counts `nll` under the skill `label` starts with; a label of no skill is left out.
+    pub fn add(&mut self, label: &str, nll: f64) {
+        let skill = SKILLS
+            .iter()
+            .position(|s| label.strip_prefix(s).is_some_and(|r| r.starts_with('(')));
+        if let Some(k) = skill {
+            self.sum[k] += nll;
+            self.count[k] += 1;
+        }
+    }
+
+    /// The mean NLL of skill `k`, and its share of the labels; None without labels of it.
+    pub fn mean_and_share(&self, k: usize) -> Option<(f64, f64)> {
+        let total: u64 = self.count.iter().sum();
+        let n = *self.count.get(k)?;
+        (n > 0).then(|| (self.sum[k] / n as f64, n as f64 / total as f64))
+    }
 }
 
 /// Seconds of one update by phase (`perf/*` scalars).
@@ -428,6 +461,14 @@ pub fn update(
                     scored.value,
                     scored.context_lm,
                 );
+                if objective == Objective::Clone {
+                    // A float [N] tensor converts; were it not, this update logs no split.
+                    let nll = Vec::<f32>::try_from(&new_logp.detach().to_device(tch::Device::Cpu))
+                        .unwrap_or_default();
+                    for (r, lp) in records.iter().zip(nll) {
+                        acc.bc_by_skill.add(&r.text, -f64::from(lp));
+                    }
+                }
                 let token_scale = |logp: Tensor| match cfg.action_logprob {
                     ActionLogprob::TokenMean => logp,
                     ActionLogprob::ActionSum => {
@@ -706,6 +747,21 @@ mod tests {
             truncated,
             bootstrap_value: bootstrap,
         }
+    }
+
+    #[test]
+    fn skill_nll_counts_by_the_labels_skill() {
+        let mut s = SkillNll::default();
+        s.add("nav(sofa)", 1.0);
+        s.add("nav(table)", 3.0);
+        s.add("ask(Is the cup clutter?)", 0.5);
+        // Neither a skill nor a skill's prefix followed by '(' ("navigate").
+        s.add("navigate(sofa)", 9.0);
+        s.add("free text", 9.0);
+        assert_eq!(s.mean_and_share(0), Some((2.0, 2.0 / 3.0)));
+        assert_eq!(s.mean_and_share(5), Some((0.5, 1.0 / 3.0)));
+        assert_eq!(s.mean_and_share(1), None);
+        assert_eq!(s.mean_and_share(99), None);
     }
 
     #[test]

@@ -193,6 +193,11 @@ pub struct ViewConfig {
     /// tends to repeat it. Not in the paper.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub outcome_text: bool,
+    /// The explorer searches until every object the task involves is seen, not just
+    /// the first: after the first, the privileged expert walks straight to the others,
+    /// which a policy cannot predict in tasks that move several objects.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub search_all_relevant: bool,
     /// Whose action labels each step for a cloning warm start.
     pub expert: Expert,
 }
@@ -201,7 +206,8 @@ pub struct ViewConfig {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Expert {
-    /// Searches as the policy must: until a target is seen it goes to the task
+    /// Searches as the policy must: until a target is seen (every one the task
+    /// involves, with `search_all_relevant`) it goes to the task
     /// room's receptacles not yet visited, open surfaces first in the room's
     /// order, then containers (opening them); then as `privileged`.
     #[default]

@@ -14,6 +14,7 @@ use crate::config::SimConfig;
 use crate::env::{EnvBuildError, EpisodeMetrics};
 use crate::episode::{EpisodeSpec, Split, TaskType};
 use crate::expert::RandomPolicy;
+use crate::view::EpisodeView;
 use crate::Env;
 
 #[derive(Serialize, Deserialize, Clone, Debug, Default, PartialEq)]
@@ -135,7 +136,11 @@ impl Report {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BuiltinPolicy {
     Expert,
-    Random { seed: u64 },
+    /// The cloning teacher ([`crate::view::EpisodeView::explorer_action`]).
+    Explorer,
+    Random {
+        seed: u64,
+    },
 }
 
 /// Plays one episode to the end with a built-in policy (oracle answers), returning the
@@ -148,15 +153,18 @@ pub fn rollout(
     let mut env = Env::new(spec, cfg)?;
     let mut random = match policy {
         BuiltinPolicy::Random { seed } => Some(RandomPolicy::new(seed ^ spec.seed)),
-        BuiltinPolicy::Expert => None,
+        BuiltinPolicy::Expert | BuiltinPolicy::Explorer => None,
     };
+    let mut view = EpisodeView::new(&env);
     let mut actions = Vec::new();
     while !env.is_done() {
-        let action = match random.as_mut() {
-            Some(r) => r.act(&env),
-            None => env.expert_action(),
+        let action = match (random.as_mut(), policy) {
+            (Some(r), _) => r.act(&env),
+            (None, BuiltinPolicy::Explorer) => view.explorer_action(&env, cfg),
+            (None, _) => env.expert_action(),
         };
         env.step_with_oracle(&action);
+        view.after_step(&env);
         actions.push(action);
     }
     Ok((env.metrics(), actions))

@@ -111,8 +111,13 @@ impl EpisodeView {
     /// [`Expert::Explorer`]'s action now, whatever the config names.
     pub fn explorer_action(&self, env: &Env, cfg: &SimConfig) -> String {
         let world = env.world();
-        let target_seen = env.relevant_objects().into_iter().any(|i| env.seen(i));
-        if world.holding.is_some() || target_seen {
+        let relevant = env.relevant_objects();
+        let found = if cfg.view.search_all_relevant {
+            relevant.iter().all(|&i| env.seen(i))
+        } else {
+            relevant.iter().any(|&i| env.seen(i))
+        };
+        if world.holding.is_some() || found {
             return env.expert_action();
         }
         for ri in search_order(env, cfg) {
@@ -340,6 +345,41 @@ mod tests {
             searched += 1;
         }
         assert!(searched > 0);
+    }
+
+    #[test]
+    fn searching_for_every_relevant_object_follows_the_search_order_and_succeeds() {
+        // After the first object the privileged expert walked straight to the others.
+        let mut cfg = SimConfig::default();
+        cfg.generation.task_types = vec![crate::TaskType::Preference];
+        cfg.view.search_all_relevant = true;
+        let (mut searched, mut after_first) = (0, 0);
+        for spec in &crate::generate_episodes(crate::Split::Train, 24, 5, &cfg).unwrap() {
+            let mut env = Env::new(spec, &cfg).unwrap();
+            let mut view = EpisodeView::new(&env);
+            while !env.is_done() {
+                let action = view.expert_action(&env, &cfg);
+                let relevant = env.relevant_objects();
+                let some_seen = relevant.iter().any(|&i| env.seen(i));
+                if !relevant.iter().all(|&i| env.seen(i)) && env.world().holding.is_none() {
+                    let next = search_order(&env, &cfg)
+                        .into_iter()
+                        .find(|&ri| !view.visited(ri) && env.at() != Some(ri));
+                    let opening = action.starts_with("open(");
+                    if let (Some(ri), false) = (next, opening) {
+                        let r = &env.world().receptacles[ri].name;
+                        assert_eq!(action, format!("nav({r})"), "{}", spec.episode_id);
+                        searched += 1;
+                        after_first += usize::from(some_seen);
+                    }
+                }
+                env.step_with_oracle(&action);
+                view.after_step(&env);
+            }
+            assert!(env.metrics().success, "{}", spec.episode_id);
+        }
+        // Some of those steps came after the first object was seen.
+        assert!(searched > 0 && after_first > 0, "{searched} {after_first}");
     }
 
     #[test]

@@ -12,6 +12,8 @@ use crate::eval::{self, EvalArgs, EvalReport, PolicyChoice, ReactConfig, SplitCh
 pub enum PolicyArg {
     Random,
     Expert,
+    /// The cloning teacher: searches as a policy must, then acts as `expert`.
+    Explorer,
     React,
 }
 
@@ -80,6 +82,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (Some(dir), _) => PolicyChoice::Checkpoint(dir.clone()),
         (None, PolicyArg::Random) => PolicyChoice::Random,
         (None, PolicyArg::Expert) => PolicyChoice::Expert,
+        (None, PolicyArg::Explorer) => PolicyChoice::Explorer,
         (None, PolicyArg::React) => {
             let endpoint = args
                 .endpoint

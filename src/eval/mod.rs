@@ -47,6 +47,8 @@ impl std::str::FromStr for SplitChoice {
 pub enum PolicyChoice {
     Random,
     Expert,
+    /// The cloning teacher (privileged once it hands over to the expert).
+    Explorer,
     React(ReactConfig),
     /// A trained checkpoint directory (needs a loadable agent from `learner`).
     Checkpoint(PathBuf),
@@ -57,6 +59,7 @@ impl PolicyChoice {
         match self {
             PolicyChoice::Random => "random".into(),
             PolicyChoice::Expert => "expert".into(),
+            PolicyChoice::Explorer => "explorer".into(),
             PolicyChoice::React(cfg) => format!("react-{}", cfg.variant.as_str()),
             PolicyChoice::Checkpoint(dir) => format!("checkpoint {}", dir.display()),
         }
@@ -65,7 +68,7 @@ impl PolicyChoice {
     /// Whether the policy sees privileged state (Table 1's "Full obs" column).
     pub fn full_obs(&self) -> bool {
         match self {
-            PolicyChoice::Expert => true,
+            PolicyChoice::Expert | PolicyChoice::Explorer => true,
             PolicyChoice::React(cfg) => cfg.variant.full_obs(),
             PolicyChoice::Random | PolicyChoice::Checkpoint(_) => false,
         }
@@ -239,6 +242,7 @@ pub fn run(args: EvalArgs) -> Result<EvalReport, EvalError> {
         } else {
             let builtin = match args.policy {
                 PolicyChoice::Random => BuiltinPolicy::Random { seed: args.seed },
+                PolicyChoice::Explorer => BuiltinPolicy::Explorer,
                 _ => BuiltinPolicy::Expert,
             };
             sim::metrics::rollout(spec, &args.sim, builtin)
@@ -291,7 +295,7 @@ mod tests {
     }
 
     #[test]
-    fn expert_beats_random_on_a_few_episodes() {
+    fn expert_and_explorer_beat_random_on_a_few_episodes() {
         let run_with = |policy| {
             run(EvalArgs {
                 split: SplitChoice::One(Split::UnseenScenes),
@@ -304,9 +308,14 @@ mod tests {
             .unwrap()
         };
         let expert = run_with(PolicyChoice::Expert);
+        let explorer = run_with(PolicyChoice::Explorer);
         let random = run_with(PolicyChoice::Random);
         let sr = |r: &EvalReport| r.splits[0].summary.sr;
+        let steps = |r: &EvalReport| r.splits[0].summary.mean_steps;
         assert!(sr(&expert) > 0.9, "expert SR {}", sr(&expert));
+        assert!(sr(&explorer) > 0.9, "explorer SR {}", sr(&explorer));
+        // It searches where the expert walks straight to the target.
+        assert!(steps(&explorer) > steps(&expert));
         assert!(sr(&random) < sr(&expert));
         assert_eq!(expert.splits[0].per_task.len(), 7);
     }
