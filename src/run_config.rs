@@ -420,6 +420,13 @@ mod tests {
         let l3 = load("l3.toml");
         assert!(l3.sim.generation.task_types.is_empty());
         assert_eq!(l3.sim.generation, sim::config::GenerationConfig::default());
+        // Rung 3 clones with the value loss off the trunk; rungs 1 and 2 as PPO.
+        assert_eq!(
+            l3.learner.trainer.warm_start_value_grad_to_trunk,
+            Some(false)
+        );
+        assert_eq!(l1.learner.trainer.warm_start_value_grad_to_trunk, None);
+        assert_eq!(l2.learner.trainer.warm_start_value_grad_to_trunk, None);
         load("paper.toml");
     }
 }

@@ -154,6 +154,11 @@ pub struct TrainerConfig {
     /// setting does not also change the cloning.
     #[serde(skip_serializing_if = "is_zero_usize")]
     pub warm_start_num_minibatches: usize,
+    /// `ppo.value_grad_to_trunk` while cloning (None = PPO's). Rung 3 clones only with it
+    /// off: the value loss of its long, many-subgoal episodes swamped the label NLL in
+    /// the shared trunk (docs/experiments/2026-12-25-l3-the-value-loss-blocks-cloning.md).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub warm_start_value_grad_to_trunk: Option<bool>,
     /// Then this many updates train only the value head on the policy's own
     /// returns (the cloned critic learnt the expert's), before PPO.
     pub value_warmup_updates: u64,
@@ -200,16 +205,20 @@ impl TrainerConfig {
         cfg
     }
 
-    /// The update settings for `objective`: PPO's, with the cloning minibatch count when
-    /// cloning.
+    /// The update settings for `objective`: PPO's, with the cloning minibatch count and
+    /// value-gradient setting when cloning.
     pub fn ppo_for(&self, objective: ppo::Objective) -> std::borrow::Cow<'_, PpoConfig> {
-        if objective == ppo::Objective::Clone && self.warm_start_num_minibatches > 0 {
-            let mut cfg = self.ppo.clone();
-            cfg.num_minibatches = self.warm_start_num_minibatches;
-            std::borrow::Cow::Owned(cfg)
-        } else {
-            std::borrow::Cow::Borrowed(&self.ppo)
+        let minibatches = Some(self.warm_start_num_minibatches).filter(|&n| n > 0);
+        let cloning = objective == ppo::Objective::Clone;
+        if !cloning || (minibatches.is_none() && self.warm_start_value_grad_to_trunk.is_none()) {
+            return std::borrow::Cow::Borrowed(&self.ppo);
         }
+        let mut cfg = self.ppo.clone();
+        cfg.num_minibatches = minibatches.unwrap_or(cfg.num_minibatches);
+        cfg.value_grad_to_trunk = self
+            .warm_start_value_grad_to_trunk
+            .unwrap_or(cfg.value_grad_to_trunk);
+        std::borrow::Cow::Owned(cfg)
     }
 
     /// The cloning learning rate at update `u` (< `warm_start_updates`).
@@ -915,6 +924,21 @@ pub(crate) mod tests {
         assert_eq!(transitions.len(), rollout_len * n_envs);
         assert_eq!(trainer.counters.global_step, (rollout_len * n_envs) as u64);
         assert_eq!(trainer.counters.episodes, stats.episodes as u64);
+    }
+
+    #[test]
+    fn cloning_may_keep_the_value_loss_off_the_trunk_while_ppo_does_not() {
+        let mut cfg = TrainerConfig::default();
+        assert!(cfg.ppo.value_grad_to_trunk);
+        let clone = |c: &TrainerConfig| c.ppo_for(ppo::Objective::Clone).value_grad_to_trunk;
+        assert!(clone(&cfg));
+        cfg.warm_start_value_grad_to_trunk = Some(false);
+        assert!(!clone(&cfg));
+        assert!(cfg.ppo_for(ppo::Objective::Ppo).value_grad_to_trunk);
+        assert_eq!(
+            cfg.ppo_for(ppo::Objective::Clone).num_minibatches,
+            cfg.ppo.num_minibatches
+        );
     }
 
     #[test]
