@@ -942,9 +942,12 @@ mod tests {
         let before = label_ll(&trainer);
         let (adv, ret) = crate::ppo::compute_gae(&steps, cfg.n_envs, &next, 0.99, 0.95);
         for _ in 0..3 {
-            trainer
+            let stats = trainer
                 .update_on(&steps, &adv, &ret, crate::ppo::Objective::Clone)
                 .unwrap();
+            // Every label has a skill, and each epoch counts every step once.
+            let counted: u64 = stats.bc_by_skill.count.iter().sum();
+            assert_eq!(counted, (steps.len() * stats.epochs) as u64);
         }
         let after = label_ll(&trainer);
         assert!(after > before, "label log-likelihood {before} -> {after}");
